@@ -16,7 +16,8 @@ from common.config import ConfigError, build, spec
 from common.geodesy import Home
 from fc.controller import ControlOutput, PaperController
 from fc.estimator import Estimate, Estimator, EstimatorConfig
-from fc.flight import PHASES, FlightConfig, ScenarioFlight, Setpoint
+from fc.commander import Commander
+from fc.flight import PHASES, FlightConfig, Setpoint
 from fc.gains import GainCheck, check_sliding_gains
 from fc.mixer import Mixer
 from fc.params import ParameterStore
@@ -77,7 +78,7 @@ class FlightComputer:
         self.mixer = Mixer(vehicle)
         inertia = [float(v) for v in vehicle.inertia_matrix.ravel()]
         self.controller = PaperController(vehicle.mass_kg, inertia, params.controller_gains())
-        self.flight = ScenarioFlight(flight)
+        self.commander = Commander(flight, params, plan=flight.auto_start)
         self.truth_msg = None  # the latest HIL_STATE_QUATERNION, for EST_SOURCE = 1
         self.gain_check: GainCheck = self.apply_params()
 
@@ -117,7 +118,7 @@ class FlightComputer:
 
     def step(self, t_us: int) -> TickResult:
         est = self.state()
-        sp = self.flight.update(t_us * 1e-6, est)
+        sp = self.commander.update(t_us * 1e-6, est)
         if not sp.armed:
             controls = [0.0] * self.mixer.n
             ctrl = None

@@ -39,14 +39,18 @@ class FlightConfig:
     land_duration_s: float = spec(5.0, unit="s", gt=0.0)
     yaw_deg: float = spec(0.0, unit="deg", ge=-180.0, le=180.0)
     max_duration_s: float = spec(300.0, unit="s", gt=0.0, doc="give up (and land) after this long")
+    auto_start: bool = spec(True, doc="fly this plan at once (quadsitl fly); false: wait on the ground for a ground station")
 
     def __post_init__(self) -> None:
         if self.trajectory.type == "cubic" and all(v == 0.0 for v in self.trajectory.to_ned_m):
             raise ConfigError("trajectory.to_ned_m: a cubic leg needs a non-zero displacement")
 
 
-Phase = Literal["preflight", "spinup", "takeoff", "hold_before", "trajectory", "hold_after", "land", "landed"]
-PHASES: tuple[Phase, ...] = ("preflight", "spinup", "takeoff", "hold_before", "trajectory", "hold_after", "land", "landed")
+Phase = Literal["preflight", "spinup", "takeoff", "hold_before", "trajectory", "hold_after", "land", "landed",
+                "ready", "hold", "position", "offboard", "mission", "return"]
+# the scenario plan's phases, then the ground-commanded modes of fc/commander.py (indices are logged)
+PHASES: tuple[Phase, ...] = ("preflight", "spinup", "takeoff", "hold_before", "trajectory", "hold_after", "land", "landed",
+                             "ready", "hold", "position", "offboard", "mission", "return")
 
 LANDED_HEIGHT_M = 0.08
 LANDED_SPEED_M_S = 0.15

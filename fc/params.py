@@ -52,6 +52,22 @@ PARAMS: tuple[Param, ...] = (
     Param("EST_SOURCE", "int", 0, 0, 1, "", "state the controller uses: 0 estimator, 1 ground truth (HIL_STATE_QUATERNION)"),
     Param("EST_ATT_GAIN", "float", 0.05, 0.0, 1.0, "", "pose attitude correction per sample"),
     Param("EST_MAG_DECL", "float", 2.71, -180.0, 180.0, "deg", "magnetic declination (PX4 SITL home: 2.71)"),
+    # PX4's names for what ground stations read and set (fc/commander.py gives each its effect)
+    Param("MIS_TAKEOFF_ALT", "float", 2.5, 0.5, 100.0, "m", "take-off altitude above home (NAV_TAKEOFF without one)"),
+    Param("MPC_XY_VEL_MAX", "float", 5.0, 0.5, 20.0, "m/s", "horizontal speed limit of shaped moves"),
+    Param("MPC_Z_VEL_MAX_UP", "float", 3.0, 0.5, 8.0, "m/s", "climb-rate limit of shaped moves"),
+    Param("MPC_Z_VEL_MAX_DN", "float", 1.5, 0.5, 4.0, "m/s", "descent-rate limit of shaped moves"),
+    Param("MPC_ACC_HOR", "float", 0.5, 0.1, 10.0, "m/s^2", "horizontal acceleration limit of shaped moves (the SMC reaches s = 0 at rho: gentle)"),
+    Param("MPC_ACC_UP_MAX", "float", 4.0, 0.5, 10.0, "m/s^2", "vertical acceleration limit of shaped moves"),
+    Param("MPC_LAND_SPEED", "float", 0.7, 0.2, 3.0, "m/s", "mean descent speed of a landing"),
+    Param("NAV_ACC_RAD", "float", 2.0, 0.05, 200.0, "m", "waypoint acceptance radius"),
+    Param("RTL_RETURN_ALT", "float", 60.0, 0.0, 500.0, "m", "return climbs to at least this height above home"),
+    Param("COM_DISARM_LAND", "float", 2.0, 0.0, 20.0, "s", "disarm this long after landing (0: at once)"),
+    Param("COM_DISARM_PRFLT", "float", 10.0, 0.0, 60.0, "s", "disarm when armed on the ground this long without taking off (0: never)"),
+    Param("COM_OF_LOSS_T", "float", 1.0, 0.0, 60.0, "s", "offboard setpoints older than this: offboard lost"),
+    Param("COM_OBL_RC_ACT", "int", 0, 0, 5, "", "offboard loss: 0 Position, 1 Altitude, 2 Manual (all hold here), 3 Return, 4 Land, 5 Hold"),
+    Param("COM_DL_LOSS_T", "float", 10.0, 5.0, 300.0, "s", "no ground-station heartbeat this long: data link lost"),
+    Param("NAV_DLL_ACT", "int", 0, 0, 3, "", "data-link loss while flying: 0 nothing, 1 Hold, 2 Return, 3 Land"),
 )
 BY_NAME = {p.name: p for p in PARAMS}
 

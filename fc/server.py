@@ -21,8 +21,8 @@ from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
 from common.transport import Link, LinkError
 from fc.core import INTERNAL_FIELDS, FlightComputer, TickResult
 from fc.scheduler import DeadlineTicker, LockstepTicker, LoopStats
-from fc.services import CommandService, ParamService
-from fc.telemetry import Telemetry
+from fc.ground import GroundServices
+from fc.telemetry import Status, Telemetry
 from fc.wire import SimDecoder, actuator_controls
 
 log = logging.getLogger("quadsitl.fc")
@@ -72,13 +72,14 @@ class FcServer:
         self.gcs_packer = FastPacker(FC_SYSTEM, FC_COMPONENT)
         self.telemetry = Telemetry(self.gcs_packer, fc.home)
         self.gcs_parser = FastParser(stream=gcs_link.is_stream) if gcs_link is not None else None
-        self.params = ParamService(fc, self.gcs_packer, params_file)
-        self.commands = CommandService(self.gcs_packer)
+        self.ground = GroundServices(fc, self.gcs_packer, fc.home, params_file)
+        self.params, self.commands = self.ground.params, self.ground.commands
         self.commands.register(mavlink.MAV_CMD_REQUEST_MESSAGE, self._request_message, idempotent=True)
         self.commands.register(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                                lambda m: (mavlink.MAV_RESULT_ACCEPTED, [self.telemetry.autopilot_version()]),
                                idempotent=True)
         self.commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._set_message_interval, idempotent=True)
+        self.commands.register(mavlink.MAV_CMD_GET_HOME_POSITION, self._home_position, idempotent=True)
         self.decoder = SimDecoder(fc, fc.home)
         self.rate_hz = fc.params["LOOP_RATE"]
         self.stats = LoopStats()
@@ -145,10 +146,13 @@ class FcServer:
         self.decoder.fuse_deferred()
         if self.gcs_link is not None:
             self._serve_gcs(t_us)
+            if tick and (self.fc.commander.events or self.fc.commander.reached or self.ground.missions.uploading
+                         or self.fc.commander.mission.items):
+                self._to_gcs(t_us, self.ground.drain(t_us))
         if tick:
             if self.capture is not None:
                 self.capture.floats(self._ch_internals, t_us, r.internals)
-            if self.fc.flight.done and self.done_at_us is None:
+            if self.fc.commander.done and self.done_at_us is None:
                 self.done_at_us = t_us
                 self.done_wall = time.monotonic()
                 log.info("flight done at t=%.3f s (phase %s)", t_us * 1e-6, r.setpoint.phase)
@@ -163,10 +167,17 @@ class FcServer:
         if name is None or name in ("NAMED_VALUE_FLOAT", "DEBUG_VECT"):
             return mavlink.MAV_RESULT_UNSUPPORTED, []  # e.g. AVAILABLE_MODES: not implemented, so say so
         t = max(self.decoder.clock_us, 0)
-        phase = self.last.setpoint.phase if self.last else "preflight"
-        msgs = self.telemetry.build(name, t, self.fc.state(), self.last, phase, self.armed,
+        msgs = self.telemetry.build(name, t, self.fc.state(), self.last, self.status(),
                                     gps=self.decoder.last_gps, unix_us=int(time.time() * 1e6))
         return (mavlink.MAV_RESULT_ACCEPTED, msgs) if msgs else (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, [])
+
+    def _home_position(self, m) -> tuple[int, list[bytes]]:
+        msgs = self.telemetry.build("HOME_POSITION", max(self.decoder.clock_us, 0), self.fc.state(), self.last, self.status())
+        return mavlink.MAV_RESULT_ACCEPTED, msgs
+
+    def status(self) -> Status:
+        c = self.fc.commander
+        return Status(c.custom_mode, c.is_armed, c.landed_state, c.mission.current, len(self.ground.missions.items))
 
     def _set_message_interval(self, m) -> int:
         ok = m.param1 == m.param1 and self.telemetry.set_interval(int(m.param1), m.param2)
@@ -186,11 +197,7 @@ class FcServer:
                 if target not in (0, FC_SYSTEM) or component not in (0, FC_COMPONENT):
                     continue  # for another system or component (a camera, a gimbal): not ours to answer
                 kind = m.get_type()
-                if kind.startswith("PARAM_"):
-                    out = self.params.handle(m)
-                elif kind in ("COMMAND_LONG", "COMMAND_INT"):
-                    out = self.commands.handle(m, (m.get_srcSystem(), m.get_srcComponent()), t_us)
-                elif kind == "TIMESYNC":
+                if kind == "TIMESYNC":
                     if m.tc1 != 0:
                         continue  # an answer (ours or someone's): never answer an answer
                     out = [self.gcs_packer.pack("TIMESYNC", t_us * 1000, m.ts1)]
@@ -199,7 +206,8 @@ class FcServer:
                         continue  # a reply to someone's ping
                     out = [self.gcs_packer.pack("PING", m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent())]
                 else:
-                    continue
+                    out = self.ground.handle(m, t_us)
+                    out.extend(self.ground.drain(t_us))
                 if out:
                     self._to_gcs(t_us, out)
 
@@ -209,8 +217,7 @@ class FcServer:
         if now < self._next_idle_hb:
             return
         self._next_idle_hb = now + 1.0
-        phase = self.last.setpoint.phase if self.last else "preflight"
-        self._to_gcs(max(self.decoder.clock_us, 0), [self.telemetry.heartbeat(phase, self.armed)])
+        self._to_gcs(max(self.decoder.clock_us, 0), [self.telemetry.heartbeat(self.status())])
 
     def _publish(self, t_us: int, sched_us: int) -> None:
         """The telemetry streams that are due (heartbeat also to the plant), and the loop record.
@@ -222,13 +229,13 @@ class FcServer:
         if not names:
             return
         est = self.fc.state()
-        phase = self.last.setpoint.phase if self.last else "preflight"
+        status = self.status()
         ctl = self.last.control if self.last else None
         thrust = ctl.thrust_n / (self.fc.mixer.f_max * self.fc.mixer.n) if ctl is not None else 0.0
         out: list[bytes] = []
         for name in names:
             if name == "HEARTBEAT":
-                hb = self.telemetry.heartbeat(phase, self.armed)
+                hb = self.telemetry.heartbeat(status)
                 self.sim_link.send(hb)
                 out.append(hb)
             elif name == "NAMED_VALUE_FLOAT":
@@ -240,7 +247,7 @@ class FcServer:
                         s["period_error_p99_us"], s["period_error_max_us"], s["compute_p50_us"],
                         s["compute_p99_us"], s["compute_max_us"]))
             else:
-                out.extend(self.telemetry.build(name, t_us, est, self.last, phase, self.armed,
+                out.extend(self.telemetry.build(name, t_us, est, self.last, status,
                                                 gps=self.decoder.last_gps, unix_us=int(time.time() * 1e6),
                                                 thrust_fraction=thrust))
         self._to_gcs(t_us, out)
@@ -265,7 +272,7 @@ class FcServer:
 
     def run(self) -> None:
         self.sim_link.connect()
-        self.sim_link.send(self.telemetry.heartbeat("preflight", False))  # let a udpin plant learn us
+        self.sim_link.send(self.telemetry.heartbeat(self.status()))  # let a udpin plant learn us
         log.info("fc running: sim link %s, %s, loop %g Hz", self.sim_link.url, "lockstep" if self.lockstep else "realtime", self.rate_hz)
         if self.lockstep:
             self._run_lockstep()
@@ -286,7 +293,7 @@ class FcServer:
                     self.parser.reset()
                     try:
                         link.connect(timeout_s=BLOCK_S)
-                        link.send(self.telemetry.heartbeat("preflight", self.armed))
+                        link.send(self.telemetry.heartbeat(self.status()))
                     except LinkError:
                         pass
                     continue
@@ -304,7 +311,7 @@ class FcServer:
                         self._idle_heartbeat()
                     now = time.monotonic()
                     if now >= next_hello:  # plant not there yet, or restarted: say hello again
-                        link.send(self.telemetry.heartbeat("preflight", self.armed))
+                        link.send(self.telemetry.heartbeat(self.status()))
                         next_hello = now + 1.0
                     if now - last_rx > WARN_EVERY_S and self.counters.frames:
                         log.warning("lockstep: no frame from the plant for %.0f s", now - last_rx)
@@ -339,7 +346,7 @@ class FcServer:
                 self.answer(self.decoder.clock_us, True, error, False)
             else:
                 if start >= next_hello:  # nothing from the plant yet: keep saying hello
-                    link.send(self.telemetry.heartbeat("preflight", False))
+                    link.send(self.telemetry.heartbeat(self.status()))
                     next_hello = start + 1.0
                 if self.gcs_link is not None:
                     self._serve_gcs(0)

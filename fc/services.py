@@ -9,8 +9,9 @@ Each service takes a decoded message and returns the packets to answer with; the
   the float whose bytes are the integer's. A change goes through `FlightComputer.set_param` (so the gain
   check runs again) and is saved to the parameter file, which is read back at start.
 - Commands: every COMMAND_LONG / COMMAND_INT gets exactly one COMMAND_ACK; a command nobody handles gets
-  MAV_RESULT_UNSUPPORTED; a resent duplicate (same sender, command and parameters within a few seconds,
-  as MAVSDK retries) is acknowledged again with the first result and not run twice.
+  MAV_RESULT_UNSUPPORTED; a resent duplicate of an accepted command (same sender, command and parameters
+  within 1.5 s, as MAVSDK retries) is acknowledged again and not run twice. A refused command changed
+  nothing, so sending it again (say, take-off once armed) runs it again.
 """
 
 from __future__ import annotations
@@ -178,5 +179,6 @@ class CommandService:
                 except (ValueError, ConfigError) as exc:
                     log.warning("command %d refused: %s", msg.command, exc)
                     result = mavlink.MAV_RESULT_DENIED
-            self._recent[key] = (result, now_us)
+            if result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
+                self._recent[key] = (result, now_us)  # a refusal changed nothing: a resend may run again
         return [self.packer.pack("COMMAND_ACK", msg.command, result, 0, 0, src[0], src[1]), *extra]

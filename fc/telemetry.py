@@ -8,29 +8,16 @@ for once with REQUEST_MESSAGE. Times are the fc's clock (simulation time in lock
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 from common.fastmav import FastPacker, msg_id
 from common.geodesy import Home
 from common.mav import mavlink, wire_int
 from common.rotation import euler_from_quat
+from fc.commander import PX4_AUTO_READY
 from fc.core import INTERNAL_FIELDS, TickResult
 from fc.estimator import Estimate
 
-# PX4 custom_mode = main << 16 | sub << 24 (GCS-CONFORMANCE.md)
-PX4_POSCTL = 0x00030000
-PX4_OFFBOARD = 0x00060000
-PX4_AUTO_READY = 0x01040000
-PX4_AUTO_TAKEOFF = 0x02040000
-PX4_AUTO_LOITER = 0x03040000
-PX4_AUTO_MISSION = 0x04040000
-PX4_AUTO_RTL = 0x05040000
-PX4_AUTO_LAND = 0x06040000
-
-PHASE_MODE = {
-    "preflight": PX4_AUTO_READY, "spinup": PX4_AUTO_TAKEOFF, "takeoff": PX4_AUTO_TAKEOFF,
-    "hold_before": PX4_AUTO_LOITER, "trajectory": PX4_AUTO_MISSION, "hold_after": PX4_AUTO_LOITER,
-    "land": PX4_AUTO_LAND, "landed": PX4_AUTO_READY,
-}
 POS_VEL_ACC_MASK = 0  # POSITION_TARGET_LOCAL_NED: position, velocity and acceleration all valid
 
 
@@ -40,7 +27,7 @@ DEFAULT_INTERVALS_US = {
     "EXTENDED_SYS_STATE": 1_000_000, "HOME_POSITION": 2_000_000, "SYSTEM_TIME": 1_000_000,
     "GPS_RAW_INT": 1_000_000, "VFR_HUD": 250_000, "ALTITUDE": 100_000, "ATTITUDE": 50_000,
     "LOCAL_POSITION_NED": 100_000, "GLOBAL_POSITION_INT": 100_000, "POSITION_TARGET_LOCAL_NED": 100_000,
-    "DEBUG_VECT": 100_000, "NAMED_VALUE_FLOAT": 1_000_000,
+    "DEBUG_VECT": 100_000, "NAMED_VALUE_FLOAT": 1_000_000, "MISSION_CURRENT": 1_000_000,
 }
 # SYS_STATUS sensor bits this vehicle has: gyro, accel, mag, absolute pressure, GPS, angular rate,
 # attitude, z/altitude and x/y position control, motor outputs, AHRS
@@ -52,12 +39,20 @@ SENSOR_BITS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SE
                | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS)
 # honest capability bits: what the fc does today
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # reads as PX4 1.15.0 (official) to the tools
-LANDED = {"preflight": mavlink.MAV_LANDED_STATE_ON_GROUND, "spinup": mavlink.MAV_LANDED_STATE_ON_GROUND,
-          "takeoff": mavlink.MAV_LANDED_STATE_TAKEOFF, "land": mavlink.MAV_LANDED_STATE_LANDING,
-          "landed": mavlink.MAV_LANDED_STATE_ON_GROUND}
 BATTERY_V = 16.2  # a healthy 4S pack; the battery is not simulated (yet)
+
+
+class Status(NamedTuple):
+    """What the commander says of the vehicle, for the heartbeat and EXTENDED_SYS_STATE."""
+
+    custom_mode: int = PX4_AUTO_READY
+    armed: bool = False
+    landed_state: int = mavlink.MAV_LANDED_STATE_ON_GROUND
+    mission_seq: int = 0
+    mission_total: int = 0
 
 
 class Telemetry:
@@ -106,14 +101,14 @@ class Telemetry:
         return self.packer.pack("AUTOPILOT_VERSION", CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0,
                                 [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
 
-    def build(self, name: str, t_us: int, est: Estimate, tick: TickResult | None, phase: str, armed: bool,
+    def build(self, name: str, t_us: int, est: Estimate, tick: TickResult | None, status: Status,
               gps=None, unix_us: int = 0, thrust_fraction: float = 0.0) -> list[bytes]:
         """One message of the stream `name` (empty when there is nothing to say yet)."""
         pack = self.packer.pack
         ms = (t_us // 1000) & 0xFFFFFFFF
         p, v = est.position_ned, est.velocity_ned
         if name == "HEARTBEAT":
-            return [self.heartbeat(phase, armed)]
+            return [self.heartbeat(status)]
         if name == "SYS_STATUS":
             ok = SENSOR_BITS | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if est.valid else 0)
             return [pack("SYS_STATUS", SENSOR_BITS | mavlink.MAV_SYS_STATUS_PREARM_CHECK, ok, ok, 0,
@@ -122,8 +117,9 @@ class Telemetry:
             return [pack("BATTERY_STATUS", 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
                          2500, [4050] * 4 + [65535] * 6, -1, -1, -1, 100)]
         if name == "EXTENDED_SYS_STATE":
-            return [pack("EXTENDED_SYS_STATE", mavlink.MAV_VTOL_STATE_UNDEFINED,
-                         LANDED.get(phase, mavlink.MAV_LANDED_STATE_IN_AIR))]
+            return [pack("EXTENDED_SYS_STATE", mavlink.MAV_VTOL_STATE_UNDEFINED, status.landed_state)]
+        if name == "MISSION_CURRENT":
+            return [self.mission_current(status)]
         if name == "HOME_POSITION":
             h = self.home
             return [pack("HOME_POSITION", round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_m * 1000),
@@ -171,13 +167,18 @@ class Telemetry:
         w, x, y, z = est.quat
         return math.degrees(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))) % 360.0
 
-    def heartbeat(self, phase: str, armed: bool) -> bytes:
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-        state = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
+    def heartbeat(self, status: Status) -> bytes:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if status.armed else 0)
+        state = mavlink.MAV_STATE_ACTIVE if status.armed else mavlink.MAV_STATE_STANDBY
         return self.packer.pack(
-            "HEARTBEAT", mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
-            PHASE_MODE.get(phase, PX4_AUTO_LOITER), state,
+            "HEARTBEAT", mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, status.custom_mode, state,
         )
+
+    def mission_current(self, status: Status) -> bytes:
+        return self.packer.pack("MISSION_CURRENT", status.mission_seq, status.mission_total, 0, 0)
+
+    def statustext(self, severity: int, text: str) -> bytes:
+        return self.packer.pack("STATUSTEXT", severity, text.encode()[:50])
 
     def loop_stats(self, t_us: int, stats: dict, skipped: int) -> list[bytes]:
         """The loop's own statistics, as NAMED_VALUE_FLOAT (microseconds and counts)."""

@@ -109,7 +109,7 @@ def test_gps_only_closed_loop_flies():
             worst[0] = max(worst[0], math.hypot(s[0] - r.pos[0], s[1] - r.pos[1]))
 
     flight.run(60.0, record)
-    assert flight.fc.fc.flight.done
+    assert flight.fc.fc.commander.done
     assert worst[0] < 1.5  # GPS noise is 0.3 m, with a random-walk bias
 
 

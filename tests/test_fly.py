@@ -42,7 +42,7 @@ def in_process(name, overrides=(), seed=1):
 
 def test_closed_loop_in_one_process_tracks_and_lands():
     flight, rows = in_process("paper-case1", SHORT)
-    assert flight.fc.fc.flight.done  # landed and disarmed
+    assert flight.fc.fc.commander.done  # landed and disarmed
     window = rows[rows[:, 0] >= 10.0]
     rms = np.sqrt(np.mean(window[:, 1] ** 2 + window[:, 2] ** 2))
     assert rms < 0.05
@@ -238,7 +238,7 @@ def test_loop_rate_sets_the_frame_rate_and_a_faster_loop_is_refused():
 def test_fly_at_500_hz(tmp_path):
     flight, rows = in_process("paper-case1", SHORT + ["fc.params.LOOP_RATE=500", "plant.frame_rate_hz=500"])
     assert flight.fc.stats.ticks > 0 and flight.plant.sim.cfg.frame_rate_hz == 500
-    assert flight.fc.fc.flight.done
+    assert flight.fc.fc.commander.done
 
 
 def test_paper_case1_full_trajectory_tracks_within_5_cm():
@@ -253,7 +253,7 @@ def test_paper_case1_full_trajectory_tracks_within_5_cm():
 
 def test_truth_fed_controller_flies():
     flight, rows = in_process("paper-case1", SHORT + ["fc.params.EST_SOURCE=1"])
-    assert flight.fc.fc.use_truth and flight.fc.fc.flight.done
+    assert flight.fc.fc.use_truth and flight.fc.fc.commander.done
     window = rows[rows[:, 0] >= 7.5]
     assert np.sqrt(np.mean(window[:, 1] ** 2 + window[:, 2] ** 2)) < 0.05
 
@@ -264,6 +264,6 @@ def test_flies_through_link_loss_duplication_and_reordering():
     flight, rows = in_process("paper-case1", SHORT + faults)
     imp = flight.plant.impair
     assert imp.lost > 1000 and imp.duplicated > 500 and imp.reordered > 500
-    assert flight.fc.fc.flight.done  # lockstep never stalls: the frame marker is never dropped
+    assert flight.fc.fc.commander.done  # lockstep never stalls: the frame marker is never dropped
     window = rows[rows[:, 0] >= 7.5]
     assert np.sqrt(np.mean(window[:, 1] ** 2 + window[:, 2] ** 2)) < 0.1

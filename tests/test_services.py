@@ -136,7 +136,7 @@ def test_identity_streams_and_time_services(flying):
     version = next(m for m in got if m.get_type() == "AUTOPILOT_VERSION")
     assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-    assert not version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # not claimed until it exists
+    assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # the mission protocol exists now
     ground.send(ground.mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 435, 0, 0, 0, 0, 0, 0))
     acks = [m for m in ground.receive(1.0) if m.get_type() == "COMMAND_ACK"]
     assert [a.result for a in acks] == [mavlink.MAV_RESULT_UNSUPPORTED]

@@ -21,13 +21,16 @@ class InProcessFlight:
     plant: PlantServer
     fc: FcServer
 
+    ground: MemoryLink | None = None  # the ground station's end of the fc's ground link, if asked for
+
     @classmethod
-    def from_scenario(cls, scenario: dict, seed: int = 0) -> "InProcessFlight":
+    def from_scenario(cls, scenario: dict, seed: int = 0, ground: bool = False) -> "InProcessFlight":
         plant_end, fc_end = MemoryLink.pair()
         sim = build_simulator(None, scenario, seed)
         plant = PlantServer(sim, plant_end)
-        fc = FcServer(make_flight_computer(scenario), fc_end)
-        return cls(plant, fc)
+        gcs_end, fc_gcs_end = MemoryLink.pair() if ground else (None, None)
+        fc = FcServer(make_flight_computer(scenario), fc_end, fc_gcs_end)
+        return cls(plant, fc, gcs_end)
 
     def exchange(self, on_answer=None) -> None:
         """One lockstep frame; `on_answer(self)` runs after the fc answered, before the plant integrates."""
@@ -48,5 +51,5 @@ class InProcessFlight:
 
     def run(self, max_sim_s: float = 600.0, on_frame=None) -> None:
         """Fly until the scenario is done (landed) or max_sim_s; on_frame sees state and tick at one time."""
-        while not self.fc.fc.flight.done and self.plant.sim.time_s < max_sim_s:
+        while not self.fc.fc.commander.done and self.plant.sim.time_s < max_sim_s:
             self.exchange(on_frame)

@@ -13,13 +13,13 @@ from tools.recorder import McapRecorder
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run_dir", metavar="RUN_DIR", help="run folder holding plant.cap and fc.cap")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="run folder holding plant.cap, fc.cap (and bridge.cap)")
     p.add_argument("--out", default=None, help="MCAP file to write (default RUN/flight.mcap)")
 
 
 def main(args: argparse.Namespace) -> int:
     run = Path(args.run_dir)
-    captures = [p for p in (run / "plant.cap", run / "fc.cap") if p.exists()]
+    captures = [p for p in (run / "plant.cap", run / "fc.cap", run / "bridge.cap") if p.exists()]
     if not captures:
         print(f"quadsitl mcap: no captures in {run}")
         return 2

@@ -1,7 +1,9 @@
 """`quadsitl up`: plant, fc and gcs_bridge in realtime, for ground stations; Ctrl-C stops all three.
 
-The fc flies the scenario's plan (as `fly` does) and then holds on the ground; its ground link goes
-through the bridge to QGroundControl (udp 14550), MAVSDK (udp 14540) and MAVProxy (tcp 5760).
+The vehicle waits on the ground for a ground station, as PX4 SITL does (`--plan` flies the scenario's
+own plan instead, as `fly` does); its ground link goes through the bridge to QGroundControl (udp 14550),
+MAVSDK (udp 14540) and MAVProxy (tcp 5760). When it stops, every part's capture (the sim link, the
+fc's ground link, every ground link of the bridge) becomes one MCAP, `run.mcap` in the run folder.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--udp", action="append", default=None, metavar="HOST:PORT", help="UDP ground endpoint(s)")
     p.add_argument("--tcp", default="127.0.0.1:5760", help="TCP listen address for ground clients")
     p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor of the plant")
+    p.add_argument("--vehicle-port", type=int, default=VEHICLE_PORT, help="local UDP port between fc and bridge")
+    p.add_argument("--plan", action="store_true", help="fly the scenario's plan at once instead of waiting for commands")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -35,7 +39,8 @@ def main(args: argparse.Namespace) -> int:
 
     setup_logging("up")
     try:
-        scenario = read_scenario(args.config or args.scenario, args.set)
+        overrides = list(args.set) if args.plan else ["flight.auto_start=false", *args.set]
+        scenario = read_scenario(args.config or args.scenario, overrides)
         validate(scenario)
     except ConfigError as exc:
         print(f"quadsitl up: {exc}", file=sys.stderr)
@@ -50,7 +55,7 @@ def main(args: argparse.Namespace) -> int:
     udp = args.udp if args.udp is not None else ["127.0.0.1:14550", "127.0.0.1:14540"]
     parts = []
     try:
-        bridge = _start(["bridge", "--vehicle", f"udpin:127.0.0.1:{VEHICLE_PORT}", *sum((["--udp", u] for u in udp), []),
+        bridge = _start(["bridge", "--vehicle", f"udpin:127.0.0.1:{args.vehicle_port}", *sum((["--udp", u] for u in udp), []),
                          "--tcp", args.tcp, "--capture", str(out / "bridge.cap")], out / "bridge.log")
         parts.append(bridge)
         if not _first_line(bridge, 30.0):
@@ -62,7 +67,7 @@ def main(args: argparse.Namespace) -> int:
         if not m:
             raise FlightError(f"the plant did not start: {(out / 'plant.log').read_text()}")
         fc = _start(["fc", "--scenario", str(scenario_file), "--sim-link", f"udpout:127.0.0.1:{m.group(1)}",
-                     "--gcs-link", f"udpout:127.0.0.1:{VEHICLE_PORT}", "--realtime", "--capture", str(out / "fc.cap"),
+                     "--gcs-link", f"udpout:127.0.0.1:{args.vehicle_port}", "--realtime", "--capture", str(out / "fc.cap"),
                      "--params-file", str(out / "params.json")], out / "fc.log")
         parts.append(fc)
         print(f"quadsitl up: vehicle 1/1 (PX4 flavour) on udp {', '.join(udp)} and tcp {args.tcp}; "
@@ -81,3 +86,20 @@ def main(args: argparse.Namespace) -> int:
     finally:
         for p in reversed(parts):
             _stop(p)
+        if parts:
+            _write_mcap(out)
+
+
+def _write_mcap(out: Path) -> None:
+    """The run's captures as one MCAP (also after a crash: `quadsitl mcap` can redo it)."""
+    from tools.recorder import McapRecorder
+
+    captures = [c for c in (out / "plant.cap", out / "fc.cap", out / "bridge.cap") if c.exists()]
+    if not captures:
+        return
+    try:
+        rec = McapRecorder(out / "run.mcap", captures)
+        rec.finish()
+        print(f"quadsitl up: wrote {out / 'run.mcap'} ({rec.messages} messages)", flush=True)
+    except Exception as exc:  # the captures stay; say so rather than lose the stop
+        print(f"quadsitl up: could not write run.mcap ({exc}); captures kept in {out}", file=sys.stderr)

@@ -1,0 +1,599 @@
+"""Flight modes, arming and failsafes, PX4's way. Pure: no I/O, no clock; time comes in as `t` [s].
+
+The commander turns requests (arm, take off, land, return, reposition, set a mode, offboard setpoints,
+a mission) into the reference the controller tracks, one `update(t, estimate)` per control tick.
+Every move it makes itself is a cubic (fc/trajectory.py) within PX4's MPC_* limits, so the
+sliding-mode tracker always sees a smooth reference with bounded derivatives.
+
+Modes carry PX4's custom-mode values (main << 16 | sub << 24). Position mode without sticks holds
+position, as Hold does. A scenario's self-running plan (fc/flight.py) is a mode of its own: `quadsitl
+fly` starts in it; a ground station's mode change, land, return or disarm takes over from it.
+
+Requests answer `Answer(ok, reason)`; the caller turns that into a MAV_RESULT and a STATUSTEXT.
+Things the ground should hear (failsafes, refusals, mission progress) queue in `events`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from fc.estimator import Estimate
+from fc.flight import LAND_SINK_M, LANDED_HEIGHT_M, LANDED_SPEED_M_S, LANDED_TIME_S, FlightConfig, ScenarioFlight, Setpoint
+from fc.params import ParameterStore
+from fc.trajectory import Limits, Move, Reference, brake, hold, move_to
+
+# PX4 custom_mode = main << 16 | sub << 24 (GCS-CONFORMANCE.md)
+PX4_POSCTL = 0x00030000
+PX4_OFFBOARD = 0x00060000
+PX4_AUTO_READY = 0x01040000
+PX4_AUTO_TAKEOFF = 0x02040000
+PX4_AUTO_LOITER = 0x03040000
+PX4_AUTO_MISSION = 0x04040000
+PX4_AUTO_RTL = 0x05040000
+PX4_AUTO_LAND = 0x06040000
+
+MODES = {
+    "position": PX4_POSCTL, "offboard": PX4_OFFBOARD, "takeoff": PX4_AUTO_TAKEOFF, "hold": PX4_AUTO_LOITER,
+    "mission": PX4_AUTO_MISSION, "return": PX4_AUTO_RTL, "land": PX4_AUTO_LAND,
+}
+MODE_OF_CUSTOM = {v: k for k, v in MODES.items()}
+PLAN_MODE = {  # what the scenario plan's phases look like to a ground station
+    "preflight": PX4_AUTO_READY, "spinup": PX4_AUTO_TAKEOFF, "takeoff": PX4_AUTO_TAKEOFF,
+    "hold_before": PX4_AUTO_LOITER, "trajectory": PX4_AUTO_MISSION, "hold_after": PX4_AUTO_LOITER,
+    "land": PX4_AUTO_LAND, "landed": PX4_AUTO_READY,
+}
+OFFBOARD_LOSS_MODE = ("position", "position", "position", "return", "land", "hold")  # COM_OBL_RC_ACT
+LINK_LOSS_MODE = (None, "hold", "return", "land")  # NAV_DLL_ACT
+IN_AIR_HEIGHT_M = 0.3
+GROUND_PRESS_M = 0.1  # the idle reference on the ground lies this far below it
+
+# MAV_LANDED_STATE values (kept here so the commander stays free of the MAVLink dialect)
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+
+SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 4, 5, 6
+
+
+class Answer(NamedTuple):
+    ok: bool
+    reason: str = ""
+    temporary: bool = False  # refused now, may work soon (MAV_RESULT_TEMPORARILY_REJECTED)
+
+
+OK = Answer(True)
+
+
+class OffboardTarget(NamedTuple):
+    """One SET_POSITION_TARGET_LOCAL_NED in NED, with None for what its type_mask ignores."""
+
+    pos: tuple[float, float, float] | None
+    vel: tuple[float, float, float] | None
+    acc: tuple[float, float, float] | None
+    yaw_rad: float | None
+    yaw_rate_rad_s: float | None
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """A mission item the commander can fly, already in local NED (seq as on the wire)."""
+
+    seq: int
+    kind: str  # "waypoint", "takeoff", "land", "return"
+    pos_ned: tuple[float, float, float]  # NaN for "here" on an axis
+    hold_s: float = 0.0
+    yaw_rad: float = math.nan
+
+
+@dataclass
+class _Leg:
+    """A queue of targets the vehicle moves through, then what to do at the end."""
+
+    targets: list[tuple[float, float, float]]
+    then: str  # "hold", "land" or "next" (the mission's next item)
+    move: Move | None = None
+
+
+@dataclass
+class _Mission:
+    items: list[MissionItem] = field(default_factory=list)
+    current: int = 0
+    reached_at: float | None = None
+    finished: bool = False
+
+
+class Commander:
+    def __init__(self, flight: FlightConfig, params: ParameterStore, plan: bool = True) -> None:
+        self.params = params
+        self.plan: ScenarioFlight | None = ScenarioFlight(flight) if plan else None
+        self.armed = False
+        self.mode = "hold"
+        self.landed = True
+        self.origin: tuple[float, float, float] | None = None  # home, where the estimate first became valid
+        self.ground_ned = (0.0, 0.0, 0.0)  # where the vehicle stood when armed (or last landed)
+        self.ref = hold((0.0, 0.0, 0.0))
+        self.yaw = math.radians(flight.yaw_deg)
+        self.leg: _Leg | None = None
+        self.mission = _Mission()
+        self.events: list[tuple[int, str]] = []
+        self.reached: list[int] = []  # MISSION_ITEM_REACHED to send
+        self.disarm_at: float | None = None  # auto-disarm on the ground (COM_DISARM_PRFLT, COM_DISARM_LAND)
+        self.landed_since: float | None = None
+        self.last_t = 0.0
+        self.est: Estimate | None = None
+        # offboard: the latest target, when setpoints arrived, and the state of its shaping
+        self.offboard: OffboardTarget | None = None
+        self.offboard_at: float | None = None  # when the latest setpoint arrived
+        self.offboard_move: Move | None = None
+        self.offboard_goal: tuple[float, float, float] | None = None
+        self.gcs_seen_at: float | None = None
+        self.link_lost = False
+        self._offboard_t: float | None = None
+        self._phase = "ready"
+
+    # ------------------------------------------------------------------ what the ground sees
+
+    @property
+    def done(self) -> bool:
+        """The scenario plan has landed and disarmed (never, once a ground station took over)."""
+        return self.plan is not None and self.plan.done
+
+    @property
+    def is_armed(self) -> bool:
+        if self.plan is not None:
+            return self.plan.phase not in ("preflight", "landed")
+        return self.armed
+
+    @property
+    def custom_mode(self) -> int:
+        if self.plan is not None:
+            return PLAN_MODE[self.plan.phase]
+        return MODES[self.mode]
+
+    @property
+    def landed_state(self) -> int:
+        if self.plan is not None:
+            return {"takeoff": LANDED_TAKEOFF, "land": LANDED_LANDING}.get(
+                self.plan.phase, LANDED_ON_GROUND if self.plan.phase in ("preflight", "spinup", "landed") else LANDED_IN_AIR)
+        if self.landed or not self.armed:
+            return LANDED_ON_GROUND
+        if self.mode == "takeoff":
+            return LANDED_TAKEOFF
+        if self._phase == "land":
+            return LANDED_LANDING
+        return LANDED_IN_AIR
+
+    def _say(self, severity: int, text: str) -> None:
+        self.events.append((severity, text))
+
+    def _limits(self) -> Limits:
+        p = self.params
+        return Limits(p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"], p["MPC_ACC_HOR"],
+                      p["MPC_ACC_UP_MAX"])
+
+    def _home(self) -> tuple[float, float, float]:
+        return self.origin if self.origin is not None else (0.0, 0.0, 0.0)
+
+    # ------------------------------------------------------------------ requests
+
+    def _take_over(self) -> None:
+        """A ground station takes charge: leave the scenario plan where it is."""
+        if self.plan is None:
+            return
+        p = self.plan
+        self.armed = p.phase not in ("preflight", "landed")
+        self.landed = p.phase in ("preflight", "spinup", "landed")
+        self.ref = p._last_ref
+        self.origin = p.origin if p.phase != "preflight" else self.origin
+        self.ground_ned = p.origin
+        self.yaw = p.yaw
+        self.disarm_at = self._preflight_disarm_at(self.last_t) if self.armed and self.landed else None
+        self.plan = None
+        self._hold_here()
+
+    def arm(self, t: float, force: bool = False) -> Answer:
+        self._take_over()
+        if self.armed:
+            return OK
+        if not force:
+            if self.est is None or not self.est.valid:
+                return Answer(False, "Arming denied: no position estimate yet", temporary=True)
+            if not self.landed:
+                return Answer(False, "Arming denied: not landed")
+            if self.mode in ("land", "return"):
+                return Answer(False, f"Arming denied: not in {self.mode.capitalize()} mode")
+            if self.mode == "offboard" and not self._offboard_streaming(t):
+                return Answer(False, "Arming denied: no offboard setpoints")
+            if self.mode == "mission" and not self.mission.items:
+                return Answer(False, "Arming denied: no mission")
+        self.armed = True
+        self.disarm_at = self._preflight_disarm_at(t)
+        if self.est is not None and self.est.valid:
+            self.ground_ned = self.est.position_ned
+        self.ref = hold(self.ground_ned)
+        self.leg = None
+        if self.mode == "mission":
+            self._start_mission(t)
+        self._say(SEVERITY_INFO, "Armed")
+        return OK
+
+    def disarm(self, t: float, force: bool = False, reason: str = "Disarmed") -> Answer:
+        self._take_over()
+        if not self.armed:
+            return OK
+        if not self.landed and not force:
+            return Answer(False, "Disarming denied: not landed")
+        self.armed = False
+        self.leg = None
+        self.landed_since = None
+        self.disarm_at = None
+        self._say(SEVERITY_INFO, reason)
+        return OK
+
+    def _preflight_disarm_at(self, t: float) -> float | None:
+        limit = self.params["COM_DISARM_PRFLT"]
+        return t + limit if limit > 0.0 else None
+
+    def set_mode(self, t: float, mode: str) -> Answer:
+        """Switch to one of MODES (PX4's rules for offboard and mission entry)."""
+        if mode not in MODES:
+            return Answer(False, f"mode {mode!r} not available")
+        if mode == "takeoff":
+            return self.takeoff(t, None)
+        if mode == "land":
+            return self.land(t)
+        if mode == "return":
+            return self.return_to_launch(t)
+        if mode == "offboard" and not self._offboard_streaming(t):
+            return Answer(False, "Offboard denied: setpoints must stream first", temporary=True)
+        if mode == "mission" and not self.mission.items:
+            return Answer(False, "Mission denied: no mission uploaded")
+        self._take_over()
+        previous = self.mode
+        self.mode = mode
+        if mode in ("hold", "position"):
+            self._hold_here()
+        elif mode == "offboard":
+            self.offboard_move = None
+            self.offboard_goal = None
+        elif mode == "mission" and (previous != "mission" or self.mission.finished) and self.armed:
+            self._start_mission(t)
+        return OK
+
+    def takeoff(self, t: float, altitude_m: float | None, yaw_rad: float | None = None) -> Answer:
+        """Climb to `altitude_m` above home (MIS_TAKEOFF_ALT when None), then hold."""
+        self._take_over()
+        if not self.armed:
+            return Answer(False, "Takeoff denied: disarmed")
+        alt = self.params["MIS_TAKEOFF_ALT"] if altitude_m is None else altitude_m
+        if not 0.5 <= alt <= 500.0:
+            return Answer(False, f"Takeoff denied: altitude {alt:.1f} m outside 0.5..500 m")
+        here = self.ref.pos if not self.landed else self.ground_ned
+        target = (here[0], here[1], self._home()[2] - alt)
+        if yaw_rad is not None and math.isfinite(yaw_rad):
+            self.yaw = yaw_rad
+        self.mode = "takeoff"
+        self._fly([target], "hold", t)
+        return OK
+
+    def land(self, t: float) -> Answer:
+        self._take_over()
+        if not self.armed or self.landed:
+            self.mode = "land"
+            return OK
+        self.mode = "land"
+        self._land_here(t)
+        return OK
+
+    def return_to_launch(self, t: float) -> Answer:
+        self._take_over()
+        self.mode = "return"
+        if not self.armed or self.landed:
+            return OK
+        home = self._home()
+        here = self.ref.pos
+        alt = max(self.params["RTL_RETURN_ALT"], home[2] - here[2])
+        z = home[2] - alt
+        self._fly([(here[0], here[1], z), (home[0], home[1], z)], "land", t)
+        return OK
+
+    def reposition(self, t: float, target_ned: tuple[float, float, float], yaw_rad: float | None) -> Answer:
+        """Go to a point and hold there (DO_REPOSITION); NaN on an axis keeps where the vehicle is."""
+        self._take_over()
+        if not self.armed or self.landed:
+            return Answer(False, "Reposition denied: not flying")
+        here = self.ref.pos
+        target = tuple(h if math.isnan(v) else v for v, h in zip(target_ned, here))
+        if yaw_rad is not None and math.isfinite(yaw_rad):
+            self.yaw = yaw_rad
+        self.mode = "hold"
+        self._fly([target], "hold", t)  # type: ignore[list-item]
+        return OK
+
+    def set_mission(self, items: list[MissionItem]) -> Answer:
+        if self.mode == "mission" and self.armed and not self.landed and not self.mission.finished:
+            return Answer(False, "Mission update denied: a mission is running")
+        self.mission = _Mission(list(items))
+        return OK
+
+    def start_mission(self, t: float) -> Answer:
+        """MISSION_START: switch to mission mode and fly from the first item."""
+        if not self.mission.items:
+            return Answer(False, "Mission denied: no mission uploaded")
+        self._take_over()
+        self.mode = "mission"
+        self.mission.current = 0
+        self.mission.finished = False
+        if self.armed:
+            self._start_mission(t)
+        return OK
+
+    def offboard_setpoint(self, t: float, target: OffboardTarget) -> None:
+        """A new offboard setpoint (already validated and in NED)."""
+        self.offboard = target
+        self.offboard_at = t
+
+    def gcs_heartbeat(self, t: float) -> None:
+        if self.link_lost:
+            self._say(SEVERITY_INFO, "Data link regained")
+        self.gcs_seen_at = t
+        self.link_lost = False
+
+    # ------------------------------------------------------------------ the tick
+
+    def update(self, t: float, est: Estimate) -> Setpoint:
+        self.last_t = t
+        self.est = est
+        if self.plan is not None:
+            return self.plan.update(t, est)
+        if self.origin is None and est.valid:
+            self.origin = est.position_ned
+            self.ground_ned = est.position_ned
+            self.ref = hold(self.ground_ned)
+        if not self.armed:
+            self._phase = "landed" if self.mode == "land" else "ready"
+            if est.valid and self.landed:
+                self.ref = hold(est.position_ned)
+            return Setpoint(self._phase, False, self.ref, self.yaw, -1.0)
+        self._failsafes(t)
+        if self.mode == "offboard":
+            ref = self._offboard_ref(t)
+        elif self.leg is not None:
+            ref = self._follow_leg(t)
+        else:
+            ref = hold(self.ref.pos)
+        if self.landed and ref.pos[2] >= self.ground_ned[2] - IN_AIR_HEIGHT_M and self.leg is None and self.mode != "offboard":
+            g = self.ground_ned  # armed on the ground: idle, pressed a little into the floor
+            ref = hold((g[0], g[1], g[2] + GROUND_PRESS_M))
+        self.ref = ref
+        self._detect_landing(t, est, ref)
+        if self.landed and self.disarm_at is not None and t >= self.disarm_at:
+            self.disarm(t, reason="Disarmed: landed" if self.mode == "land" or self._phase == "land" else "Disarmed: no takeoff")
+        if not (self._phase == "land" and self.mode in ("return", "mission")):
+            self._phase = self.mode
+        return Setpoint(self._phase, self.armed, ref, self.yaw, -1.0)
+
+    def _failsafes(self, t: float) -> None:
+        if self.mode == "offboard" and not self._offboard_alive(t):
+            action = OFFBOARD_LOSS_MODE[int(self.params["COM_OBL_RC_ACT"])]
+            self._say(SEVERITY_WARNING, f"Offboard lost: switching to {action.capitalize()}")
+            self._switch(t, action)
+        if (self.gcs_seen_at is not None and not self.link_lost and not self.landed
+                and t - self.gcs_seen_at > self.params["COM_DL_LOSS_T"]):
+            self.link_lost = True
+            action = LINK_LOSS_MODE[int(self.params["NAV_DLL_ACT"])]
+            self._say(SEVERITY_WARNING, "Data link lost" + (f": switching to {action.capitalize()}" if action else ""))
+            if action is not None:
+                self._switch(t, action)
+
+    def _switch(self, t: float, mode: str) -> None:
+        if mode == "land":
+            self.land(t)
+        elif mode == "return":
+            self.return_to_launch(t)
+        else:
+            self.mode = mode
+            self._hold_here()
+
+    # ------------------------------------------------------------------ moves
+
+    def _hold_here(self) -> None:
+        """Stop where the reference is (braking if it moves) and hold."""
+        self.leg = None
+        if any(v != 0.0 for v in self.ref.vel) and not self.landed:
+            self.leg = _Leg([], "hold", brake(self.ref, self.last_t, self._limits()))
+
+    def _fly(self, targets: list[tuple[float, float, float]], then: str, t: float) -> None:
+        if self.landed:
+            self.ref = hold(self.ground_ned)
+            self._lift_off()
+        self._phase = self.mode
+        self.leg = _Leg(list(targets), then)
+        self._next_move(t)
+
+    def _next_move(self, t: float) -> None:
+        leg = self.leg
+        if leg.targets:
+            leg.move = move_to(self.ref, leg.targets.pop(0), t, self._limits())
+        else:
+            leg.move = None
+
+    def _follow_leg(self, t: float) -> Reference:
+        leg = self.leg
+        if leg.move is not None:
+            ref = leg.move.at(t)
+            if t < leg.move.end_s:
+                return ref
+            self.ref = ref
+            if leg.targets:
+                self._next_move(t)
+                return leg.move.at(t)
+        ref = hold(leg.move.end if leg.move is not None else self.ref.pos)
+        self.ref = ref
+        then = leg.then
+        self.leg = None
+        if then == "land":
+            self._land_here(t)
+            return self.leg.move.at(t)
+        if then == "next":
+            self._mission_arrived(t)
+            return self.leg.move.at(t) if self.leg is not None and self.leg.move is not None else ref
+        if self.mode == "takeoff":
+            self.mode = "hold"
+        return ref
+
+    def _land_here(self, t: float) -> None:
+        here = self.ref.pos
+        floor = self.ground_ned[2] if self.origin is None else max(self.ground_ned[2], self._home()[2])
+        end = (here[0], here[1], floor + LAND_SINK_M)
+        lim = self._limits()
+        speed = self.params["MPC_LAND_SPEED"]
+        self.leg = _Leg([], "hold", move_to(self.ref, end, t, Limits(lim.xy_speed, lim.up_speed, 1.5 * speed,
+                                                                     lim.xy_accel, lim.z_accel)))
+        self._phase = "land"
+
+    def _detect_landing(self, t: float, est: Estimate, ref: Reference) -> None:
+        """PX4's land detector, simplified: low, slow and asked to be lower, for LANDED_TIME_S."""
+        if self.landed:
+            return
+        h = self.ground_ned[2] - est.position_ned[2]
+        asked_down = ref.pos[2] >= self.ground_ned[2] - LANDED_HEIGHT_M
+        if h < LANDED_HEIGHT_M and abs(est.velocity_ned[2]) < LANDED_SPEED_M_S and asked_down:
+            if self.landed_since is None:
+                self.landed_since = t
+            elif t - self.landed_since >= LANDED_TIME_S:
+                self.landed = True
+                self.leg = None
+                self.ground_ned = est.position_ned
+                self.ref = hold(self.ground_ned)
+                self._say(SEVERITY_INFO, "Landing detected")
+                if self.mode == "mission" and not self.mission.finished:
+                    self.reached.append(self.mission.items[self.mission.current].seq)
+                    self._mission_done()
+                self.disarm_at = t + self.params["COM_DISARM_LAND"]
+        else:
+            self.landed_since = None
+
+    def _lift_off(self) -> None:
+        self.landed = False
+        self.landed_since = None
+        self.disarm_at = None
+
+    # ------------------------------------------------------------------ offboard
+
+    def _offboard_streaming(self, t: float) -> bool:
+        """PX4's entry rule as its commander applies it: a setpoint newer than COM_OF_LOSS_T.
+
+        (PX4's docs ask for a stream faster than 2 Hz; MAVSDK sends one setpoint and then starts
+        offboard at once, and PX4 accepts that, so the check is the timeout, as in PX4.)
+        """
+        return self.offboard is not None and self._offboard_alive(t)
+
+    def _offboard_alive(self, t: float) -> bool:
+        if self.offboard_at is None:
+            return False
+        return t - self.offboard_at <= max(self.params["COM_OF_LOSS_T"], 0.05)
+
+    def _offboard_ref(self, t: float) -> Reference:
+        """The SMC's r, r', r'' from the latest offboard setpoint (PX4's type_mask semantics)."""
+        sp = self.offboard
+        dt = min(max(t - (self._offboard_t if self._offboard_t is not None else t), 0.0), 0.1)
+        self._offboard_t = t
+        if sp.yaw_rad is not None:
+            self.yaw = sp.yaw_rad
+        elif sp.yaw_rate_rad_s is not None:
+            self.yaw = math.remainder(self.yaw + sp.yaw_rate_rad_s * dt, math.tau)
+        prev = self.ref
+        if self.landed:
+            prev = hold(self.ground_ned)
+        if sp.pos is not None and sp.vel is not None:  # a trajectory point: r and r' (and r'') as given
+            self.offboard_move = None
+            ref = Reference(sp.pos, sp.vel, sp.acc or (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        elif sp.pos is not None:  # a bare position step: shaped into a rest-to-rest move
+            if self.offboard_goal != sp.pos or self.offboard_move is None:
+                self.offboard_goal = sp.pos
+                self.offboard_move = move_to(prev, sp.pos, t, self._limits())
+            ref = self.offboard_move.at(t)
+        elif sp.vel is not None:  # velocity: r' slews to the setpoint within the acceleration limits
+            self.offboard_move = None
+            self.offboard_goal = None
+            lim = self._limits()
+            acc = []
+            for i, (v_ref, v_sp) in enumerate(zip(prev.vel, sp.vel)):
+                a_max = lim.xy_accel if i < 2 else lim.z_accel
+                acc.append(min(max((v_sp - v_ref) / dt, -a_max), a_max) if dt > 0.0 else 0.0)
+            vel = tuple(v + a * dt for v, a in zip(prev.vel, acc))
+            pos = tuple(p + v * dt for p, v in zip(prev.pos, vel))
+            ref = Reference(pos, vel, tuple(acc), (0.0, 0.0, 0.0))  # type: ignore[arg-type]
+        else:
+            ref = hold(prev.pos)
+        if self.landed and ref.pos[2] < self.ground_ned[2] - IN_AIR_HEIGHT_M:
+            self._lift_off()  # the setpoint lifts the vehicle off
+        return ref
+
+    # ------------------------------------------------------------------ missions
+
+    def _start_mission(self, t: float) -> None:
+        m = self.mission
+        m.finished = False
+        m.reached_at = None
+        if not m.items:
+            return
+        m.current = min(m.current, len(m.items) - 1)
+        if self.landed and m.items[m.current].kind != "takeoff":  # PX4 inserts a take-off first
+            alt = self.params["MIS_TAKEOFF_ALT"]
+            self._fly([(self.ground_ned[0], self.ground_ned[1], self._home()[2] - alt)], "hold", t)
+            self.leg.then = "start"
+        self._fly_item(t)
+
+    def _fly_item(self, t: float) -> None:
+        m = self.mission
+        item = m.items[m.current]
+        home = self._home()
+        here = self.ref.pos if not self.landed else self.ground_ned
+        if self.leg is not None and self.leg.then == "start":  # after the inserted take-off
+            leg = self.leg
+            leg.then = "next_item"
+        if item.kind == "land":
+            p = item.pos_ned
+            target = (here[0] if math.isnan(p[0]) else p[0], here[1] if math.isnan(p[1]) else p[1], here[2])
+            self._queue([target], "land", t)
+            return
+        if item.kind == "return":
+            alt = max(self.params["RTL_RETURN_ALT"], home[2] - here[2])
+            self._queue([(here[0], here[1], home[2] - alt), (home[0], home[1], home[2] - alt)], "land", t)
+            return
+        p = item.pos_ned
+        target = tuple(h if math.isnan(v) else v for v, h in zip(p, here))
+        if math.isfinite(item.yaw_rad):
+            self.yaw = item.yaw_rad
+        self._queue([target], "next", t)  # type: ignore[list-item]
+
+    def _queue(self, targets: list[tuple[float, float, float]], then: str, t: float) -> None:
+        """Fly targets after any leg in progress (the inserted take-off), else now."""
+        if self.leg is not None and self.leg.then == "next_item":
+            self.leg.targets.extend(targets)
+            self.leg.then = then
+            return
+        self._fly(targets, then, t)
+
+    def _mission_arrived(self, t: float) -> None:
+        m = self.mission
+        item = m.items[m.current]
+        if m.reached_at is None:
+            m.reached_at = t
+            self.reached.append(item.seq)
+        self.leg = _Leg([], "next", None)  # hold here while the item's hold time runs
+        if t - m.reached_at < item.hold_s:
+            return
+        m.reached_at = None
+        self.leg = None
+        if m.current + 1 >= len(m.items):
+            self._mission_done()
+            return
+        m.current += 1
+        self._fly_item(t)
+
+    def _mission_done(self) -> None:
+        self.mission.finished = True
+        self._say(SEVERITY_INFO, "Mission finished")

@@ -1,0 +1,191 @@
+"""What the fc does with a ground station's messages: vehicle commands, modes, offboard setpoints,
+missions and parameters, answered PX4's way. No sockets here: each message in, the packets to send out.
+
+- COMMAND_LONG / COMMAND_INT: ARM_DISARM (param2 21196 forces), NAV_TAKEOFF (param7 AMSL altitude, or
+  MIS_TAKEOFF_ALT when NaN, as MAVSDK sends it), NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_REPOSITION (lat/lon
+  degE7 in COMMAND_INT, degrees in COMMAND_LONG; NaN keeps the current value), DO_SET_MODE (param1 base
+  mode, param2 main, param3 sub), MISSION_START, GET_HOME_POSITION. A refusal answers DENIED (or
+  TEMPORARILY_REJECTED when it may work soon) with a STATUSTEXT saying why.
+- SET_MODE (the message QGroundControl sends): no ACK; the next heartbeat shows the mode, a refusal
+  comes as a STATUSTEXT.
+- SET_POSITION_TARGET_LOCAL_NED: fc/setpoints.py checks it; a refused one is counted, logged and
+  answered with a STATUSTEXT (at most one a second), and the vehicle flies on with the last good one.
+- HEARTBEAT from a ground station feeds the data-link-loss failsafe (COM_DL_LOSS_T, NAV_DLL_ACT).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+from common.fastmav import FastPacker
+from common.geodesy import Home
+from common.mav import mavlink
+from common.rotation import euler_from_quat
+from fc.commander import MODE_OF_CUSTOM, Answer
+from fc.mission import MissionService
+from fc.services import CommandService, ParamService
+from fc.setpoints import offboard_target
+
+log = logging.getLogger("quadsitl.fc")
+
+FORCE_MAGIC = 21196
+REFUSAL_TEXT_EVERY_US = 1_000_000
+
+
+def custom_mode_of(main: float, sub: float) -> int:
+    """PX4's custom_mode from DO_SET_MODE's main and sub mode numbers."""
+    return (int(main) & 0xFF) << 16 | (int(sub) & 0xFF) << 24
+
+
+class GroundServices:
+    def __init__(self, fc, packer: FastPacker, home: Home, params_file: str | None = None) -> None:
+        self.fc = fc
+        self.commander = fc.commander
+        self.packer = packer
+        self.home = home
+        self.params = ParamService(fc, packer, params_file)
+        self.commands = CommandService(packer)
+        self.missions = MissionService(self.commander, packer, home)
+        self.setpoints = 0
+        self.setpoints_refused = 0
+        self._next_refusal_text_us = 0
+        self._t_us = 0
+        self._mission_seq = -1
+        M = mavlink
+        for command, handler in (
+            (M.MAV_CMD_COMPONENT_ARM_DISARM, self._arm_disarm),
+            (M.MAV_CMD_NAV_TAKEOFF, self._takeoff),
+            (M.MAV_CMD_NAV_LAND, lambda m: self._result(self.commander.land(self._t))),
+            (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, lambda m: self._result(self.commander.return_to_launch(self._t))),
+            (M.MAV_CMD_DO_REPOSITION, self._reposition),
+            (M.MAV_CMD_DO_SET_MODE, self._do_set_mode),
+            (M.MAV_CMD_MISSION_START, lambda m: self._result(self.commander.start_mission(self._t))),
+        ):
+            self.commands.register(command, handler)
+
+    @property
+    def _t(self) -> float:
+        return self._t_us * 1e-6
+
+    def handle(self, m, t_us: int) -> list[bytes]:
+        """Answer one message addressed to us (or broadcast); [] when there is nothing to say."""
+        self._t_us = t_us
+        kind = m.get_type()
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        if kind.startswith("PARAM_"):
+            return self.params.handle(m)
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            return self.commands.handle(m, src, t_us)
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+            return self._setpoint(m, t_us)
+        if kind.startswith("MISSION_"):
+            return self.missions.handle(m, src, t_us)
+        if kind == "SET_MODE":
+            if not m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return [self._text(mavlink.MAV_SEVERITY_WARNING, "SET_MODE: only PX4 custom modes")]
+            answer = self._set_custom_mode(m.custom_mode)
+            return [] if answer.ok else [self._text(mavlink.MAV_SEVERITY_WARNING, answer.reason)]
+        if kind == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_GCS:
+            self.commander.gcs_heartbeat(self._t)
+        return []
+
+    def drain(self, t_us: int) -> list[bytes]:
+        """What the commander and the mission protocol have to say since the last call."""
+        c = self.commander
+        out = self.missions.poll(t_us)
+        for severity, text in c.events:
+            log.info("%s", text)
+            out.append(self._text(severity, text))
+        c.events.clear()
+        for seq in c.reached:
+            out.append(self.packer.pack("MISSION_ITEM_REACHED", seq))
+        c.reached.clear()
+        if c.mission.current != self._mission_seq and self.missions.items:
+            self._mission_seq = c.mission.current
+            out.append(self.packer.pack("MISSION_CURRENT", c.mission.current, len(self.missions.items), 0, 0))
+        return out
+
+    # ------------------------------------------------------------------ commands
+
+    def _result(self, answer: Answer) -> tuple[int, list[bytes]]:
+        if answer.ok:
+            return mavlink.MAV_RESULT_ACCEPTED, []
+        log.warning("%s", answer.reason)
+        result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED if answer.temporary else mavlink.MAV_RESULT_DENIED
+        return result, [self._text(mavlink.MAV_SEVERITY_WARNING if answer.temporary else mavlink.MAV_SEVERITY_CRITICAL,
+                                   answer.reason)]
+
+    def _arm_disarm(self, m) -> tuple[int, list[bytes]]:
+        force = m.param2 == FORCE_MAGIC
+        if m.param1 == 1.0:
+            return self._result(self.commander.arm(self._t, force))
+        if m.param1 == 0.0:
+            return self._result(self.commander.disarm(self._t, force))
+        return self._result(Answer(False, f"ARM_DISARM: param1 {m.param1} is neither 0 nor 1"))
+
+    def _takeoff(self, m) -> tuple[int, list[bytes]]:
+        alt = m.z if m.get_type() == "COMMAND_INT" else m.param7
+        above_home = None if math.isnan(alt) else alt - self.home.alt_m  # param7 is AMSL
+        if above_home is not None and not math.isfinite(above_home):
+            return self._result(Answer(False, "Takeoff denied: altitude not finite"))
+        return self._result(self.commander.takeoff(self._t, above_home, math.radians(m.param4)
+                                                   if math.isfinite(m.param4) else None))
+
+    def _reposition(self, m) -> tuple[int, list[bytes]]:
+        if m.get_type() == "COMMAND_INT":
+            lat = m.x * 1e-7 if m.x != 0x7FFFFFFF else math.nan
+            lon = m.y * 1e-7 if m.y != 0x7FFFFFFF else math.nan
+            alt, relative = m.z, m.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            if m.frame not in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                               mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                return self._result(Answer(False, f"Reposition denied: frame {m.frame} not global"))
+        else:
+            lat, lon, alt, relative = m.param5, m.param6, m.param7, False
+        if any(math.isinf(v) for v in (lat, lon, alt)) or abs(lat) > 90.0 or abs(lon) > 180.0:
+            return self._result(Answer(False, "Reposition denied: position out of range"))
+        here = self.commander.ref.pos
+        h_lat, h_lon, h_alt = self.home.to_geodetic(*here)
+        amsl = (alt + self.home.alt_m if relative else alt) if not math.isnan(alt) else h_alt
+        n, e, d = self.home.to_ned(h_lat if math.isnan(lat) else lat, h_lon if math.isnan(lon) else lon, amsl)
+        if math.hypot(n, e) > 10_000.0 or not 0.5 <= -d <= 1000.0:
+            return self._result(Answer(False, "Reposition denied: target out of range"))
+        yaw = math.radians(m.param4) if math.isfinite(m.param4) else None
+        return self._result(self.commander.reposition(self._t, (n, e, d), yaw))
+
+    def _do_set_mode(self, m) -> tuple[int, list[bytes]]:
+        if not (math.isfinite(m.param1) and math.isfinite(m.param2) and math.isfinite(m.param3)):
+            return self._result(Answer(False, "DO_SET_MODE: mode numbers not finite"))
+        if not int(m.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return self._result(Answer(False, "DO_SET_MODE: only PX4 custom modes"))
+        return self._result(self._set_custom_mode(custom_mode_of(m.param2, m.param3)))
+
+    def _set_custom_mode(self, custom_mode: int) -> Answer:
+        mode = MODE_OF_CUSTOM.get(custom_mode)
+        if mode is None:
+            return Answer(False, f"mode 0x{custom_mode:08x} not available (no RC, no manual modes)")
+        answer = self.commander.set_mode(self._t, mode)
+        if answer.ok:
+            log.info("mode %s", mode)
+        return answer
+
+    # ------------------------------------------------------------------ setpoints
+
+    def _setpoint(self, m, t_us: int) -> list[bytes]:
+        heading = euler_from_quat(self.fc.state().quat)[2]
+        try:
+            target = offboard_target(m.type_mask, m.coordinate_frame, (m.x, m.y, m.z), (m.vx, m.vy, m.vz),
+                                     (m.afx, m.afy, m.afz), m.yaw, m.yaw_rate, heading)
+        except ValueError as exc:
+            self.setpoints_refused += 1
+            if t_us >= self._next_refusal_text_us:
+                self._next_refusal_text_us = t_us + REFUSAL_TEXT_EVERY_US
+                log.warning("setpoint refused (%d so far): %s", self.setpoints_refused, exc)
+                return [self._text(mavlink.MAV_SEVERITY_WARNING, f"setpoint refused: {exc}")]
+            return []
+        self.setpoints += 1
+        self.commander.offboard_setpoint(self._t, target)
+        return []
+
+    def _text(self, severity: int, text: str) -> bytes:
+        return self.packer.pack("STATUSTEXT", severity, text.encode()[:50])

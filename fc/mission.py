@@ -1,0 +1,196 @@
+"""The MAVLink mission protocol (upload, download, clear) and mission items in local NED.
+
+Upload: MISSION_COUNT -> the fc requests each seq in order with MISSION_REQUEST_INT -> MISSION_ITEM_INT
+-> a final MISSION_ACK; a silent partner is re-requested every 1.5 s, then the upload is cancelled.
+Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT (or the legacy MISSION_REQUEST)
+per seq -> MISSION_ITEM_INT. Seq 0 is the first real item (PX4's habit: no home item). Items are
+checked as they arrive; a bad one ends the upload with the MAV_MISSION_RESULT that names its fault.
+Fence and rally points are not kept: uploads of them are refused, downloads are empty.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+from common.fastmav import FastPacker
+from common.geodesy import Home
+from common.mav import mavlink
+from fc.commander import Commander, MissionItem
+
+log = logging.getLogger("quadsitl.fc")
+
+RETRY_S = 1.5
+RETRIES = 5
+KINDS = {
+    mavlink.MAV_CMD_NAV_WAYPOINT: "waypoint", mavlink.MAV_CMD_NAV_TAKEOFF: "takeoff",
+    mavlink.MAV_CMD_NAV_LAND: "land", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: "return",
+}
+GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_INT: False,
+                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True}
+
+
+def item_to_ned(msg, home: Home) -> MissionItem:
+    """A MISSION_ITEM_INT as a MissionItem in local NED, or ValueError(MAV_MISSION_RESULT, reason)."""
+    kind = KINDS.get(msg.command)
+    if kind is None:
+        raise ValueError(mavlink.MAV_MISSION_UNSUPPORTED, f"command {msg.command} not supported in missions")
+    params = (msg.param1, msg.param2, msg.param3, msg.param4)
+    for i, p in enumerate(params[:3]):
+        if not math.isfinite(p):
+            raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM1 + i, f"param{i + 1} not finite")
+    if kind == "return":
+        return MissionItem(msg.seq, kind, (math.nan, math.nan, math.nan))
+    if not math.isfinite(msg.z):
+        raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM7, "altitude not finite")
+    yaw = math.radians(msg.param4) if math.isfinite(msg.param4) else math.nan
+    if msg.frame == mavlink.MAV_FRAME_LOCAL_NED:
+        n, e, d = msg.x * 1e-4, msg.y * 1e-4, msg.z
+    elif msg.frame in GLOBAL_FRAMES:
+        lat, lon = msg.x * 1e-7, msg.y * 1e-7
+        if not (-90.0 <= lat <= 90.0):
+            raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM5_X, f"latitude {lat} out of range")
+        if not (-180.0 <= lon <= 180.0):
+            raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM6_Y, f"longitude {lon} out of range")
+        alt_amsl = msg.z + home.alt_m if GLOBAL_FRAMES[msg.frame] else msg.z
+        if msg.x == 0 and msg.y == 0:  # no position: where the vehicle is (take-off, land)
+            n = e = math.nan
+            d = home.alt_m - alt_amsl
+        else:
+            n, e, d = home.to_ned(lat, lon, alt_amsl)
+            if math.hypot(n, e) > 10_000.0:
+                raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM5_X, f"waypoint {math.hypot(n, e):.0f} m from home")
+    else:
+        raise ValueError(mavlink.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {msg.frame} not supported")
+    if kind != "land" and not 0.5 <= -d <= 1000.0:
+        raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM7, f"altitude {-d:.1f} m above home outside 0.5..1000")
+    if kind == "takeoff":
+        n = e = math.nan
+    return MissionItem(msg.seq, kind, (n, e, d), hold_s=max(msg.param1, 0.0) if kind == "waypoint" else 0.0, yaw_rad=yaw)
+
+
+class MissionService:
+    def __init__(self, commander: Commander, packer: FastPacker, home: Home) -> None:
+        self.commander = commander
+        self.packer = packer
+        self.home = home
+        self.items: list = []  # the uploaded MISSION_ITEM_INT messages, as received (for download)
+        self._partner: tuple[int, int] | None = None
+        self._count = 0
+        self._incoming: list = []
+        self._last_rx_us = 0
+        self._retries = 0
+        self.refused = 0
+
+    @property
+    def uploading(self) -> bool:
+        return self._partner is not None
+
+    def handle(self, msg, src: tuple[int, int], now_us: int) -> list[bytes]:
+        t = msg.get_type()
+        mission_type = getattr(msg, "mission_type", 0)
+        if t == "MISSION_COUNT":
+            return self._begin_upload(msg.count, mission_type, src, now_us)
+        if t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            return self._item(msg, src, now_us)
+        if t == "MISSION_REQUEST_LIST":
+            n = len(self.items) if mission_type == mavlink.MAV_MISSION_TYPE_MISSION else 0
+            return [self.packer.pack("MISSION_COUNT", src[0], src[1], n, mission_type)]
+        if t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            if mission_type != mavlink.MAV_MISSION_TYPE_MISSION or not 0 <= msg.seq < len(self.items):
+                return [self._ack(src, mavlink.MAV_MISSION_INVALID_SEQUENCE, mission_type)]
+            return [self._item_packet(self.items[msg.seq], src)]
+        if t == "MISSION_CLEAR_ALL":
+            if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+                return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mission_type)]
+            answer = self.commander.set_mission([])
+            if not answer.ok:
+                return [self._ack(src, mavlink.MAV_MISSION_DENIED, mission_type)]
+            self.items = []
+            return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mission_type)]
+        if t == "MISSION_SET_CURRENT":
+            if 0 <= msg.seq < len(self.items):
+                self.commander.mission.current = msg.seq
+            return []
+        return []  # MISSION_ACK from the ground ends a download: nothing to answer
+
+    def poll(self, now_us: int) -> list[bytes]:
+        """Re-request the item a silent uploader owes us; cancel after RETRIES."""
+        if self._partner is None or now_us - self._last_rx_us < RETRY_S * 1e6:
+            return []
+        self._retries += 1
+        self._last_rx_us = now_us
+        if self._retries > RETRIES:
+            src, self._partner = self._partner, None
+            log.warning("mission upload from %s cancelled: no item %d", src, len(self._incoming))
+            return [self._ack(src, mavlink.MAV_MISSION_OPERATION_CANCELLED)]
+        return [self._request(len(self._incoming))]
+
+    def _begin_upload(self, count: int, mission_type: int, src, now_us: int) -> list[bytes]:
+        if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+            return [self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)]
+        if count == 0:
+            answer = self.commander.set_mission([])
+            if answer.ok:
+                self.items = []
+            return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED if answer.ok else mavlink.MAV_MISSION_DENIED)]
+        if count > 1000:
+            return [self._ack(src, mavlink.MAV_MISSION_NO_SPACE)]
+        self._partner, self._count, self._incoming = src, count, []
+        self._last_rx_us, self._retries = now_us, 0
+        return [self._request(0)]
+
+    def _item(self, msg, src, now_us: int) -> list[bytes]:
+        if self._partner != src:
+            return []  # not uploading with this sender (a stray or late resend)
+        expected = len(self._incoming)
+        if msg.seq != expected:
+            return [self._request(expected)]  # a resend of one we have, or one ahead: ask again in order
+        if msg.get_type() == "MISSION_ITEM":  # legacy float item: store as its INT form
+            msg = _as_int_item(msg, self.packer)
+        self._last_rx_us = now_us
+        try:
+            item_to_ned(msg, self.home)
+        except ValueError as exc:
+            result, reason = exc.args
+            self.refused += 1
+            self._partner = None
+            log.warning("mission item %d refused: %s", msg.seq, reason)
+            return [self._ack(src, result), self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_WARNING,
+                                                             f"mission item {msg.seq}: {reason}".encode()[:50])]
+        self._incoming.append(msg)
+        if len(self._incoming) < self._count:
+            return [self._request(len(self._incoming))]
+        self._partner = None
+        answer = self.commander.set_mission([item_to_ned(m, self.home) for m in self._incoming])
+        if not answer.ok:
+            return [self._ack(src, mavlink.MAV_MISSION_DENIED),
+                    self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_WARNING, answer.reason.encode()[:50])]
+        self.items = self._incoming
+        log.info("mission of %d items accepted", len(self.items))
+        return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED)]
+
+    def _request(self, seq: int) -> bytes:
+        s, c = self._partner
+        return self.packer.pack("MISSION_REQUEST_INT", s, c, seq, mavlink.MAV_MISSION_TYPE_MISSION)
+
+    def _ack(self, src, result: int, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> bytes:
+        return self.packer.pack("MISSION_ACK", src[0], src[1], result, mission_type)
+
+    def _item_packet(self, m, src) -> bytes:
+        current = 1 if m.seq == self.commander.mission.current else 0
+        return self.packer.pack("MISSION_ITEM_INT", src[0], src[1], m.seq, m.frame, m.command, current,
+                                m.autocontinue, m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z,
+                                mavlink.MAV_MISSION_TYPE_MISSION)
+
+
+def _as_int_item(msg, packer: FastPacker):
+    """A legacy MISSION_ITEM (float lat/lon) as the MISSION_ITEM_INT it stands for."""
+    frame = {mavlink.MAV_FRAME_GLOBAL: mavlink.MAV_FRAME_GLOBAL_INT,
+             mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}.get(msg.frame, msg.frame)
+    scale = 1e4 if msg.frame == mavlink.MAV_FRAME_LOCAL_NED else 1e7
+    x = round(msg.x * scale) if math.isfinite(msg.x) else 0
+    y = round(msg.y * scale) if math.isfinite(msg.y) else 0
+    return mavlink.MAVLink_mission_item_int_message(
+        msg.target_system, msg.target_component, msg.seq, frame, msg.command, msg.current, msg.autocontinue,
+        msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z, getattr(msg, "mission_type", 0))

@@ -1,0 +1,303 @@
+"""Modes, arming, offboard setpoints, missions and failsafes: a ground station's MAVLink bytes into the
+fc's ground link, plant and fc in lockstep in one process (deterministic: no sleeps, no wall clock)."""
+
+import math
+
+import pytest
+
+from common.mav import codec, mavlink
+from common.scenario import read_scenario
+from fc.commander import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_TAKEOFF, PX4_OFFBOARD, PX4_POSCTL
+from tools.inprocess import InProcessFlight
+
+RATE = 250  # frames per simulated second (LOOP_RATE)
+NAN7 = (math.nan,) * 7
+
+
+class Station:
+    """A ground station (255/190) on the fc's in-memory ground link; time advances only in `run`."""
+
+    def __init__(self, *overrides: str) -> None:
+        sc = read_scenario("paper-case1", ["flight.auto_start=false", *overrides])
+        self.flight = InProcessFlight.from_scenario(sc, seed=3, ground=True)
+        self.mav = codec(255, 190)
+        self.rx = codec(255, 190)
+        self.heard: list = []
+        self.stream: tuple | None = None  # a SET_POSITION_TARGET_LOCAL_NED repeated at 20 Hz
+        self.refs: list = []
+
+    @property
+    def t(self) -> float:
+        return self.flight.plant.sim.time_s
+
+    @property
+    def truth(self):
+        return self.flight.plant.sim.state
+
+    @property
+    def commander(self):
+        return self.flight.fc.fc.commander
+
+    def send(self, msg) -> None:
+        self.flight.ground.send(msg.pack(self.mav))
+
+    def command(self, cmd: int, *params: float) -> int:
+        """COMMAND_LONG, then the result of its one COMMAND_ACK."""
+        p = (list(params) + [0.0] * 7)[:7]
+        start = len(self.heard)
+        self.send(self.mav.command_long_encode(1, 1, cmd, 0, *p))
+        self.run(0.1)
+        acks = [m for m in self.heard[start:] if m.get_type() == "COMMAND_ACK" and m.command == cmd]
+        assert len(acks) == 1, acks
+        return acks[0].result
+
+    def run(self, seconds: float, until=None) -> bool:
+        for i in range(round(seconds * RATE)):
+            if self.stream is not None and i % (RATE // 20) == 0:
+                self.send(self.mav.set_position_target_local_ned_encode(0, 1, 1, *self.stream))
+            self.flight.exchange()
+            self.refs.append(self.commander.ref)
+            for data in self.flight.ground.recv():
+                self.heard.extend(self.rx.parse_buffer(data) or [])
+            if until is not None and until():
+                return True
+        return until is None
+
+    def last(self, kind: str):
+        return next((m for m in reversed(self.heard) if m.get_type() == kind), None)
+
+    def mode(self) -> int:
+        return self.last("HEARTBEAT").custom_mode
+
+    def texts(self) -> list[str]:
+        return [m.text for m in self.heard if m.get_type() == "STATUSTEXT"]
+
+    def take_off(self) -> None:
+        self.run(1.0)
+        assert self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+        assert self.command(mavlink.MAV_CMD_NAV_TAKEOFF, *NAN7) == mavlink.MAV_RESULT_ACCEPTED
+        assert self.run(15.0, until=lambda: self.commander.mode == "hold")
+
+
+def test_arm_take_off_to_mis_takeoff_alt_and_land_then_disarm():
+    st = Station("fc.params.MIS_TAKEOFF_ALT=4.0")
+    st.run(1.0)
+    assert st.command(mavlink.MAV_CMD_NAV_TAKEOFF, *NAN7) == mavlink.MAV_RESULT_DENIED  # disarmed
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    st.run(1.1)
+    assert st.last("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert st.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+    assert st.command(mavlink.MAV_CMD_NAV_TAKEOFF, *NAN7) == mavlink.MAV_RESULT_ACCEPTED
+    st.run(1.1)
+    assert st.mode() == PX4_AUTO_TAKEOFF
+    assert st.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_TAKEOFF
+    assert st.run(15.0, until=lambda: st.commander.mode == "hold")
+    st.run(3.0)
+    assert st.mode() == PX4_AUTO_LOITER
+    assert st.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+    assert abs(-st.truth[2] - 4.0) < 0.1 and math.hypot(st.truth[0], st.truth[1]) < 0.1
+    # disarming in the air is refused without force, and said why
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED
+    assert any("not landed" in t for t in st.texts())
+    assert st.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
+    st.run(1.1)
+    assert st.mode() == PX4_AUTO_LAND
+    assert st.run(30.0, until=lambda: not st.commander.armed)  # landed, then disarmed after COM_DISARM_LAND
+    assert st.truth[2] == 0.0
+    st.run(1.1)
+    assert not st.last("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_disarms_itself_when_armed_on_the_ground_without_taking_off():
+    st = Station("fc.params.COM_DISARM_PRFLT=3")
+    st.run(1.0)
+    st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert st.commander.armed
+    assert st.run(4.0, until=lambda: not st.commander.armed)
+    assert any("no takeoff" in t for t in st.texts())
+
+
+def test_offboard_needs_a_setpoint_stream_then_shapes_a_bare_position_step():
+    st = Station()
+    st.take_off()
+    here = st.commander.ref.pos
+    # PX4's rule: no offboard before setpoints stream
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    st.stream = (1, 0x09F8, here[0] + 8.0, here[1], here[2], 0, 0, 0, 0, 0, 0, 0.0, 0.0)
+    st.run(0.5)
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    start = len(st.refs)
+    st.run(20.0)
+    assert st.mode() == PX4_OFFBOARD
+    refs = st.refs[start:]
+    p = st.commander.params
+    assert max(math.hypot(r.vel[0], r.vel[1]) for r in refs) <= p["MPC_XY_VEL_MAX"] + 1e-9
+    assert max(math.hypot(r.acc[0], r.acc[1]) for r in refs) <= p["MPC_ACC_HOR"] * 1.001
+    steps = [math.dist(a.pos, b.pos) for a, b in zip(refs, refs[1:])]
+    assert max(steps) < p["MPC_XY_VEL_MAX"] / RATE * 1.01  # no jump: the step became a move
+    assert abs(st.truth[0] - (here[0] + 8.0)) < 0.05
+
+
+def test_offboard_velocity_and_full_trajectory_points_reach_the_smc_as_given():
+    st = Station()
+    st.take_off()
+    here = st.commander.ref.pos
+    st.stream = (1, 0x09C7, 0, 0, 0, 0.0, 1.0, 0.0, 0, 0, 0, 0.0, 0.0)  # 1 m/s east
+    st.run(0.5)
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    st.run(8.0)
+    assert abs(st.commander.ref.vel[1] - 1.0) < 1e-9
+    assert abs(st.last("LOCAL_POSITION_NED").vy - 1.0) < 0.1
+    # a trajectory point: position, velocity and acceleration pass straight through as r, r', r''
+    point = (here[0] + 1.0, st.commander.ref.pos[1], here[2], 0.2, 0.0, 0.0, 0.05, 0.0, 0.0)
+    st.stream = (1, 0x0000 | 0x0800, *point, 0.3, 0.0)
+    st.run(0.2)
+    r = st.commander.ref  # (as the float32 the wire carries)
+    assert r.pos + r.vel + r.acc == pytest.approx(point, abs=1e-5)
+    assert st.commander.yaw == pytest.approx(0.3)
+
+
+def test_bad_setpoints_are_refused_counted_and_do_not_move_the_vehicle():
+    st = Station()
+    st.take_off()
+    here = st.commander.ref.pos
+    st.stream = (1, 0x09F8, here[0], here[1], here[2], 0, 0, 0, 0, 0, 0, 0.0, 0.0)
+    st.run(0.5)
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    for bad in ((math.nan, 0.0, -3.0), (math.inf, 0.0, -3.0), (1e6, 0.0, -3.0), (0.0, 0.0, 50.0)):
+        st.send(st.mav.set_position_target_local_ned_encode(0, 1, 1, 1, 0x09F8, *bad, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
+        st.run(0.3)
+    ground = st.flight.fc.ground
+    assert ground.setpoints_refused == 4
+    assert any(t.startswith("setpoint refused") for t in st.texts())
+    assert math.dist(st.commander.ref.pos, here) < 1e-5 and st.commander.mode == "offboard"
+    st.run(2.0)
+    assert math.dist(st.truth[:3], here) < 0.1
+
+
+def test_offboard_loss_takes_com_obl_rc_act():
+    st = Station("fc.params.COM_OBL_RC_ACT=4", "fc.params.COM_OF_LOSS_T=0.5")  # 4: land
+    st.take_off()
+    here = st.commander.ref.pos
+    st.stream = (1, 0x09F8, *here, 0, 0, 0, 0, 0, 0, 0.0, 0.0)
+    st.run(0.5)
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    st.run(2.0)
+    st.stream = None
+    assert st.run(1.0, until=lambda: st.commander.mode == "land")
+    assert any("Offboard lost" in t for t in st.texts())
+    assert st.run(30.0, until=lambda: not st.commander.armed)
+
+
+def test_set_mode_message_do_set_mode_and_unknown_modes():
+    st = Station()
+    st.take_off()
+    st.send(st.mav.set_mode_encode(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_POSCTL))
+    st.run(1.2)
+    assert st.mode() == PX4_POSCTL
+    assert not [m for m in st.heard if m.get_type() == "COMMAND_ACK" and m.command == 11]  # SET_MODE: no ACK
+    st.send(st.mav.set_mode_encode(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0x00010000))  # manual
+    st.run(1.2)
+    assert st.mode() == PX4_POSCTL and any("not available" in t for t in st.texts())
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3) == mavlink.MAV_RESULT_ACCEPTED
+    st.run(1.2)
+    assert st.mode() == PX4_AUTO_LOITER
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4) == mavlink.MAV_RESULT_DENIED  # no mission
+
+
+def test_reposition_and_return_to_launch():
+    st = Station("fc.params.RTL_RETURN_ALT=6")
+    st.take_off()
+    home = st.flight.fc.fc.home
+    lat, lon, _ = home.to_geodetic(6.0, -4.0, 0.0)
+    st.send(st.mav.command_int_encode(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_DO_REPOSITION,
+                                      0, 0, -1, 0, 0, math.nan, round(lat * 1e7), round(lon * 1e7), 3.0))
+    st.run(0.2)
+    assert st.last("COMMAND_ACK").result == mavlink.MAV_RESULT_ACCEPTED
+    st.run(20.0)
+    assert math.dist(st.truth[:3], (6.0, -4.0, -3.0)) < 0.1
+    assert st.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mavlink.MAV_RESULT_ACCEPTED
+    st.run(3.0)
+    assert st.commander.ref.pos[2] < -3.5  # climbs to RTL_RETURN_ALT first
+    assert st.run(60.0, until=lambda: not st.commander.armed)
+    assert math.hypot(st.truth[0], st.truth[1]) < 0.1 and st.truth[2] == 0.0
+
+
+def test_data_link_loss_lands_when_nav_dll_act_says_so():
+    st = Station("fc.params.NAV_DLL_ACT=3", "fc.params.COM_DL_LOSS_T=5")
+    gcs_heartbeat = st.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    st.send(gcs_heartbeat)
+    st.take_off()
+    st.send(gcs_heartbeat)
+    st.run(4.0)
+    assert st.commander.mode == "hold"
+    assert st.run(2.0, until=lambda: st.commander.mode == "land")
+    assert any("Data link lost" in t for t in st.texts())
+
+
+def _upload(st: Station, items) -> list:
+    st.heard.clear()
+    st.send(st.mav.mission_count_encode(1, 1, len(items), 0))
+    for _ in range(len(items) + 1):
+        st.run(0.1)
+        request = st.last("MISSION_REQUEST_INT")
+        ack = st.last("MISSION_ACK")
+        if ack is not None:
+            return [ack]
+        st.heard.clear()
+        st.send(items[request.seq])
+    st.run(0.1)
+    return [m for m in st.heard if m.get_type() == "MISSION_ACK"]
+
+
+def _item(st, seq, command, n, e, alt, hold=0.0):
+    home = st.flight.fc.fc.home
+    lat, lon, _ = home.to_geodetic(n, e, 0.0)
+    x, y = (round(lat * 1e7), round(lon * 1e7)) if command != mavlink.MAV_CMD_NAV_TAKEOFF else (0, 0)
+    return st.mav.mission_item_int_encode(1, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command, 0, 1,
+                                          hold, 0, 0, math.nan, x, y, alt, 0)
+
+
+def test_mission_upload_download_and_flight():
+    st = Station()
+    st.run(1.0)
+    items = [_item(st, 0, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 3.0), _item(st, 1, mavlink.MAV_CMD_NAV_WAYPOINT, 5, 3, 3.0, 1.0),
+             _item(st, 2, mavlink.MAV_CMD_NAV_LAND, 5, 3, 0.0)]
+    acks = _upload(st, items)
+    assert [a.type for a in acks] == [mavlink.MAV_MISSION_ACCEPTED]
+    # download: what went up comes back
+    st.heard.clear()
+    st.send(st.mav.mission_request_list_encode(1, 1, 0))
+    st.run(0.1)
+    assert st.last("MISSION_COUNT").count == 3
+    for seq in range(3):
+        st.send(st.mav.mission_request_int_encode(1, 1, seq, 0))
+        st.run(0.05)
+        got = st.last("MISSION_ITEM_INT")
+        assert (got.seq, got.command, got.x, got.y, got.z) == (seq, items[seq].command, items[seq].x, items[seq].y, items[seq].z)
+    st.send(st.mav.mission_ack_encode(1, 1, 0, 0))
+    # fly it: arm in mission mode
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4) == mavlink.MAV_RESULT_ACCEPTED
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    st.run(1.2)
+    assert st.mode() == PX4_AUTO_MISSION
+    assert st.run(90.0, until=lambda: not st.commander.armed)
+    reached = [m.seq for m in st.heard if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached == [0, 1, 2]
+    assert {m.seq for m in st.heard if m.get_type() == "MISSION_CURRENT"} >= {0, 1, 2}
+    assert math.dist(st.truth[:2], (5.0, 3.0)) < 0.15 and st.truth[2] == 0.0
+
+
+def test_bad_mission_items_end_the_upload_with_the_reason():
+    st = Station()
+    st.run(0.5)
+    bad = st.mav.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT,
+                                         0, 1, math.nan, 0, 0, 0, 473977420, 85455940, 5.0, 0)
+    assert [a.type for a in _upload(st, [bad])] == [mavlink.MAV_MISSION_INVALID_PARAM1]
+    odd = st.mav.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 183,  # DO_SET_SERVO
+                                         0, 1, 0, 0, 0, 0, 0, 0, 0.0, 0)
+    assert [a.type for a in _upload(st, [odd])] == [mavlink.MAV_MISSION_UNSUPPORTED]
+    st.send(st.mav.mission_count_encode(1, 1, 2, mavlink.MAV_MISSION_TYPE_FENCE))
+    st.run(0.1)
+    assert st.last("MISSION_ACK").type == mavlink.MAV_MISSION_UNSUPPORTED
+    assert st.flight.fc.ground.missions.items == []

@@ -1,0 +1,276 @@
+"""Real ground-station clients against `quadsitl up` (plant, fc and bridge in realtime, real sockets):
+MAVSDK (the PyPI binding, version 4) on UDP, MAVProxy over TCP, and a QGroundControl-style client
+written from QGroundControl's documented connect sequence. Ports are picked free per run.
+
+These run in realtime, so they wait on conditions with generous timeouts; nothing asserts on speed
+except the QGroundControl connect budget the issue names (5 s, normally done in well under 1 s).
+"""
+
+import asyncio
+import os
+import queue
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from common.mav import codec, mavlink
+from fc.commander import PX4_POSCTL
+from fc.params import PARAMS
+from tests.procs import ROOT
+
+
+def free_port(kind=socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Up:
+    def __init__(self, out) -> None:
+        self.qgc, self.mavsdk = free_port(), free_port()
+        self.tcp = free_port(socket.SOCK_STREAM)
+        self.out = out
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "tools.cli", "up", "--udp", f"127.0.0.1:{self.qgc}", "--udp", f"127.0.0.1:{self.mavsdk}",
+             "--tcp", f"127.0.0.1:{self.tcp}", "--vehicle-port", str(free_port()), "--out", str(out)],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=open(out / "up.err", "w"), text=True)
+        line = self.proc.stdout.readline()  # its first line, once all three parts run (or EOF if it failed)
+        assert "quadsitl up: vehicle 1/1" in line, line + (out / "up.err").read_text()
+
+    def stop(self) -> tuple[int, str]:
+        self.proc.send_signal(signal.SIGINT)
+        rest = self.proc.communicate(timeout=60)[0]
+        return self.proc.returncode, rest + (self.out / "up.err").read_text()
+
+
+@pytest.fixture(scope="module")
+def up(tmp_path_factory):
+    u = Up(tmp_path_factory.mktemp("up"))
+    yield u
+    if u.proc.poll() is None:
+        u.stop()
+
+
+async def _wait(what, predicate, timeout_s: float):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = await predicate()
+        if value:
+            return value
+        await asyncio.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_mavsdk_flies_take_off_offboard_land(up):
+    pytest.importorskip("mavsdk")
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityNedYaw
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    async def fly():
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{up.mavsdk}")
+            system = await sdk.first_autopilot(timeout_s=20.0)
+            assert system is not None
+            tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+
+            async def healthy():
+                h = await tel.health()
+                return (h.is_global_position_ok and h.is_home_position_ok and h.is_local_position_ok
+                        and h.is_armable and h.is_gyrometer_calibration_ok)
+
+            await _wait("health ok and armable", healthy, 20.0)
+            assert not await tel.armed() and not await tel.in_air()
+            await act.set_takeoff_altitude(3.0)
+            assert abs(await act.get_takeoff_altitude() - 3.0) < 1e-6
+            await act.arm()
+            await _wait("armed", tel.armed, 5.0)
+            await act.takeoff()
+
+            async def at_altitude():
+                p = await tel.position()
+                return await tel.in_air() and abs(p.relative_altitude_m - 3.0) < 0.2
+
+            await _wait("3 m up", at_altitude, 20.0)
+            await _wait("hold after take-off", lambda: _mode_is(tel, "HOLD"), 10.0)
+            p = await tel.position()
+            assert abs(p.latitude_deg - 47.397742) < 1e-5 and abs(p.longitude_deg - 8.545594) < 1e-5
+
+            await off.set_position_ned(PositionNedYaw(2.0, 0.0, -3.0, 0.0))
+            await off.start()
+            await _wait("offboard", lambda: _mode_is(tel, "OFFBOARD"), 5.0)
+
+            async def at_point():
+                pv = await tel.position_velocity_ned()
+                return abs(pv.position.north_m - 2.0) < 0.15 and abs(pv.position.down_m + 3.0) < 0.15
+
+            await _wait("the offboard position", at_point, 25.0)
+            att = await tel.attitude_euler()
+            assert abs(att.roll_deg) < 5.0 and abs(att.pitch_deg) < 5.0
+            await off.set_velocity_ned(VelocityNedYaw(0.0, 0.5, 0.0, 0.0))
+
+            async def moving_east():
+                pv = await tel.position_velocity_ned()
+                return abs(pv.velocity.east_m_s - 0.5) < 0.1 and pv.position.east_m > 0.3
+
+            await _wait("0.5 m/s east", moving_east, 15.0)
+            await off.stop()
+            await act.land()
+            await _wait("land mode", lambda: _mode_is(tel, "LAND"), 5.0)
+
+            async def on_ground():
+                return not await tel.in_air()
+
+            await _wait("landed", on_ground, 30.0)
+            await act.disarm()
+            await _wait("disarmed", lambda: _not(tel.armed), 5.0)
+
+    asyncio.run(fly())
+
+
+async def _mode_is(tel, name: str) -> bool:
+    return (await tel.flight_mode()).name == name
+
+
+async def _not(coro_fn) -> bool:
+    return not await coro_fn()
+
+
+def test_mavproxy_detects_fetches_parameters_and_changes_mode(up, tmp_path):
+    exe = shutil.which("mavproxy.py")
+    if exe is None:
+        pytest.skip("MAVProxy not installed (pip install -e '.[test]')")
+    env = dict(os.environ, HOME=str(tmp_path), PYTHONUNBUFFERED="1")
+    env.pop("DISPLAY", None)
+    mp = subprocess.Popen([exe, f"--master=tcp:127.0.0.1:{up.tcp}", "--no-state",
+                           "--default-modules=param,mode,arm,cmdlong,misc", "--cmd=set param_ftp 0"],
+                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                          cwd=tmp_path, env=env, text=True, bufsize=1)
+    lines: queue.Queue = queue.Queue()
+    seen: list[str] = []
+    threading.Thread(target=lambda: [lines.put(x.rstrip("\n")) for x in mp.stdout], daemon=True).start()
+
+    def expect(text: str, timeout_s: float = 30.0) -> str:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            try:
+                line = lines.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            seen.append(line)
+            if text in line:
+                return line
+        raise AssertionError(f"MAVProxy never printed {text!r}:\n" + "\n".join(seen[-40:]))
+
+    try:
+        expect("Detected vehicle 1:1")
+        assert f"Received {len(PARAMS)} parameters" in expect("Received ")
+        mp.stdin.write("param show MIS_TAKEOFF_ALT\n")
+        mp.stdin.flush()
+        expect("MIS_TAKEOFF_ALT")
+        # MAVProxy 1.8.75's `mode POSCTL` breaks on PX4 (it passes its mode tuple as a float); the
+        # command it is meant to send, DO_SET_MODE with PX4's main mode 3, is what we send
+        mp.stdin.write("long DO_SET_MODE 1 3 0\n")
+        mp.stdin.flush()
+        expect("POSCTL>")
+        mp.stdin.write("long DO_SET_MODE 1 4 3\n")
+        mp.stdin.flush()
+        expect("LOITER>")
+    finally:
+        mp.stdin.close()
+        try:
+            mp.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            mp.kill()
+
+
+def test_qgroundcontrol_style_connect_in_under_5_s(up):
+    """QGroundControl's PX4 connect order: heartbeat, AUTOPILOT_VERSION, AVAILABLE_MODES (refused),
+    every parameter (re-reading missing ones), the mission, then SET_MODE and the heartbeat showing it."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", up.qgc))
+    sock.settimeout(0.1)
+    mav, rx = codec(255, 190), codec(255, 190)
+    vehicle = None
+    inbox: list = []
+
+    def pump(want, timeout_s: float = 5.0):
+        nonlocal vehicle
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            try:
+                data, addr = sock.recvfrom(65536)
+            except socket.timeout:
+                continue
+            vehicle = addr
+            for m in rx.parse_buffer(data) or []:
+                inbox.append(m)
+                if want(m):
+                    return m
+        raise AssertionError("timed out")
+
+    def send(msg):
+        sock.sendto(msg.pack(mav), vehicle)
+
+    try:
+        pump(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1, 20.0)
+        start = time.monotonic()
+        send(mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+        send(mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0))
+        version = pump(lambda m: m.get_type() == "AUTOPILOT_VERSION")
+        assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        send(mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 435, 0, 0, 0, 0, 0, 0))
+        ack = pump(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_REQUEST_MESSAGE
+                   and m.get_srcSystem() == 1)
+        assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+        inbox.clear()
+        send(mav.param_request_list_encode(1, 1))
+        values: dict[int, object] = {}
+        first = pump(lambda m: m.get_type() == "PARAM_VALUE")
+        values[first.param_index] = first
+        count = first.param_count
+        end = time.monotonic() + 3.0
+        while len(values) < count and time.monotonic() < end:
+            try:
+                m = pump(lambda m: m.get_type() == "PARAM_VALUE", 0.3)
+                values[m.param_index] = m
+            except AssertionError:  # QGC re-requests what did not arrive, by index
+                for i in set(range(count)) - set(values):
+                    send(mav.param_request_read_encode(1, 1, b"", i))
+        assert sorted(values) == list(range(count)) and count == len(PARAMS)
+        send(mav.mission_request_list_encode(1, 1, 0))
+        n = pump(lambda m: m.get_type() == "MISSION_COUNT").count
+        for seq in range(n):
+            send(mav.mission_request_int_encode(1, 1, seq, 0))
+            pump(lambda m: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq)
+        if n:
+            send(mav.mission_ack_encode(1, 1, 0, 0))
+        send(mav.set_mode_encode(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_POSCTL))
+        pump(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.custom_mode == PX4_POSCTL)
+        elapsed = time.monotonic() - start
+        assert elapsed < 5.0, f"connect took {elapsed:.2f} s"
+        sys.stdout.write(f"QGroundControl-style connect: {elapsed:.3f} s\n")
+    finally:
+        sock.close()
+
+
+def test_up_stops_on_ctrl_c_and_leaves_one_mcap_with_the_ground_links(up):
+    """Last in this module: Ctrl-C stops all three parts; the run's MCAP holds what the clients said."""
+    from tools.recorder import read_mcap
+
+    rc, out = up.stop()
+    assert rc == 0, out
+    topics = {topic for topic, _, _ in read_mcap(up.out / "run.mcap")}
+    assert any(t.startswith("/ground/udp") and t.endswith("/SET_POSITION_TARGET_LOCAL_NED") for t in topics)
+    assert any(t.startswith("/ground/tcp") and t.endswith("/PARAM_REQUEST_LIST") for t in topics)
+    assert "/gcs/gcs_to_fc/COMMAND_LONG" in topics and "/gcs/fc_to_gcs/HEARTBEAT" in topics
+    assert any(t.startswith("/sim/") for t in topics)
+    log = (up.out / "fc.log").read_text()
+    assert "mode offboard" in log and "Armed" in log
