@@ -261,6 +261,20 @@ def test_qgroundcontrol_style_connect_in_under_5_s(up):
         sock.close()
 
 
+def test_send_trajectory_streams_the_papers_r_of_t_in_offboard(up):
+    """`quadsitl send-trajectory paper` over TCP: take-off, 60 s of r(t) with r' and r'', land."""
+    run = subprocess.run([sys.executable, "-m", "tools.cli", "send-trajectory", "paper", "--endpoint",
+                          f"tcp:127.0.0.1:{up.tcp}", "--altitude", "4", "--land"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, run.stdout + run.stderr
+    fc_line = next(x for x in run.stdout.splitlines() if "fc tracking" in x)
+    rms = float(fc_line.split("horizontal RMS ")[1].split()[0])
+    assert rms < 0.25, fc_line  # loose: realtime on a shared machine (lockstep tests hold the 5 cm)
+    assert "landed and disarmed" in run.stdout
+    sent = int(run.stdout.split("sent ")[1].split()[0])
+    assert sent > 40 * 60  # about 50 Hz over 62 s
+
+
 def test_up_stops_on_ctrl_c_and_leaves_one_mcap_with_the_ground_links(up):
     """Last in this module: Ctrl-C stops all three parts; the run's MCAP holds what the clients said."""
     from tools.recorder import read_mcap

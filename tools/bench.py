@@ -10,7 +10,7 @@ import time
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=["plant", "fly"], help="what to measure")
+    p.add_argument("what", choices=["plant", "fly", "loop"], help="what to measure")
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement (plant)")
     p.add_argument("--runs", type=int, default=3, help="flights to fly (fly); the median is the figure")
 
@@ -125,4 +125,8 @@ def main(args: argparse.Namespace) -> int:
         bench_plant(args.seconds)
     elif args.what == "fly":
         bench_fly(args.runs)
+    elif args.what == "loop":
+        from tools.benchloop import bench_loop
+
+        return bench_loop()
     return 0
