@@ -1,0 +1,357 @@
+"""`quadsitl sweep`: a grid of lockstep flights on Dask distributed, as a CSV, heatmaps and a summary.
+
+Each point is a full `quadsitl fly` (its own plant and fc processes over UDP, on ports of their own)
+run by a Dask worker as a subprocess, so a point that crashes or hangs costs only its own row. By
+default a `LocalCluster` of `--workers` processes; with `--scheduler ADDRESS`, any running Dask
+scheduler (its workers need quadsitl installed). Rows go to `results.csv` as points finish, so an
+interrupted sweep resumes from the rows it has: a point with a row (done or failed) is not run again.
+
+Keys are scenario keys as `fly --set` takes them, or these short names:
+`smc.rho` (SMC_RHO), `smc.phi` (SMC_PHI), `smc.switch` (SMC_SWITCH), `smc.k1..k3`,
+`disturbance.L` (the paper disturbance's bound, with its flat at 0.6 L as in the paper's Fig. 3).
+
+Python API, for tests: `sweep(scenario, [Axis.parse("smc.rho=0.4,1.2")], ...) -> SweepResult`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import json
+import math
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+ALIASES = {
+    "smc.rho": ["fc.params.SMC_RHO={v}"], "smc.phi": ["fc.params.SMC_PHI={v}"],
+    "smc.switch": ["fc.params.SMC_SWITCH={v}"], "smc.k1": ["fc.params.SMC_K1={v}"],
+    "smc.k2": ["fc.params.SMC_K2={v}"], "smc.k3": ["fc.params.SMC_K3={v}"],
+    "disturbance.L": ["plant.disturbances.0.bound_L={v}", "plant.disturbances.0.offset={offset}"],
+}
+METRIC_COLUMNS = ("tracking_rms_m", "tracking_max_m", "final_error_m", "diverged", "max_tilt_deg", "sim_seconds",
+                  "wall_seconds")
+
+
+@dataclass(frozen=True)
+class Axis:
+    key: str
+    values: tuple[float, ...]
+
+    @classmethod
+    def parse(cls, text: str) -> "Axis":
+        """KEY=V1,V2,... or KEY=START:STOP:N (N values, ends included)."""
+        key, sep, spec = text.partition("=")
+        if not sep or not key or not spec:
+            raise ValueError(f"--vary {text!r}: expected KEY=V1,V2,... or KEY=START:STOP:N")
+        try:
+            if ":" in spec:
+                start, stop, n = spec.split(":")
+                if int(n) < 1:
+                    raise ValueError
+                values = tuple(float(v) for v in np.linspace(float(start), float(stop), int(n)))
+            else:
+                values = tuple(float(v) for v in spec.split(","))
+        except ValueError:
+            raise ValueError(f"--vary {text!r}: values must be numbers (V1,V2 or START:STOP:N with N >= 1)") from None
+        return cls(key.strip(), tuple(round(v, 12) for v in values))
+
+
+def overrides_for(key: str, value: float) -> list[str]:
+    """The `fly --set` overrides one axis value stands for."""
+    text = f"{value:g}" if float(value) != int(value) or abs(value) >= 1e15 else str(int(value))
+    if key in ALIASES:
+        return [o.format(v=text, offset=f"{0.6 * value:g}") for o in ALIASES[key]]
+    return [f"{key}={text}"]
+
+
+@dataclass(frozen=True)
+class Point:
+    values: tuple[float, ...]
+    seed: int
+
+    def name(self, axes: list[Axis]) -> str:
+        return "_".join(f"{a.key}={v:g}" for a, v in zip(axes, self.values)) + f"_seed={self.seed}"
+
+
+def run_point(scenario: str, keys: list[str], values: list[float], seed: int, out_dir: str,
+              timeout_s: float, extra: list[str]) -> dict:
+    """One flight as `quadsitl fly` (a subprocess, on whichever worker runs it); its results row."""
+    sets = [o for k, v in zip(keys, values) for o in overrides_for(k, v)] + list(extra)
+    cmd = [sys.executable, "-m", "tools.cli", "fly", scenario, "--out", out_dir, "--seed", str(seed), "--no-figures",
+           "--timeout", str(timeout_s), *sum((["--set", s] for s in sets), [])]
+    row: dict = {k: v for k, v in zip(keys, values)}
+    row.update(seed=seed, status="ok", reason="")
+    start = time.monotonic()
+    try:
+        run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s + 60.0)
+    except subprocess.TimeoutExpired:
+        row.update(status="timeout", reason=f"no result after {timeout_s + 60:g} s of wall time")
+        return row
+    metrics_file = Path(out_dir) / "metrics.json"
+    if run.returncode != 0 or not metrics_file.exists():
+        lines = [x for x in (run.stderr + run.stdout).strip().splitlines() if x.strip()]
+        row.update(status="failed", reason=(lines[-1] if lines else f"fly exited {run.returncode}")[:300])
+        if not metrics_file.exists():
+            return row
+    m = json.loads(metrics_file.read_text())
+    row.update(
+        tracking_rms_m=m["tracking_rms_m"]["horizontal"], tracking_max_m=m["tracking_max_m"]["horizontal"],
+        final_error_m=m["final_error_m"], diverged=bool(m["diverged"]),
+        max_tilt_deg=math.degrees(m["max_tilt_rad"]), sim_seconds=m["wall"].get("flight_sim_seconds", m["sim_seconds"]),
+        wall_seconds=time.monotonic() - start,
+    )
+    return row
+
+
+@dataclass
+class SweepResult:
+    out: Path
+    rows: list[dict]
+    figures: list[Path] = field(default_factory=list)
+    ran: int = 0  # points run by this call (the rest were already in results.csv)
+
+    def row(self, **values) -> list[dict]:
+        return [r for r in self.rows if all(abs(float(r[k]) - v) < 1e-9 for k, v in values.items())]
+
+
+def _columns(axes: list[Axis]) -> list[str]:
+    return [a.key for a in axes] + ["seed", "status", "reason", *METRIC_COLUMNS]
+
+
+def read_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _key(row: dict, axes: list[Axis]) -> tuple:
+    return tuple(round(float(row[a.key]), 9) for a in axes) + (int(row["seed"]),)
+
+
+def sweep(scenario: str, axes: list[Axis], seeds: int = 1, workers: int = 2, scheduler: str | None = None,
+          out: str | Path = "sweep", timeout_s: float = 600.0, extra: list[str] = (), progress=None) -> SweepResult:
+    """Run every point of the grid that results.csv in `out` lacks; write CSV, heatmaps and summary."""
+    from distributed import Client, LocalCluster, as_completed
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.json").write_text(json.dumps({"scenario": scenario, "axes": [[a.key, a.values] for a in axes],
+                                                "seeds": seeds, "extra": list(extra)}, indent=1))
+    csv_path = out / "results.csv"
+    rows = read_rows(csv_path)
+    done = {_key(r, axes) for r in rows}
+    points = [Point(tuple(v), s) for v in itertools.product(*(a.values for a in axes)) for s in range(seeds)]
+    todo = [p for p in points if tuple(round(v, 9) for v in p.values) + (p.seed,) not in done]
+    columns = _columns(axes)
+    new_file = not csv_path.exists()
+    ran = 0
+    if todo:
+        cluster = None
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   silence_logs=40)
+            client = Client(cluster)
+        try:
+            keys = [a.key for a in axes]
+            futures = {client.submit(run_point, scenario, keys, list(p.values), p.seed,
+                                     str((out / "runs" / p.name(axes)).resolve()), timeout_s, list(extra),
+                                     pure=False): p for p in todo}
+            start = time.monotonic()
+            failed = 0
+            with csv_path.open("a", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+                if new_file:
+                    writer.writeheader()
+                for future in as_completed(futures):
+                    p = futures[future]
+                    try:
+                        row = future.result()
+                    except Exception as exc:  # the worker itself failed: still a row, with the reason
+                        row = {**{a.key: v for a, v in zip(axes, p.values)}, "seed": p.seed, "status": "failed",
+                               "reason": f"{type(exc).__name__}: {exc}"[:300]}
+                    writer.writerow(row)
+                    f.flush()
+                    rows.append({k: str(v) for k, v in row.items()})
+                    ran += 1
+                    failed += row["status"] != "ok"
+                    if progress is not None:
+                        progress(ran, len(todo), failed, time.monotonic() - start, min(len(todo) - ran, workers))
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    result = SweepResult(out, rows, ran=ran)
+    result.figures = heatmaps(result, axes)
+    write_summary(result, axes, scenario)
+    return result
+
+
+def _grid(result: SweepResult, axes: list[Axis], i: int, j: int):
+    """Mean tracking RMS and divergence over seeds (and over other axes) on the (i, j) plane."""
+    xs, ys = axes[i].values, axes[j].values
+    rms = np.full((len(ys), len(xs)), np.nan)
+    div = np.zeros((len(ys), len(xs)), dtype=bool)
+    bad = np.zeros((len(ys), len(xs)), dtype=bool)
+    for a, x in enumerate(xs):
+        for b, y in enumerate(ys):
+            cell = [r for r in result.rows if abs(float(r[axes[i].key]) - x) < 1e-9 and abs(float(r[axes[j].key]) - y) < 1e-9]
+            ok = [r for r in cell if r.get("tracking_rms_m") not in (None, "")]
+            if ok:
+                rms[b, a] = float(np.mean([float(r["tracking_rms_m"]) for r in ok]))
+                div[b, a] = any(str(r["diverged"]) == "True" for r in ok)
+            bad[b, a] = any(r["status"] != "ok" for r in cell) and not ok
+    return xs, ys, rms, div, bad
+
+
+def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
+    """One PNG per pair of varied keys: tracking RMS (log colour), diverged cells marked x, failed ones !."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    files = []
+    for i, j in itertools.combinations(range(len(axes)), 2):
+        xs, ys, rms, div, bad = _grid(result, axes, i, j)
+        fig, ax = plt.subplots(figsize=(3.2 + 0.9 * len(xs), 2.2 + 0.7 * len(ys)), dpi=100)
+        finite = rms[np.isfinite(rms) & (rms > 0)]
+        norm = LogNorm(vmin=max(finite.min(), 1e-4), vmax=max(finite.max(), finite.min() * 10)) if finite.size else None
+        im = ax.imshow(np.where(rms > 0, rms, np.nan), origin="lower", cmap="viridis", norm=norm, aspect="auto")
+        ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
+        ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+        ax.set_xlabel(axes[i].key)
+        ax.set_ylabel(axes[j].key)
+        for b in range(len(ys)):
+            for a in range(len(xs)):
+                if div[b, a]:
+                    ax.text(a, b, "x", ha="center", va="center", color="red", fontsize=14, fontweight="bold")
+                elif bad[b, a]:
+                    ax.text(a, b, "!", ha="center", va="center", color="orange", fontsize=14)
+                elif np.isfinite(rms[b, a]):
+                    ax.text(a, b, f"{rms[b, a] * 100:.1f}", ha="center", va="center", color="white", fontsize=8)
+        fig.colorbar(im, ax=ax, label="horizontal tracking RMS [m]")
+        ax.set_title(f"{result.out.name}: RMS in cm; x diverged, ! failed", fontsize=9)
+        fig.tight_layout()
+        path = result.out / f"heatmap_{_slug(axes[i].key)}__{_slug(axes[j].key)}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        files.append(path)
+    return files
+
+
+def _slug(key: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in key)
+
+
+def boundary(result: SweepResult, axes: list[Axis], i: int, j: int) -> list[tuple[float, list, list]]:
+    """For each value of axis i: the values of axis j where the vehicle tracked and where it diverged."""
+    xs, ys, rms, div, _ = _grid(result, axes, i, j)
+    return [(x, [y for b, y in enumerate(ys) if np.isfinite(rms[b, a]) and not div[b, a]],
+             [y for b, y in enumerate(ys) if div[b, a]]) for a, x in enumerate(xs)]
+
+
+def _edges(result: SweepResult, axes: list[Axis], i: int, j: int) -> list[str]:
+    """Neighbouring cells (along either axis) where one tracked and the other diverged."""
+    xs, ys, rms, div, _ = _grid(result, axes, i, j)
+    good = np.isfinite(rms) & ~div
+    out = []
+    for b in range(len(ys)):
+        for a in range(len(xs)):
+            for db, da in ((0, 1), (1, 0)):
+                b2, a2 = b + db, a + da
+                if b2 < len(ys) and a2 < len(xs) and ((good[b, a] and div[b2, a2]) or (div[b, a] and good[b2, a2])):
+                    out.append(f"({axes[i].key}={xs[a]:g}, {axes[j].key}={ys[b]:g}) "
+                               f"{'tracks' if good[b, a] else 'diverges'} | ({axes[i].key}={xs[a2]:g}, "
+                               f"{axes[j].key}={ys[b2]:g}) {'tracks' if good[b2, a2] else 'diverges'}")
+    return out
+
+
+def write_summary(result: SweepResult, axes: list[Axis], scenario: str) -> Path:
+    rows = result.rows
+    n_ok = sum(r["status"] == "ok" for r in rows)
+    lines = [f"# Sweep of {scenario}", "", f"{len(rows)} runs: {n_ok} flown, {len(rows) - n_ok} failed or timed out.",
+             f"Varied: {', '.join(f'`{a.key}` = {list(a.values)}' for a in axes)}.", ""]
+    diverged = [r for r in rows if str(r.get("diverged")) == "True"]
+    lines.append(f"Diverged: {len(diverged)} of {n_ok} flown.")
+    lines.append("")
+    for i, j in itertools.combinations(range(len(axes)), 2):
+        lines.append(f"## Stability boundary: {axes[j].key} against {axes[i].key}")
+        lines.append("")
+        lines.append(f"| {axes[i].key} | tracks at {axes[j].key} | diverges at {axes[j].key} |")
+        lines.append("| --- | --- | --- |")
+        for x, good, bad in boundary(result, axes, i, j):
+            lines.append(f"| {x:g} | {', '.join(f'{v:g}' for v in good) or '-'} | {', '.join(f'{v:g}' for v in bad) or '-'} |")
+        lines.append("")
+        edges = _edges(result, axes, i, j)
+        lines.append("The boundary lies between: " + ("; ".join(edges) if edges else "nowhere in this grid (one outcome only)") + ".")
+        lines.append("")
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        lines.append("## Failed points")
+        lines.append("")
+        for r in failed:
+            lines.append(f"- {', '.join(f'{a.key}={r[a.key]}' for a in axes)}, seed {r['seed']}: {r['status']}: {r['reason']}")
+        lines.append("")
+    lines.append("Rows: `results.csv`; maps: " + ", ".join(f"`{p.name}`" for p in result.figures))
+    path = result.out / "summary.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario to fly at every point (name or YAML)")
+    p.add_argument("--vary", action="append", required=True, metavar="KEY=V1,V2|KEY=START:STOP:N",
+                   help="an axis of the grid (repeat for more)")
+    p.add_argument("--seeds", type=int, default=1, help="seeds per point (default 1: seed 0)")
+    p.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
+    p.add_argument("--scheduler", default=None, help="address of a running Dask scheduler instead of a LocalCluster")
+    p.add_argument("--out", default=None, help="folder (default runs/sweep-<scenario>-<time>); rerun to resume")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override for every point")
+    p.add_argument("--timeout", type=float, default=600.0, help="wall seconds a point may take (default 600)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from common.config import ConfigError
+    from common.scenario import read_scenario
+
+    try:
+        axes = [Axis.parse(v) for v in args.vary]
+        if len({a.key for a in axes}) != len(axes):
+            raise ValueError("--vary: a key appears twice")
+        probe = list(args.set) + [o for a in axes for o in overrides_for(a.key, a.values[0])]
+        read_scenario(args.scenario, probe)  # a bad key or value is refused before anything starts
+        if args.seeds < 1 or args.workers < 1:
+            raise ValueError("--seeds and --workers must be at least 1")
+    except (ValueError, ConfigError) as exc:
+        print(f"quadsitl sweep: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else ROOT / "runs" / f"sweep-{Path(args.scenario).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+    def bar(done: int, total: int, failed: int, elapsed: float, running: int) -> None:
+        eta = elapsed / done * (total - done) if done else float("nan")
+        filled = int(30 * done / total)
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (30 - filled)}] {done}/{total} done, {running} running, "
+                         f"{failed} failed, ETA {eta:.0f} s ")
+        sys.stderr.flush()
+
+    try:
+        result = sweep(args.scenario, axes, args.seeds, args.workers, args.scheduler, out, args.timeout, args.set, bar)
+    except KeyboardInterrupt:
+        print(f"\nquadsitl sweep: interrupted; rerun with --out {out} to resume", file=sys.stderr)
+        return 130
+    sys.stderr.write("\n")
+    print(f"quadsitl sweep: {len(result.rows)} rows ({result.ran} run now) in {out / 'results.csv'}; "
+          f"summary {out / 'summary.md'}; {len(result.figures)} heatmap(s)")
+    print((out / "summary.md").read_text())
+    return 0
