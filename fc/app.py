@@ -10,7 +10,7 @@ from common.config import ConfigError
 from common.runtime import on_stop_signal, setup_logging
 from common.scenario import read_scenario
 from common.transport import Link, LinkError
-from fc.core import make_flight_computer
+from fc.core import frames_jitter, make_flight_computer
 from fc.server import FcServer
 
 DEFAULT_SIM_LINK = "udpout:127.0.0.1:4560"
@@ -27,6 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--capture", default=None, help="record internals and telemetry to this capture file")
     p.add_argument("--exit-when-done", action="store_true", help="exit once the scenario flight has landed")
     p.add_argument("--log-file", default=None, help="also write the log here")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fc's injected timing faults (fly passes the run's)")
     p.add_argument("--params-file", default=None, help="parameters changed over MAVLink are saved here and reloaded")
 
 
@@ -44,7 +45,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"fc: {check.describe()}", flush=True)
     capture = CaptureWriter(args.capture) if args.capture else None
     server = FcServer(fc, sim_link, gcs_link, lockstep=not args.realtime, capture=capture,
-                      exit_when_done=args.exit_when_done, params_file=args.params_file)
+                      exit_when_done=args.exit_when_done, params_file=args.params_file, seed=args.seed,
+                      frame_jitter=frames_jitter(scenario))
 
     def stop(name: str) -> None:
         log.info("%s received: stopping", name)

@@ -38,11 +38,19 @@ INTERNAL_FIELDS = (
 
 
 @dataclass(frozen=True)
+class FcTimingConfig:
+    """Timing faults of the fc's own loop (seeded with the run's seed; off by default)."""
+
+    missed_tick_probability: float = spec(0.0, ge=0.0, le=0.9, doc="a tick is skipped (as an overrun would): the previous controls stand")
+
+
+@dataclass(frozen=True)
 class FcConfig:
     """A scenario's `fc:` section (controller gains and limits live in `params`)."""
 
     vehicle: str = spec("", doc="the fc's vehicle model (mixer geometry, mass, inertia); default: the scenario's")
     params: dict | None = spec(None, doc="parameter overrides, e.g. {SMC_RHO: 0.4}")
+    timing: FcTimingConfig = spec(default_factory=FcTimingConfig)
 
 
 def build_fc_config(section) -> FcConfig:
@@ -51,7 +59,7 @@ def build_fc_config(section) -> FcConfig:
     if params is not None and not isinstance(params, dict):
         raise ConfigError("fc.params: must be a mapping of NAME: value")
     cfg = build(FcConfig, data, "fc")
-    return FcConfig(cfg.vehicle, params)
+    return FcConfig(cfg.vehicle, params, cfg.timing)
 
 
 class TickResult(NamedTuple):
@@ -80,6 +88,7 @@ class FlightComputer:
         self.controller = PaperController(vehicle.mass_kg, inertia, params.controller_gains())
         self.commander = Commander(flight, params, plan=flight.auto_start)
         self.truth_msg = None  # the latest HIL_STATE_QUATERNION, for EST_SOURCE = 1
+        self.timing = FcTimingConfig()
         self.gain_check: GainCheck = self.apply_params()
 
     def apply_params(self) -> GainCheck:
@@ -156,4 +165,12 @@ def make_flight_computer(scenario: dict) -> FlightComputer:
     vehicle = load_vehicle(fc_cfg.vehicle or scenario.get("vehicle") or "paper-plus")
     params = ParameterStore(fc_cfg.params)
     home = build(Home, (scenario.get("plant") or {}).get("home") or {}, "plant.home")
-    return FlightComputer(vehicle, params, flight, home)
+    fc = FlightComputer(vehicle, params, flight, home)
+    fc.timing = fc_cfg.timing
+    return fc
+
+
+def frames_jitter(scenario: dict) -> bool:
+    """Whether the scenario's plant jitters its frames' sample times (the fc then ticks on every frame)."""
+    timing = (scenario.get("plant") or {}).get("timing") or {}
+    return float(timing.get("loop_jitter", 0.0) or 0.0) > 0.0

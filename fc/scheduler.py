@@ -59,18 +59,24 @@ class LoopStats:
 
 
 class LockstepTicker:
-    def __init__(self, rate_hz: float) -> None:
+    def __init__(self, rate_hz: float, early_fraction: float = 0.0) -> None:
         self.period_us = int(round(1e6 / rate_hz))
+        self.early_us = int(self.period_us * early_fraction)  # how early a frame may come and still tick
         self.next_tick_us: int | None = None
         self.skipped = 0
 
     def due(self, clock_us: int) -> bool:
-        """True once per crossing of the next tick time by the received clock."""
+        """True once per crossing of the next tick time by the received clock.
+
+        With `early_fraction` (0.5 when the plant jitters its frames' sample times, plant.timing.loop_jitter),
+        a frame up to that much of a period early still counts as its tick: one tick per frame, at its own time.
+        """
         if self.next_tick_us is None:
             self.next_tick_us = clock_us
-        if clock_us < self.next_tick_us:
+        early = self.early_us
+        if clock_us < self.next_tick_us - early:
             return False
-        crossed = (clock_us - self.next_tick_us) // self.period_us
+        crossed = (clock_us + early - self.next_tick_us) // self.period_us
         self.skipped += crossed
         self.next_tick_us += (crossed + 1) * self.period_us
         return True

@@ -12,6 +12,7 @@ This module and fc/app.py are the only places in fc/ that read the wall clock.
 from __future__ import annotations
 
 import logging
+import random
 import time
 from dataclasses import dataclass
 
@@ -60,6 +61,8 @@ class FcServer:
         capture: CaptureWriter | None = None,
         exit_when_done: bool = False,
         params_file: str | None = None,
+        seed: int = 0,
+        frame_jitter: bool = False,
     ) -> None:
         self.fc = fc
         self.sim_link = sim_link
@@ -91,6 +94,10 @@ class FcServer:
         self.done_at_us: int | None = None
         self._next_idle_hb = 0.0
         self.ticker: LockstepTicker | DeadlineTicker | None = None
+        self.frame_jitter = frame_jitter  # the plant jitters frame times: tick on each frame, early or late
+        self.missed_tick_p = fc.timing.missed_tick_probability
+        self._miss_rng = random.Random(seed * 1_000_003 + 17)
+        self.missed_ticks = 0
         self.first_frame_wall: float | None = None  # monotonic seconds of the first frame answered
         self.done_wall: float | None = None
         if capture is not None:
@@ -133,6 +140,9 @@ class FcServer:
         """Run the tick (if due), send the controls, then do what can wait until they are sent."""
         if self.first_frame_wall is None:
             self.first_frame_wall = time.monotonic()
+        if tick and self.missed_tick_p and self._miss_rng.random() < self.missed_tick_p:
+            tick = False  # an injected overrun: this tick does not run, the previous controls stand
+            self.missed_ticks += 1
         if tick:
             start = time.perf_counter()
             r = self.fc.step(t_us)
@@ -253,7 +263,7 @@ class FcServer:
         self._to_gcs(t_us, out)
 
     def _skipped(self) -> int:
-        return self.ticker.skipped if self.ticker is not None else 0
+        return (self.ticker.skipped if self.ticker is not None else 0) + self.missed_ticks
 
     def _to_gcs(self, t_us: int, packets: list[bytes]) -> None:
         data = b"".join(packets)
@@ -281,7 +291,7 @@ class FcServer:
 
     def _run_lockstep(self) -> None:
         link = self.sim_link
-        self.ticker = ticker = LockstepTicker(self.rate_hz)
+        self.ticker = ticker = LockstepTicker(self.rate_hz, 0.5 if self.frame_jitter else 0.0)
         last_rx = time.monotonic()
         next_hello = last_rx + 1.0
         while not self.stop_requested and not self._finished():

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from common.config import ConfigError, build, spec
 from common.geodesy import Home
@@ -30,6 +30,20 @@ class LinkImpairmentConfig:
 
 
 @dataclass(frozen=True)
+class TimingConfig:
+    """Timing faults of the fc as the plant imposes them, in simulation time (seeded; all off by default).
+
+    Quantized to physics steps (1 ms at 1 kHz: raise physics_rate_hz for a finer grain).
+    """
+
+    loop_jitter: float = spec(0.0, ge=0.0, le=0.49, doc="frame (fc sample) time perturbation, a fraction of the period")
+    loop_jitter_distribution: Literal["uniform", "gaussian"] = spec(
+        "uniform", doc="uniform on +-jitter, or gaussian with sigma = jitter (clipped to +-0.49)")
+    latency_s: float = spec(0.0, unit="s", ge=0.0, le=0.5, doc="controls take effect this long after their frame")
+    latency_jitter_s: float = spec(0.0, unit="s", ge=0.0, le=0.5, doc="plus a uniform part in [0, this]")
+
+
+@dataclass(frozen=True)
 class RealtimeConfig:
     """Realtime-clock behaviour."""
 
@@ -47,6 +61,7 @@ class PlantConfig:
     sensors: SensorSuiteConfig = spec(default_factory=SensorSuiteConfig)
     link_impairments: LinkImpairmentConfig = spec(default_factory=LinkImpairmentConfig)
     realtime: RealtimeConfig = spec(default_factory=RealtimeConfig)
+    timing: TimingConfig = spec(default_factory=TimingConfig)
     disturbances: tuple[Any, ...] = field(default=())  # built by build_plant_config
 
     def __post_init__(self) -> None:

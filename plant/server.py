@@ -275,7 +275,7 @@ class PlantServer:
                 break
             controls, armed = self._pending_controls
             self._pending_controls = None
-            sim.set_controls(controls, armed)
+            sim.command(controls, armed)
             sim.advance_frame()
 
     def _run_realtime(self, end_us: int | None) -> None:

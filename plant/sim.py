@@ -49,7 +49,12 @@ class Simulator:
         self.dt_us = int(round(1e6 / cfg.physics_rate_hz))
         self.steps_per_frame = cfg.steps_per_frame
         root = np.random.SeedSequence(seed)
-        dist_seed, sensor_seed, self.link_seed = root.spawn(3)
+        dist_seed, sensor_seed, self.link_seed, timing_seed = root.spawn(4)  # (spawn keys: earlier streams unchanged)
+        self.timing = cfg.timing
+        self._timing_rng = np.random.default_rng(timing_seed)
+        self._frames = 0
+        self._pending: list[tuple[int, list[float], bool]] = []  # (effect step, controls, armed), by effect step
+        self._latency_on = self.timing.latency_s > 0.0 or self.timing.latency_jitter_s > 0.0
         self.body = RigidBody(vehicle)
         self.rotors = RotorSet(vehicle, self.dt_s)
         self.disturbances = Disturbances(cfg.disturbances, self.dt_s, dist_seed)
@@ -86,6 +91,43 @@ class Simulator:
         self.controls = controls
         self.armed = armed
         self.commanded_rad_s = self.rotors.command_speeds(controls, armed)
+
+    def command(self, controls: list[float], armed: bool) -> None:
+        """The fc's answer to the frame just sent: applied now, or after the configured latency."""
+        if not self._latency_on:
+            self.set_controls(controls, armed)
+            return
+        t = self.timing
+        delay_s = t.latency_s + (self._timing_rng.uniform(0.0, t.latency_jitter_s) if t.latency_jitter_s > 0.0 else 0.0)
+        effect = self.step_index + int(round(delay_s / self.dt_s))
+        if self._pending:
+            effect = max(effect, self._pending[-1][0])  # a later answer never overtakes an earlier one
+        if effect <= self.step_index:
+            self.set_controls(controls, armed)
+        else:
+            self._pending.append((effect, controls, armed))
+
+    def _apply_due_controls(self) -> int | None:
+        """Apply latency-delayed controls whose step has come; the step the next one is due at."""
+        pending = self._pending
+        while pending and pending[0][0] <= self.step_index:
+            _, controls, armed = pending.pop(0)
+            self.set_controls(controls, armed)
+        return pending[0][0] if pending else None
+
+    def frame_steps(self) -> int:
+        """Physics steps in the next frame: the nominal count, or with the fc's sample time jittered."""
+        n = self.steps_per_frame
+        self._frames += 1
+        j = self.timing.loop_jitter
+        if j <= 0.0:
+            return n
+        if self.timing.loop_jitter_distribution == "uniform":
+            frac = self._timing_rng.uniform(-j, j)
+        else:
+            frac = min(max(self._timing_rng.normal(0.0, j), -0.49), 0.49)
+        end = self._frames * n + int(round(frac * n))  # the frame's sample instant, around its nominal time
+        return max(end - self.step_index, 1)
 
     def _disturbance_moment(self, d: DisturbanceSample) -> tuple[float, float, float]:
         """External torque plus J * (the paper gamma as angular acceleration), cached per sample."""
@@ -131,8 +173,10 @@ class Simulator:
             return
         body, rotors, dist = self.body, self.rotors, self.disturbances
         dt = self.dt_s
-        cmd = self.commanded_rad_s
-        for _ in range(self.steps_per_frame):
+        for _ in range(self.frame_steps()):
+            if self._pending:
+                self._apply_due_controls()
+            cmd = self.commanded_rad_s
             d = dist.at(self.step_index)
             if d is not self.last_disturbance:  # a new value: keep the bound actually applied, per step
                 g = max(abs(d.gamma_m_s4[0]), abs(d.gamma_m_s4[1]))
@@ -151,17 +195,19 @@ class Simulator:
         body, rotors, dist = self.body, self.rotors, self.disturbances
         table, cycle = self._due_table, self._cycle
         dt = self.dt_s
-        cmd = self.commanded_rad_s
-        left = self.steps_per_frame
+        left = self.frame_steps()
         d = dist.at(self.step_index)
         while left:
+            next_effect = self._apply_due_controls() if self._pending else None
+            cmd = self.commanded_rad_s
             if d is not self.last_disturbance:  # a new value: keep the bound actually applied, per step
                 g = max(abs(d.gamma_m_s4[0]), abs(d.gamma_m_s4[1]))
                 if g > self.max_abs_gamma:
                     self.max_abs_gamma = g
             run = 1  # extend over steps with the same disturbance and no sensor due before their end
             nxt = None
-            while run < left and not table[(self.step_index + run) % cycle]:
+            while run < left and not table[(self.step_index + run) % cycle] and (
+                    next_effect is None or self.step_index + run < next_effect):
                 nxt = dist.at(self.step_index + run)
                 if nxt is not d:
                     break

@@ -201,7 +201,7 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     port = int(m.group(1))
     try:
         fc = _start(["fc", "--scenario", str(scenario_file), "--sim-link", f"udpout:127.0.0.1:{port}",
-                     "--capture", str(out / "fc.cap"), "--exit-when-done", *clock], out / "fc.log")
+                     "--capture", str(out / "fc.cap"), "--exit-when-done", "--seed", str(seed), *clock], out / "fc.log")
         recorder = McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"])
     except BaseException:
         _stop(plant)

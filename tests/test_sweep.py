@@ -1,0 +1,56 @@
+"""`quadsitl sweep` on a real Dask LocalCluster with 2 workers: rows, heatmaps, failures, resume, seeds."""
+
+import csv
+
+import matplotlib.image as mpimg
+import pytest
+
+from tests.test_fly import SHORT
+from tools.sweep import Axis, overrides_for, read_rows, run_point, sweep
+
+pytest.importorskip("distributed")
+
+
+def test_axes_parse_lists_ranges_and_aliases():
+    assert Axis.parse("smc.rho=0.4,1.2").values == (0.4, 1.2)
+    assert Axis.parse("plant.timing.loop_jitter=0:0.3:4").values == (0.0, 0.1, 0.2, 0.3)
+    with pytest.raises(ValueError, match="KEY=V1"):
+        Axis.parse("smc.rho")
+    assert overrides_for("disturbance.L", 1.5) == ["plant.disturbances.0.bound_L=1.5", "plant.disturbances.0.offset=0.9"]
+
+
+def test_small_sweep_on_two_workers_with_a_failure_and_a_resume(tmp_path):
+    out = tmp_path / "sw"
+    rho = Axis.parse("smc.rho=0.4,1.2")
+    jitter = Axis.parse("plant.timing.loop_jitter=0,0.3")
+    first = sweep("paper-case1", [rho, jitter], workers=2, out=out, extra=SHORT, timeout_s=300)
+    assert first.ran == 4
+    rows = read_rows(out / "results.csv")
+    assert len(rows) == 4 and {r["status"] for r in rows} == {"ok"}
+    by = {(float(r["smc.rho"]), float(r["plant.timing.loop_jitter"])): r for r in rows}
+    assert by[(0.4, 0.0)]["diverged"] == "True" and by[(1.2, 0.0)]["diverged"] == "False"  # rho < L = 1 vs rho > L
+    assert float(by[(1.2, 0.3)]["tracking_rms_m"]) < 0.05
+    png = out / "heatmap_smc_rho__plant_timing_loop_jitter.png"
+    assert mpimg.imread(png).shape[0] > 100
+    summary = (out / "summary.md").read_text()
+    assert "boundary" in summary and "smc.rho=0.4" in summary
+    # resume with a larger grid: only the new points run; a bad value is a row with its reason
+    second = sweep("paper-case1", [Axis.parse("smc.rho=-1,0.4,1.2"), jitter], workers=2, out=out, extra=SHORT,
+                   timeout_s=300)
+    assert second.ran == 2
+    rows = read_rows(out / "results.csv")
+    assert len(rows) == 6
+    bad = [r for r in rows if float(r["smc.rho"]) == -1.0]
+    assert len(bad) == 2 and all(r["status"] == "failed" and "SMC_RHO" in r["reason"] for r in bad)
+    with (out / "results.csv").open() as f:
+        assert len(list(csv.reader(f))) == 7  # one header
+
+
+def test_the_same_seed_gives_the_same_row(tmp_path):
+    keys, values = ["plant.timing.loop_jitter", "fc.timing.missed_tick_probability"], [0.3, 0.05]
+    a = run_point("paper-case1", keys, values, 4, str(tmp_path / "a"), 300, SHORT)
+    b = run_point("paper-case1", keys, values, 4, str(tmp_path / "b"), 300, SHORT)
+    assert a["status"] == "ok"
+    for row in (a, b):
+        row.pop("wall_seconds")
+    assert a == b
