@@ -47,6 +47,8 @@ PLAN_MODE = {  # what the scenario plan's phases look like to a ground station
 OFFBOARD_LOSS_MODE = ("position", "position", "position", "return", "land", "hold")  # COM_OBL_RC_ACT
 LINK_LOSS_MODE = (None, "hold", "return", "land")  # NAV_DLL_ACT
 IN_AIR_HEIGHT_M = 0.3
+LANDED_XY_SPEED_M_S = 0.5  # PX4's land detector also wants the vehicle not sliding
+LIFTOFF_REF_M = 0.1  # offboard: a reference this far above the ground lifts the vehicle off
 GROUND_PRESS_M = 0.1  # the idle reference on the ground lies this far below it
 
 # MAV_LANDED_STATE values (kept here so the commander stays free of the MAVLink dialect)
@@ -92,6 +94,7 @@ class _Leg:
     targets: list[tuple[float, float, float]]
     then: str  # "hold", "land" or "next" (the mission's next item)
     move: Move | None = None
+    limits: Limits | None = None  # the moves' limits, when not the MPC_* ones (a landing's descent)
 
 
 @dataclass
@@ -227,6 +230,9 @@ class Commander:
         self.leg = None
         self.landed_since = None
         self.disarm_at = None
+        self.landed = True  # PX4 too: a disarmed vehicle is on the ground (or will be)
+        if self.mode in ("land", "return", "takeoff"):
+            self.mode = "hold"  # the next arming should not be refused for the mode a landing left behind
         self._say(SEVERITY_INFO, reason)
         return OK
 
@@ -256,6 +262,7 @@ class Commander:
         elif mode == "offboard":
             self.offboard_move = None
             self.offboard_goal = None
+            self._offboard_t = None
         elif mode == "mission" and (previous != "mission" or self.mission.finished) and self.armed:
             self._start_mission(t)
         return OK
@@ -268,8 +275,8 @@ class Commander:
         alt = self.params["MIS_TAKEOFF_ALT"] if altitude_m is None else altitude_m
         if not 0.5 <= alt <= 500.0:
             return Answer(False, f"Takeoff denied: altitude {alt:.1f} m outside 0.5..500 m")
-        here = self.ref.pos if not self.landed else self.ground_ned
-        target = (here[0], here[1], self._home()[2] - alt)
+        here = self._stop_point() if not self.landed else self.ground_ned
+        target = (here[0], here[1], min(self._home()[2] - alt, here[2]))  # in the air: climb, never descend
         if yaw_rad is not None and math.isfinite(yaw_rad):
             self.yaw = yaw_rad
         self.mode = "takeoff"
@@ -291,7 +298,7 @@ class Commander:
         if not self.armed or self.landed:
             return OK
         home = self._home()
-        here = self.ref.pos
+        here = self._stop_point()
         alt = max(self.params["RTL_RETURN_ALT"], home[2] - here[2])
         z = home[2] - alt
         self._fly([(here[0], here[1], z), (home[0], home[1], z)], "land", t)
@@ -397,24 +404,34 @@ class Commander:
 
     # ------------------------------------------------------------------ moves
 
+    def _stop_point(self) -> tuple[float, float, float]:
+        """Where the reference would come to rest braking at the acceleration limits (itself when still)."""
+        if all(v == 0.0 for v in self.ref.vel):
+            return self.ref.pos
+        return brake(self.ref, self.last_t, self._limits()).end
+
     def _hold_here(self) -> None:
         """Stop where the reference is (braking if it moves) and hold."""
         self.leg = None
         if any(v != 0.0 for v in self.ref.vel) and not self.landed:
             self.leg = _Leg([], "hold", brake(self.ref, self.last_t, self._limits()))
 
-    def _fly(self, targets: list[tuple[float, float, float]], then: str, t: float) -> None:
+    def _fly(self, targets: list[tuple[float, float, float]], then: str, t: float, limits: Limits | None = None) -> None:
+        """Move through `targets`, braking first if the reference is moving, then do `then`."""
         if self.landed:
             self.ref = hold(self.ground_ned)
             self._lift_off()
         self._phase = self.mode
-        self.leg = _Leg(list(targets), then)
-        self._next_move(t)
+        self.leg = _Leg(list(targets), then, limits=limits)
+        if any(v != 0.0 for v in self.ref.vel):
+            self.leg.move = brake(self.ref, t, self._limits())  # stop, then go: never a loop back
+        else:
+            self._next_move(t)
 
     def _next_move(self, t: float) -> None:
         leg = self.leg
         if leg.targets:
-            leg.move = move_to(self.ref, leg.targets.pop(0), t, self._limits())
+            leg.move = move_to(self.ref, leg.targets.pop(0), t, leg.limits or self._limits())
         else:
             leg.move = None
 
@@ -443,13 +460,12 @@ class Commander:
         return ref
 
     def _land_here(self, t: float) -> None:
-        here = self.ref.pos
+        here = self._stop_point()  # brake, then descend: never back past the point where land was asked
         floor = self.ground_ned[2] if self.origin is None else max(self.ground_ned[2], self._home()[2])
         end = (here[0], here[1], floor + LAND_SINK_M)
         lim = self._limits()
-        speed = self.params["MPC_LAND_SPEED"]
-        self.leg = _Leg([], "hold", move_to(self.ref, end, t, Limits(lim.xy_speed, lim.up_speed, 1.5 * speed,
-                                                                     lim.xy_accel, lim.z_accel)))
+        speed = self.params["MPC_LAND_SPEED"]  # the mean speed of the cubic descent: its peak is 1.5 times it
+        self._fly([end], "hold", t, Limits(lim.xy_speed, lim.up_speed, 1.5 * speed, lim.xy_accel, lim.z_accel))
         self._phase = "land"
 
     def _detect_landing(self, t: float, est: Estimate, ref: Reference) -> None:
@@ -457,8 +473,9 @@ class Commander:
         if self.landed:
             return
         h = self.ground_ned[2] - est.position_ned[2]
-        asked_down = ref.pos[2] >= self.ground_ned[2] - LANDED_HEIGHT_M
-        if h < LANDED_HEIGHT_M and abs(est.velocity_ned[2]) < LANDED_SPEED_M_S and asked_down:
+        asked_down = ref.pos[2] >= self.ground_ned[2] - LANDED_HEIGHT_M and ref.vel[2] >= 0.0  # not climbing
+        still = abs(est.velocity_ned[2]) < LANDED_SPEED_M_S and math.hypot(*est.velocity_ned[:2]) < LANDED_XY_SPEED_M_S
+        if h < LANDED_HEIGHT_M and still and asked_down:
             if self.landed_since is None:
                 self.landed_since = t
             elif t - self.landed_since >= LANDED_TIME_S:
@@ -504,8 +521,6 @@ class Commander:
         elif sp.yaw_rate_rad_s is not None:
             self.yaw = math.remainder(self.yaw + sp.yaw_rate_rad_s * dt, math.tau)
         prev = self.ref
-        if self.landed:
-            prev = hold(self.ground_ned)
         if sp.pos is not None and sp.vel is not None:  # a trajectory point: r and r' (and r'') as given
             self.offboard_move = None
             ref = Reference(sp.pos, sp.vel, sp.acc or (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -527,7 +542,8 @@ class Commander:
             ref = Reference(pos, vel, tuple(acc), (0.0, 0.0, 0.0))  # type: ignore[arg-type]
         else:
             ref = hold(prev.pos)
-        if self.landed and ref.pos[2] < self.ground_ned[2] - IN_AIR_HEIGHT_M:
+        if self.landed and (ref.pos[2] < self.ground_ned[2] - LIFTOFF_REF_M
+                            or self.est.position_ned[2] < self.ground_ned[2] - IN_AIR_HEIGHT_M):
             self._lift_off()  # the setpoint lifts the vehicle off
         return ref
 
@@ -535,47 +551,49 @@ class Commander:
 
     def _start_mission(self, t: float) -> None:
         m = self.mission
-        m.finished = False
-        m.reached_at = None
         if not m.items:
             return
+        if m.finished:  # flown to the end before: start again from the first item, as PX4 does
+            m.current = 0
+        m.finished = False
+        m.reached_at = None
         m.current = min(m.current, len(m.items) - 1)
+        prefix: list[tuple[float, float, float]] = []
+        here = self._stop_point() if not self.landed else self.ground_ned
         if self.landed and m.items[m.current].kind != "takeoff":  # PX4 inserts a take-off first
-            alt = self.params["MIS_TAKEOFF_ALT"]
-            self._fly([(self.ground_ned[0], self.ground_ned[1], self._home()[2] - alt)], "hold", t)
-            self.leg.then = "start"
-        self._fly_item(t)
+            here = (self.ground_ned[0], self.ground_ned[1], self._home()[2] - self.params["MIS_TAKEOFF_ALT"])
+            prefix = [here]
+        self._fly_item(t, prefix, here)
 
-    def _fly_item(self, t: float) -> None:
+    def set_mission_current(self, t: float, seq: int) -> None:
+        """MISSION_SET_CURRENT: fly from item `seq` now if the mission is flying, else start there."""
+        m = self.mission
+        if not 0 <= seq < len(m.items):
+            return
+        m.current = seq
+        m.finished = False
+        m.reached_at = None
+        if self.mode == "mission" and self.armed and not self.landed:
+            self._fly_item(t, [], self._stop_point())
+
+    def _fly_item(self, t: float, prefix: list[tuple[float, float, float]], here: tuple[float, float, float]) -> None:
+        """Fly to the current item (after `prefix`, the inserted take-off), from `here`."""
         m = self.mission
         item = m.items[m.current]
         home = self._home()
-        here = self.ref.pos if not self.landed else self.ground_ned
-        if self.leg is not None and self.leg.then == "start":  # after the inserted take-off
-            leg = self.leg
-            leg.then = "next_item"
         if item.kind == "land":
             p = item.pos_ned
             target = (here[0] if math.isnan(p[0]) else p[0], here[1] if math.isnan(p[1]) else p[1], here[2])
-            self._queue([target], "land", t)
+            self._fly([*prefix, target], "land", t)
             return
         if item.kind == "return":
             alt = max(self.params["RTL_RETURN_ALT"], home[2] - here[2])
-            self._queue([(here[0], here[1], home[2] - alt), (home[0], home[1], home[2] - alt)], "land", t)
+            self._fly([*prefix, (here[0], here[1], home[2] - alt), (home[0], home[1], home[2] - alt)], "land", t)
             return
-        p = item.pos_ned
-        target = tuple(h if math.isnan(v) else v for v, h in zip(p, here))
+        target = tuple(h if math.isnan(v) else v for v, h in zip(item.pos_ned, here))
         if math.isfinite(item.yaw_rad):
             self.yaw = item.yaw_rad
-        self._queue([target], "next", t)  # type: ignore[list-item]
-
-    def _queue(self, targets: list[tuple[float, float, float]], then: str, t: float) -> None:
-        """Fly targets after any leg in progress (the inserted take-off), else now."""
-        if self.leg is not None and self.leg.then == "next_item":
-            self.leg.targets.extend(targets)
-            self.leg.then = then
-            return
-        self._fly(targets, then, t)
+        self._fly([*prefix, target], "next", t)  # type: ignore[list-item]
 
     def _mission_arrived(self, t: float) -> None:
         m = self.mission
@@ -592,7 +610,7 @@ class Commander:
             self._mission_done()
             return
         m.current += 1
-        self._fly_item(t)
+        self._fly_item(t, [], self.ref.pos)
 
     def _mission_done(self) -> None:
         self.mission.finished = True

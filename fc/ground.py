@@ -126,7 +126,9 @@ class GroundServices:
 
     def _takeoff(self, m) -> tuple[int, list[bytes]]:
         alt = m.z if m.get_type() == "COMMAND_INT" else m.param7
-        above_home = None if math.isnan(alt) else alt - self.home.alt_m  # param7 is AMSL
+        relative = m.get_type() == "COMMAND_INT" and m.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                                                 mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        above_home = None if math.isnan(alt) else (alt if relative else alt - self.home.alt_m)  # param7 is AMSL
         if above_home is not None and not math.isfinite(above_home):
             return self._result(Answer(False, "Takeoff denied: altitude not finite"))
         return self._result(self.commander.takeoff(self._t, above_home, math.radians(m.param4)

@@ -109,9 +109,11 @@ class MissionService:
             self.items = []
             return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mission_type)]
         if t == "MISSION_SET_CURRENT":
-            if 0 <= msg.seq < len(self.items):
-                self.commander.mission.current = msg.seq
+            self.commander.set_mission_current(self.commander.last_t, msg.seq)
             return []
+        if t == "MISSION_ACK" and self._partner == src and msg.type != mavlink.MAV_MISSION_ACCEPTED:
+            log.warning("mission upload from %s cancelled by the sender (result %d)", src, msg.type)
+            self._partner = None  # the uploader gave up
         return []  # MISSION_ACK from the ground ends a download: nothing to answer
 
     def poll(self, now_us: int) -> list[bytes]:
@@ -136,6 +138,9 @@ class MissionService:
             return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED if answer.ok else mavlink.MAV_MISSION_DENIED)]
         if count > 1000:
             return [self._ack(src, mavlink.MAV_MISSION_NO_SPACE)]
+        if self._partner is not None and self._partner != src:  # PX4: busy with another uploader
+            return [self._ack(src, mavlink.MAV_MISSION_DENIED),
+                    self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_WARNING, b"mission upload busy")]
         self._partner, self._count, self._incoming = src, count, []
         self._last_rx_us, self._retries = now_us, 0
         return [self._request(0)]
@@ -159,6 +164,7 @@ class MissionService:
             return [self._ack(src, result), self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_WARNING,
                                                              f"mission item {msg.seq}: {reason}".encode()[:50])]
         self._incoming.append(msg)
+        self._retries = 0  # the budget of re-requests is per item
         if len(self._incoming) < self._count:
             return [self._request(len(self._incoming))]
         self._partner = None

@@ -10,8 +10,9 @@ Each service takes a decoded message and returns the packets to answer with; the
   check runs again) and is saved to the parameter file, which is read back at start.
 - Commands: every COMMAND_LONG / COMMAND_INT gets exactly one COMMAND_ACK; a command nobody handles gets
   MAV_RESULT_UNSUPPORTED; a resent duplicate of an accepted command (same sender, command and parameters
-  within 1.5 s, as MAVSDK retries) is acknowledged again and not run twice. A refused command changed
-  nothing, so sending it again (say, take-off once armed) runs it again.
+  within 1.5 s, as MAVSDK retries, with no other command from that sender in between) is acknowledged
+  again and not run twice. A refused command changed nothing, so sending it again (say, take-off once
+  armed) runs it again; arm, disarm, arm runs all three.
 """
 
 from __future__ import annotations
@@ -179,6 +180,8 @@ class CommandService:
                 except (ValueError, ConfigError) as exc:
                     log.warning("command %d refused: %s", msg.command, exc)
                     result = mavlink.MAV_RESULT_DENIED
+            if msg.command not in self.idempotent:  # a new command from this sender: its earlier ones are done
+                self._recent = {k: v for k, v in self._recent.items() if k[0] != src}
             if result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
                 self._recent[key] = (result, now_us)  # a refusal changed nothing: a resend may run again
         return [self.packer.pack("COMMAND_ACK", msg.command, result, 0, 0, src[0], src[1]), *extra]

@@ -192,10 +192,11 @@ def test_offboard_loss_takes_com_obl_rc_act():
 def test_set_mode_message_do_set_mode_and_unknown_modes():
     st = Station()
     st.take_off()
+    before = len(st.heard)
     st.send(st.mav.set_mode_encode(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_POSCTL))
     st.run(1.2)
     assert st.mode() == PX4_POSCTL
-    assert not [m for m in st.heard if m.get_type() == "COMMAND_ACK" and m.command == 11]  # SET_MODE: no ACK
+    assert not [m for m in st.heard[before:] if m.get_type() == "COMMAND_ACK"]  # SET_MODE: no ACK, the heartbeat says
     st.send(st.mav.set_mode_encode(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0x00010000))  # manual
     st.run(1.2)
     assert st.mode() == PX4_POSCTL and any("not available" in t for t in st.texts())
@@ -301,3 +302,81 @@ def test_bad_mission_items_end_the_upload_with_the_reason():
     st.run(0.1)
     assert st.last("MISSION_ACK").type == mavlink.MAV_MISSION_UNSUPPORTED
     assert st.flight.fc.ground.missions.items == []
+
+
+def test_offboard_velocity_from_the_ground_lifts_off_and_is_not_disarmed_as_landed():
+    st = Station("fc.params.COM_DISARM_PRFLT=3")
+    st.run(1.0)
+    st.stream = (1, 0x09C7, 0, 0, 0, 0.0, 0.0, -0.5, 0, 0, 0, 0.0, 0.0)  # climb at 0.5 m/s
+    st.run(0.3)
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    st.run(6.0)
+    assert st.commander.armed and not st.commander.landed
+    assert st.last("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+    assert -st.truth[2] > 2.0
+
+
+def test_land_while_moving_brakes_first_and_never_backtracks():
+    st = Station()
+    st.take_off()
+    here = st.commander.ref.pos
+    st.stream = (1, 0x09C7, 0, 0, 0, 2.0, 0.0, 0.0, 0, 0, 0, 0.0, 0.0)  # 2 m/s north
+    st.run(0.3)
+    st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    st.run(6.0)
+    start = len(st.refs)
+    assert st.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
+    assert st.run(40.0, until=lambda: not st.commander.armed)
+    north = [r.pos[0] for r in st.refs[start:]]
+    assert all(b >= a - 1e-9 for a, b in zip(north, north[1:]))  # braking only: no turn back
+    stop = north[0] + 2.0 ** 2 / (2 * st.commander.params["MPC_ACC_HOR"])
+    assert abs(st.truth[0] - stop) < 0.3 and north[-1] > here[0] + 10.0
+    assert st.truth[2] == 0.0
+
+
+def test_a_slow_high_take_off_is_not_mistaken_for_a_landing():
+    st = Station("fc.params.MIS_TAKEOFF_ALT=100")
+    st.run(1.0)
+    st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    st.command(mavlink.MAV_CMD_NAV_TAKEOFF, *NAN7)
+    st.run(5.0)
+    assert st.commander.armed and st.commander.mode == "takeoff" and -st.truth[2] > 0.3
+    assert not any("Landing detected" in t for t in st.texts())
+
+
+def test_rearming_after_a_landing_or_a_forced_disarm_and_quick_command_changes():
+    st = Station()
+    st.take_off()
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mavlink.MAV_RESULT_ACCEPTED  # in the air
+    st.run(3.0)
+    assert st.truth[2] == 0.0 and st.commander.mode == "hold"
+    # arm, disarm, arm inside MAVSDK's 1.5 s resend window: three commands, all run
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert st.commander.armed
+    assert st.command(mavlink.MAV_CMD_NAV_TAKEOFF, *NAN7) == mavlink.MAV_RESULT_ACCEPTED
+    assert st.run(15.0, until=lambda: st.commander.mode == "hold")
+    st.command(mavlink.MAV_CMD_NAV_LAND)
+    assert st.run(30.0, until=lambda: not st.commander.armed)
+    st.run(1.1)
+    assert st.mode() == PX4_AUTO_LOITER  # the landing's mode does not block the next arming
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_mission_set_current_replans_the_leg_in_flight():
+    st = Station()
+    st.run(1.0)
+    items = [_item(st, 0, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 3.0)] + [
+        _item(st, k, mavlink.MAV_CMD_NAV_WAYPOINT, 4.0 * k, 0, 3.0) for k in range(1, 5)]
+    assert [a.type for a in _upload(st, items)] == [mavlink.MAV_MISSION_ACCEPTED]
+    st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4)
+    st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert st.run(30.0, until=lambda: st.commander.mission.current == 1)
+    st.run(1.0)
+    st.send(st.mav.mission_set_current_encode(1, 1, 3))
+    assert st.run(60.0, until=lambda: st.commander.mission.finished)
+    reached = [m.seq for m in st.heard if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached == [0, 3, 4]
+    assert abs(st.truth[0] - 16.0) < 0.2

@@ -10,7 +10,7 @@ import time
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=["plant", "fly", "loop"], help="what to measure")
+    p.add_argument("what", choices=["plant", "fly", "loop", "sweep"], help="what to measure")
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement (plant)")
     p.add_argument("--runs", type=int, default=3, help="flights to fly (fly); the median is the figure")
 
@@ -120,6 +120,28 @@ def bench_fly(runs: int) -> None:
     print(f"peak resident memory: plant {w['peak_rss_mb']['plant']:.1f} MB, fc {w['peak_rss_mb']['fc']:.1f} MB")
 
 
+def bench_sweep() -> None:
+    """Sweep throughput on a fixed small grid (4 points of a 26 s flight), with 1 worker, then 2, same run."""
+    import tempfile
+
+    from tools.sweep import Axis, sweep
+
+    short = ["flight.trajectory.type=cubic", "flight.trajectory.duration_s=15", "flight.trajectory.to_ned_m=[20, 5, 0]",
+             "flight.takeoff_duration_s=3", "flight.hold_before_s=1", "flight.hold_after_s=1", "flight.land_duration_s=3"]
+    axes = [Axis.parse("smc.rho=0.8,1.2"), Axis.parse("plant.timing.loop_jitter=0,0.3")]
+    rates = {}
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            start = time.monotonic()
+            result = sweep("paper-case1", axes, workers=workers, out=tmp, extra=short)
+            wall = time.monotonic() - start
+        sim = sum(float(r["sim_seconds"]) for r in result.rows if r.get("sim_seconds"))
+        rates[workers] = sim / wall
+        print(f"{workers} worker(s): {len(result.rows)} flights, {sim:.0f} simulated s in {wall:.1f} s of wall time "
+              f"(cluster start included): {rates[workers]:.1f} simulated s per wall s")
+    print(f"sweep throughput, 2 workers / 1 worker: {rates[2] / rates[1]:.2f}x (floor 1.7x)")
+
+
 def main(args: argparse.Namespace) -> int:
     if args.what == "plant":
         bench_plant(args.seconds)
@@ -129,4 +151,6 @@ def main(args: argparse.Namespace) -> int:
         from tools.benchloop import bench_loop
 
         return bench_loop()
+    elif args.what == "sweep":
+        bench_sweep()
     return 0

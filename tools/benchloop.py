@@ -73,6 +73,7 @@ def bench_loop() -> int:
             sdk = GroundClient(f"udpin:127.0.0.1:{sdk_port}")
             sdk.connect()
             sdk.take_off(3.0)
+            sdk.set_param("COM_DL_LOSS_T", 60.0)  # the quiet phase is longer than the default 10 s
             listener = GroundClient(f"udpin:127.0.0.1:{qgc_port}")
             listener.connect()
             listener._next_hb = float("inf")  # silent: it only reads
@@ -84,6 +85,7 @@ def bench_loop() -> int:
             sdk.pump(0.0)
             hold = sdk.latest["POSITION_TARGET_LOCAL_NED"]
             rtts: list[float] = []
+            lost = [0]
             pending: dict[str, float] = {}
             next_at = {"qgc": 0.0, "sp": 0.0, "cmd": 0.0, "tcp": 0.0}
 
@@ -103,8 +105,9 @@ def bench_loop() -> int:
                     next_at["sp"] = now + 0.05
                     sdk.send(sdk.mav.set_position_target_local_ned_encode(
                         0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x09F8, hold.x, hold.y, hold.z, 0, 0, 0, 0, 0, 0, 0, 0))
-                if now >= next_at["cmd"]:
-                    next_at["cmd"] = now + 0.1
+                if now >= next_at["cmd"] and ("cmd" not in pending or now - pending["cmd"] > 0.5):
+                    next_at["cmd"] = now + 0.1  # one command in flight at a time (a lost one times out)
+                    lost[0] += "cmd" in pending
                     pending["cmd"] = time.monotonic()
                     sdk.send(sdk.mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                                          mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))
@@ -131,6 +134,6 @@ def bench_loop() -> int:
     if len(r):
         p50, p99 = np.percentile(r, (50, 99))
         print(f"command round trip through the bridge (COMMAND_LONG -> COMMAND_ACK, udp): p50 {p50:.2f} ms, "
-              f"p99 {p99:.2f} ms, max {r.max():.2f} ms over {len(r)} commands "
+              f"p99 {p99:.2f} ms, max {r.max():.2f} ms over {len(r)} commands ({lost[0]} unanswered in 0.5 s) "
               f"({'within' if p50 <= 5.0 else 'NOT within'} 5 ms at p50)")
     return 0
