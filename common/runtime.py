@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import sys
 from typing import Callable
@@ -33,3 +34,15 @@ def on_stop_signal(callback: Callable[[str], None]) -> None:
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+
+
+def spin_seconds(default: float = 0.0005) -> float:
+    """How long a lockstep part polls its socket before blocking (QUADSITL_SPIN_S overrides).
+
+    Polling shaves the wake-up off each exchange, at the price of a busy core; `quadsitl sweep`
+    sets 0 so that each flight keeps to about one core and parallel flights do not fight.
+    """
+    try:
+        return max(0.0, float(os.environ.get("QUADSITL_SPIN_S", default)))
+    except ValueError:
+        return default

@@ -56,6 +56,7 @@ LANDED_HEIGHT_M = 0.08
 LANDED_SPEED_M_S = 0.15
 LANDED_TIME_S = 0.5
 LAND_SINK_M = 0.5  # the landing reference ends this far below the floor, so the vehicle settles
+GIVE_UP_AFTER_S = 30.0  # a landing not detected this long after its reference ended: the run is over
 
 
 class Setpoint(NamedTuple):
@@ -77,6 +78,7 @@ class ScenarioFlight:
         self.landed_since: float | None = None
         self.yaw = math.radians(cfg.yaw_deg)
         self.done = False
+        self.gave_up = False  # done without a detected landing
         self._last_ref = hold((0.0, 0.0, 0.0))
 
     def _enter(self, phase: Phase, t: float, leg: Segment | None = None) -> None:
@@ -118,6 +120,10 @@ class ScenarioFlight:
             self._begin_landing(t)
         if self.phase not in ("preflight", "land", "landed") and t >= c.max_duration_s:
             self._begin_landing(t)
+        if self.phase == "land" and elapsed > c.land_duration_s + GIVE_UP_AFTER_S:
+            self._enter("landed", t)  # never came down (diverged, tumbling): stop the motors and end the run
+            self.gave_up = True
+            self.done = True
         if self.phase == "land":
             h = -est.position_ned[2] + self.origin[2]
             if h < LANDED_HEIGHT_M and abs(est.velocity_ned[2]) < LANDED_SPEED_M_S:

@@ -16,11 +16,13 @@ import random
 import time
 from dataclasses import dataclass
 
+from common.runtime import spin_seconds
 from common.capture import CaptureWriter
 from common.fastmav import BadData, FastPacker, FastParser, Lazy, Skipped, Unknown, fast_type, is_bad, is_unknown
 from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
 from common.transport import Link, LinkError
 from fc.core import INTERNAL_FIELDS, FlightComputer, TickResult
+from fc.flight import GIVE_UP_AFTER_S
 from fc.scheduler import DeadlineTicker, LockstepTicker, LoopStats
 from fc.ground import GroundServices
 from fc.telemetry import Status, Telemetry
@@ -29,7 +31,7 @@ from fc.wire import SimDecoder, actuator_controls
 log = logging.getLogger("quadsitl.fc")
 FAST_TYPES = frozenset([*(fast_type(n) for n in SimDecoder.FAST), Lazy])
 
-SPIN_S = 0.0005  # poll this long after answering before blocking in select
+SPIN_S = spin_seconds()  # poll this long before blocking (DESIGN.md: poll briefly, then block)
 BLOCK_S = 0.2
 WARN_EVERY_S = 5.0
 LINGER_S = 0.5  # keep answering this long (sim time) after the flight is done
@@ -165,7 +167,12 @@ class FcServer:
             if self.fc.commander.done and self.done_at_us is None:
                 self.done_at_us = t_us
                 self.done_wall = time.monotonic()
-                log.info("flight done at t=%.3f s (phase %s)", t_us * 1e-6, r.setpoint.phase)
+                plan = self.fc.commander.plan
+                if plan is not None and plan.gave_up:
+                    log.warning("no landing detected %.0f s after the landing reference ended (diverged?): motors off, "
+                                "run over at t=%.3f s", GIVE_UP_AFTER_S, t_us * 1e-6)
+                else:
+                    log.info("flight done at t=%.3f s (phase %s)", t_us * 1e-6, r.setpoint.phase)
         self._publish(t_us, t_us if lockstep else int(time.monotonic() * 1e6))
 
     def _request_message(self, m) -> tuple[int, list[bytes]]:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.runtime import spin_seconds
 from common.capture import CaptureWriter
 from common.fastmav import FastPacker, FastParser, is_bad, is_unknown
 from common.mav import PLANT_COMPONENT, PLANT_SYSTEM, mavlink
@@ -35,7 +36,7 @@ TRUTH_FIELDS = (
     "f_n", "f_e", "f_d", "m_x", "m_y", "m_z", "wind_n", "wind_e", "wind_d", "armed", "gamma_max",
 )
 
-SPIN_S = 0.0005  # poll the socket this long before blocking (DESIGN.md: poll briefly, then block)
+SPIN_S = spin_seconds()  # poll this long before blocking (DESIGN.md: poll briefly, then block)
 BLOCK_S = 0.2  # longest single block, so signals are noticed
 WARN_EVERY_S = 3.0
 

@@ -33,7 +33,8 @@ def test_small_sweep_on_two_workers_with_a_failure_and_a_resume(tmp_path):
     png = out / "heatmap_smc_rho__plant_timing_loop_jitter.png"
     assert mpimg.imread(png).shape[0] > 100
     summary = (out / "summary.md").read_text()
-    assert "boundary" in summary and "smc.rho=0.4" in summary
+    assert "| 0.4 | - | - | 0, 0.3 |" in summary and "| 1.2 | 0, 0.3 | - | - |" in summary  # tracks | bounded | diverges
+    assert "(0.4, 0) diverged | (1.2, 0) tracks" in summary
     # resume with a larger grid: only the new points run; a bad value is a row with its reason
     second = sweep("paper-case1", [Axis.parse("smc.rho=-1,0.4,1.2"), jitter], workers=2, out=out, extra=SHORT,
                    timeout_s=300)

@@ -92,3 +92,11 @@ def test_timing_faults_are_deterministic_for_a_seed():
     _, t_c, _ = _fly(*faults, seed=6)
     assert np.array_equal(t_a, t_b) and np.array_equal(x_a, x_b, equal_nan=True)
     assert not np.array_equal(t_a, t_c)
+
+
+def test_a_run_that_never_lands_ends_anyway():
+    """A diverged vehicle (here: 0.3 s of latency) is never detected as landed: the run still ends."""
+    flight, _, _ = _fly("plant.timing.latency_s=0.3")
+    plan = flight.fc.fc.commander.plan
+    assert flight.fc.fc.commander.done and plan.gave_up
+    assert flight.plant.sim.time_s < 60.0

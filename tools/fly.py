@@ -40,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key, e.g. fc.params.SMC_RHO=0.4")
     p.add_argument("--timeout", type=float, default=900.0, help="give up after this many wall seconds")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-mcap", action="store_true",
+                   help="keep the parts' captures but skip flight.mcap (`quadsitl mcap RUN_DIR` builds it later)")
 
 
 @dataclass
@@ -174,7 +176,8 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> tuple[int, float]:
 
 
 def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: bool = False,
-        overrides: list[str] = (), timeout_s: float = 900.0, figures: bool = True, echo=print) -> FlightRun:
+        overrides: list[str] = (), timeout_s: float = 900.0, figures: bool = True, echo=print,
+        mcap: bool = True) -> FlightRun:
     """Fly one scenario end to end; raises ConfigError for a bad scenario before starting anything."""
     from tools.metrics import compute_metrics, load_floats
     from tools.recorder import McapRecorder
@@ -238,7 +241,10 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
         signal.signal(signal.SIGTERM, previous_term)
         if realtime:
             _restore_cpu()
-        recorder.finish()
+        if mcap or realtime:
+            recorder.finish()
+        else:
+            recorder.abandon()
 
     truth = load_floats(out / "plant.cap", "plant/truth")
     internals = load_floats(out / "fc.cap", "fc/internals")
@@ -287,7 +293,8 @@ def summary(m: dict, out: Path, n_figures: int, n_messages: int) -> str:
         f"max tilt {math.degrees(m['max_tilt_rad']):.1f} deg",
         f"  disturbance |gamma| <= {d['max_abs_gamma_applied']:.3f} (L = {d['bound_L']:g}), rho = {d['rho']:g}: "
         f"{'rho > L' if d['rho_exceeds_L'] else 'rho <= L'}",
-        f"  wrote {out / 'flight.mcap'} ({n_messages} messages), metrics.json, {n_figures} figures "
+        (f"  wrote {out / 'flight.mcap'} ({n_messages} messages), " if n_messages else "  wrote captures (no MCAP), ")
+        + f"metrics.json, {n_figures} figures "
         f"({w.get('total_seconds', float('nan')):.1f} s in all)",
     ])
 
@@ -298,7 +305,7 @@ def main(args: argparse.Namespace) -> int:
     setup_logging("fly")
     try:
         run = fly(args.scenario, Path(args.out) if args.out else None, args.seed, args.realtime, args.set,
-                  args.timeout, not args.no_figures)
+                  args.timeout, not args.no_figures, mcap=not args.no_mcap)
     except ConfigError as exc:
         print(f"quadsitl fly: {exc}", file=sys.stderr)
         return 2

@@ -145,6 +145,14 @@ class McapRecorder:
         self.writer.flush()
         self._since_flush = 0
 
+    def abandon(self) -> None:
+        """Write nothing: close and remove the MCAP (the captures stay; `quadsitl mcap` rebuilds it)."""
+        self._file.close()
+        for r in self.readers:
+            r.close()
+        Path(self._file.name).unlink(missing_ok=True)
+        self.messages = 0
+
     def finish(self) -> None:
         self.poll()
         self.writer.finish()

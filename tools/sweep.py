@@ -1,7 +1,7 @@
 """`quadsitl sweep`: a grid of lockstep flights on Dask distributed, as a CSV, heatmaps and a summary.
 
-Each point is a full `quadsitl fly` (its own plant and fc processes over UDP, on ports of their own)
-run by a Dask worker as a subprocess, so a point that crashes or hangs costs only its own row. By
+Each point is a full `quadsitl fly` (its own plant and fc processes over UDP, on ports of their own;
+captures kept, MCAP left for `quadsitl mcap RUN_DIR`) run by a Dask worker as a subprocess, so a point that crashes or hangs costs only its own row. By
 default a `LocalCluster` of `--workers` processes; with `--scheduler ADDRESS`, any running Dask
 scheduler (its workers need quadsitl installed). Rows go to `results.csv` as points finish, so an
 interrupted sweep resumes from the rows it has: a point with a row (done or failed) is not run again.
@@ -20,6 +20,7 @@ import csv
 import itertools
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -84,13 +85,14 @@ def run_point(scenario: str, keys: list[str], values: list[float], seed: int, ou
               timeout_s: float, extra: list[str]) -> dict:
     """One flight as `quadsitl fly` (a subprocess, on whichever worker runs it); its results row."""
     sets = [o for k, v in zip(keys, values) for o in overrides_for(k, v)] + list(extra)
-    cmd = [sys.executable, "-m", "tools.cli", "fly", scenario, "--out", out_dir, "--seed", str(seed), "--no-figures",
+    cmd = [sys.executable, "-m", "tools.cli", "fly", scenario, "--out", out_dir, "--seed", str(seed), "--no-figures", "--no-mcap",
            "--timeout", str(timeout_s), *sum((["--set", s] for s in sets), [])]
     row: dict = {k: v for k, v in zip(keys, values)}
     row.update(seed=seed, status="ok", reason="")
     start = time.monotonic()
     try:
-        run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s + 60.0)
+        env = {**os.environ, "QUADSITL_SPIN_S": "0"}  # no busy polling: parallel flights share the cores
+        run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s + 60.0, env=env)
     except subprocess.TimeoutExpired:
         row.update(status="timeout", reason=f"no result after {timeout_s + 60:g} s of wall time")
         return row
@@ -254,26 +256,35 @@ def _slug(key: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in key)
 
 
-def boundary(result: SweepResult, axes: list[Axis], i: int, j: int) -> list[tuple[float, list, list]]:
-    """For each value of axis i: the values of axis j where the vehicle tracked and where it diverged."""
-    xs, ys, rms, div, _ = _grid(result, axes, i, j)
-    return [(x, [y for b, y in enumerate(ys) if np.isfinite(rms[b, a]) and not div[b, a]],
-             [y for b, y in enumerate(ys) if div[b, a]]) for a, x in enumerate(xs)]
+TRACKS_M = 0.05  # "tracks": not diverged and a horizontal RMS within this (the paper's Case I scale)
 
 
-def _edges(result: SweepResult, axes: list[Axis], i: int, j: int) -> list[str]:
-    """Neighbouring cells (along either axis) where one tracked and the other diverged."""
+def _classes(result: SweepResult, axes: list[Axis], i: int, j: int, tol: float):
+    """Per cell of the (i, j) plane: 'tracks' (RMS <= tol), 'bounded' (above tol), 'diverged', or None."""
     xs, ys, rms, div, _ = _grid(result, axes, i, j)
-    good = np.isfinite(rms) & ~div
+    cls = [[None if not np.isfinite(rms[b, a]) else "diverged" if div[b, a] else "tracks" if rms[b, a] <= tol
+            else "bounded" for a in range(len(xs))] for b in range(len(ys))]
+    return xs, ys, cls
+
+
+def boundary(result: SweepResult, axes: list[Axis], i: int, j: int, tol: float = TRACKS_M) -> list[tuple[float, dict]]:
+    """For each value of axis i: the values of axis j in each class."""
+    xs, ys, cls = _classes(result, axes, i, j, tol)
+    return [(x, {c: [y for b, y in enumerate(ys) if cls[b][a] == c] for c in ("tracks", "bounded", "diverged")})
+            for a, x in enumerate(xs)]
+
+
+def _edges(result: SweepResult, axes: list[Axis], i: int, j: int, tol: float = TRACKS_M) -> list[str]:
+    """Neighbouring cells (along either axis) where one tracks and the other does not."""
+    xs, ys, cls = _classes(result, axes, i, j, tol)
     out = []
     for b in range(len(ys)):
         for a in range(len(xs)):
             for db, da in ((0, 1), (1, 0)):
                 b2, a2 = b + db, a + da
-                if b2 < len(ys) and a2 < len(xs) and ((good[b, a] and div[b2, a2]) or (div[b, a] and good[b2, a2])):
-                    out.append(f"({axes[i].key}={xs[a]:g}, {axes[j].key}={ys[b]:g}) "
-                               f"{'tracks' if good[b, a] else 'diverges'} | ({axes[i].key}={xs[a2]:g}, "
-                               f"{axes[j].key}={ys[b2]:g}) {'tracks' if good[b2, a2] else 'diverges'}")
+                if b2 < len(ys) and a2 < len(xs) and None not in (cls[b][a], cls[b2][a2]) \
+                        and (cls[b][a] == "tracks") != (cls[b2][a2] == "tracks"):
+                    out.append(f"({xs[a]:g}, {ys[b]:g}) {cls[b][a]} | ({xs[a2]:g}, {ys[b2]:g}) {cls[b2][a2]}")
     return out
 
 
@@ -288,13 +299,18 @@ def write_summary(result: SweepResult, axes: list[Axis], scenario: str) -> Path:
     for i, j in itertools.combinations(range(len(axes)), 2):
         lines.append(f"## Stability boundary: {axes[j].key} against {axes[i].key}")
         lines.append("")
-        lines.append(f"| {axes[i].key} | tracks at {axes[j].key} | diverges at {axes[j].key} |")
-        lines.append("| --- | --- | --- |")
-        for x, good, bad in boundary(result, axes, i, j):
-            lines.append(f"| {x:g} | {', '.join(f'{v:g}' for v in good) or '-'} | {', '.join(f'{v:g}' for v in bad) or '-'} |")
+        lines.append(f"Tracks: not diverged and horizontal RMS <= {TRACKS_M * 100:g} cm; bounded: above that; "
+                     "diverged: the error grows or ends above 1 m.")
+        lines.append("")
+        lines.append(f"| {axes[i].key} | tracks at {axes[j].key} | bounded at | diverges at |")
+        lines.append("| --- | --- | --- | --- |")
+        for x, c in boundary(result, axes, i, j):
+            cells = [", ".join(f"{v:g}" for v in c[k]) or "-" for k in ("tracks", "bounded", "diverged")]
+            lines.append(f"| {x:g} | " + " | ".join(cells) + " |")
         lines.append("")
         edges = _edges(result, axes, i, j)
-        lines.append("The boundary lies between: " + ("; ".join(edges) if edges else "nowhere in this grid (one outcome only)") + ".")
+        lines.append(f"The boundary (as ({axes[i].key}, {axes[j].key})) lies between: "
+                     + ("; ".join(edges) if edges else "nowhere in this grid (one outcome only)") + ".")
         lines.append("")
     failed = [r for r in rows if r["status"] != "ok"]
     if failed:
