@@ -3,9 +3,11 @@
 import csv
 
 import matplotlib.image as mpimg
+import numpy as np
 import pytest
 
 from tests.test_fly import SHORT
+from tools.metrics import load_floats
 from tools.sweep import Axis, overrides_for, read_rows, run_point, sweep
 
 pytest.importorskip("distributed")
@@ -55,3 +57,11 @@ def test_the_same_seed_gives_the_same_row(tmp_path):
     for row in (a, b):
         row.pop("wall_seconds")
     assert a == b
+    # what the fc saw, read back from the run's own log (fc.cap, the fc's internals, one row per tick)
+    ticks = load_floats(tmp_path / "a" / "fc.cap", "fc/internals").t_us
+    d = np.diff(ticks)
+    assert d.min() >= 2000 and np.all(d % 1000 == 0)  # on the 1 ms physics grid, never closer than 4 - 2 ms
+    offsets = ticks - 4000 * np.round(ticks / 4000)
+    assert np.abs(offsets).max() <= 1000 and np.mean(offsets != 0) > 0.3  # sample times moved, by <= 0.3 T
+    frames = round(ticks[-1] / 4000) - round(ticks[0] / 4000) + 1
+    assert abs(1.0 - len(ticks) / frames - 0.05) < 0.015  # about 5 % of the ticks did not run

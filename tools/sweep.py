@@ -36,8 +36,8 @@ ALIASES = {
     "smc.k2": ["fc.params.SMC_K2={v}"], "smc.k3": ["fc.params.SMC_K3={v}"],
     "disturbance.L": ["plant.disturbances.0.bound_L={v}", "plant.disturbances.0.offset={offset}"],
 }
-METRIC_COLUMNS = ("tracking_rms_m", "tracking_max_m", "final_error_m", "diverged", "max_tilt_deg", "sim_seconds",
-                  "wall_seconds")
+METRIC_COLUMNS = ("tracking_rms_m", "tracking_max_m", "final_error_m", "diverged", "s_rms", "max_tilt_deg",
+                  "sim_seconds", "wall_seconds")
 
 
 @dataclass(frozen=True)
@@ -106,6 +106,7 @@ def run_point(scenario: str, keys: list[str], values: list[float], seed: int, ou
     row.update(
         tracking_rms_m=m["tracking_rms_m"]["horizontal"], tracking_max_m=m["tracking_max_m"]["horizontal"],
         final_error_m=m["final_error_m"], diverged=bool(m["diverged"]),
+        s_rms=math.hypot(m["s_rms"]["x"], m["s_rms"]["y"]) / math.sqrt(2.0),  # how hard the switching works
         max_tilt_deg=math.degrees(m["max_tilt_rad"]), sim_seconds=m["wall"].get("flight_sim_seconds", m["sim_seconds"]),
         wall_seconds=time.monotonic() - start,
     )
