@@ -65,3 +65,19 @@ def test_the_same_seed_gives_the_same_row(tmp_path):
     assert np.abs(offsets).max() <= 1000 and np.mean(offsets != 0) > 0.3  # sample times moved, by <= 0.3 T
     frames = round(ticks[-1] / 4000) - round(ticks[0] / 4000) + 1
     assert abs(1.0 - len(ticks) / frames - 0.05) < 0.015  # about 5 % of the ticks did not run
+
+
+def test_summary_and_figures_from_rows(tmp_path):
+    """The report side alone, from rows as results.csv holds them (one axis: a line plot and a table)."""
+    from tools.sweep import SweepResult, heatmaps, write_summary
+
+    axis = Axis.parse("smc.rho=0.4,0.8,1.2")
+    rows = [{"smc.rho": str(v), "seed": "0", "status": "ok", "reason": "", "tracking_rms_m": str(rms),
+             "diverged": str(div)} for v, rms, div in ((0.4, 2.0, True), (0.8, 0.09, False), (1.2, 0.02, False))]
+    rows.append({"smc.rho": "0.8", "seed": "1", "status": "failed", "reason": "boom"})
+    result = SweepResult(tmp_path, rows)
+    result.figures = heatmaps(result, [axis])
+    assert [p.name for p in result.figures] == ["rms_smc_rho.png"] and mpimg.imread(result.figures[0]).size
+    text = write_summary(result, [axis], "paper-case1").read_text()
+    assert "| 0.4 | 2.0000 | diverged |" in text and "| 0.8 | 0.0900 | bounded |" in text
+    assert "| 1.2 | 0.0200 | tracks |" in text and "seed 1: failed: boom" in text

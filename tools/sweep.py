@@ -194,7 +194,7 @@ def sweep(scenario: str, axes: list[Axis], seeds: int = 1, workers: int = 2, sch
             if cluster is not None:
                 cluster.close()
     result = SweepResult(out, rows, ran=ran)
-    result.figures = heatmaps(result, axes)
+    result.figures = heatmaps(result, axes)  # (one key: a line plot instead)
     write_summary(result, axes, scenario)
     return result
 
@@ -216,6 +216,16 @@ def _grid(result: SweepResult, axes: list[Axis], i: int, j: int):
     return xs, ys, rms, div, bad
 
 
+def _line(result: SweepResult, axis: Axis):
+    """Mean RMS and any divergence per value of one axis (over seeds)."""
+    rms, div = [], []
+    for x in axis.values:
+        ok = [r for r in result.rows if abs(float(r[axis.key]) - x) < 1e-9 and r.get("tracking_rms_m") not in (None, "")]
+        rms.append(float(np.mean([float(r["tracking_rms_m"]) for r in ok])) if ok else np.nan)
+        div.append(any(str(r["diverged"]) == "True" for r in ok))
+    return list(axis.values), rms, div
+
+
 def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
     """One PNG per pair of varied keys: tracking RMS (log colour), diverged cells marked x, failed ones !."""
     import matplotlib
@@ -225,6 +235,22 @@ def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
     from matplotlib.colors import LogNorm
 
     files = []
+    for i in range(len(axes)) if len(axes) == 1 else ():  # one key: RMS against it
+        xs, rms, div = _line(result, axes[i])
+        fig, ax = plt.subplots(figsize=(5.5, 3.5), dpi=100)
+        ax.semilogy(xs, rms, "o-")
+        for x, r, d in zip(xs, rms, div):
+            if d:
+                ax.plot(x, r, "x", color="red", markersize=12, mew=3)
+        ax.axhline(TRACKS_M, color="grey", ls="--", lw=1)
+        ax.set_xlabel(axes[i].key)
+        ax.set_ylabel("horizontal tracking RMS [m]")
+        ax.set_title(f"{result.out.name}: x diverged; dashed: {TRACKS_M * 100:g} cm", fontsize=9)
+        fig.tight_layout()
+        path = result.out / f"rms_{_slug(axes[i].key)}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        files.append(path)
     for i, j in itertools.combinations(range(len(axes)), 2):
         xs, ys, rms, div, bad = _grid(result, axes, i, j)
         fig, ax = plt.subplots(figsize=(3.2 + 0.9 * len(xs), 2.2 + 0.7 * len(ys)), dpi=100)
@@ -297,6 +323,13 @@ def write_summary(result: SweepResult, axes: list[Axis], scenario: str) -> Path:
     diverged = [r for r in rows if str(r.get("diverged")) == "True"]
     lines.append(f"Diverged: {len(diverged)} of {n_ok} flown.")
     lines.append("")
+    if len(axes) == 1:
+        xs, rms, div = _line(result, axes[0])
+        lines += [f"| {axes[0].key} | horizontal RMS [m] | outcome |", "| --- | --- | --- |"]
+        for x, r, d in zip(xs, rms, div):
+            outcome = "-" if not np.isfinite(r) else "diverged" if d else "tracks" if r <= TRACKS_M else "bounded"
+            lines.append(f"| {x:g} | {r:.4f} | {outcome} |")
+        lines.append("")
     for i, j in itertools.combinations(range(len(axes)), 2):
         lines.append(f"## Stability boundary: {axes[j].key} against {axes[i].key}")
         lines.append("")
