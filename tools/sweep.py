@@ -246,11 +246,7 @@ def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
         ax.set_xlabel(axes[i].key)
         ax.set_ylabel("horizontal tracking RMS [m]")
         ax.set_title(f"{result.out.name}: x diverged; dashed: {TRACKS_M * 100:g} cm", fontsize=9)
-        fig.tight_layout()
-        path = result.out / f"rms_{_slug(axes[i].key)}.png"
-        fig.savefig(path)
-        plt.close(fig)
-        files.append(path)
+        files.append(_save(fig, result.out / f"rms_{_slug(axes[i].key)}.png"))
     for i, j in itertools.combinations(range(len(axes)), 2):
         xs, ys, rms, div, bad = _grid(result, axes, i, j)
         fig, ax = plt.subplots(figsize=(3.2 + 0.9 * len(xs), 2.2 + 0.7 * len(ys)), dpi=100)
@@ -271,12 +267,17 @@ def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
                     ax.text(a, b, f"{rms[b, a] * 100:.1f}", ha="center", va="center", color="white", fontsize=8)
         fig.colorbar(im, ax=ax, label="horizontal tracking RMS [m]")
         ax.set_title(f"{result.out.name}: RMS in cm; x diverged, ! failed", fontsize=9)
-        fig.tight_layout()
-        path = result.out / f"heatmap_{_slug(axes[i].key)}__{_slug(axes[j].key)}.png"
-        fig.savefig(path)
-        plt.close(fig)
-        files.append(path)
+        files.append(_save(fig, result.out / f"heatmap_{_slug(axes[i].key)}__{_slug(axes[j].key)}.png"))
     return files
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
 
 
 def _slug(key: str) -> str:
