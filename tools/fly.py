@@ -110,8 +110,19 @@ def _restore_cpu() -> None:
 
 
 def _raise_interrupt(signum, _frame) -> None:
-    """SIGTERM to fly: stop the parts and write what there is, as Ctrl-C does."""
+    """SIGINT or SIGTERM: stop the parts and write what there is. Only the first one counts: later
+    ones are ignored at once, so a second Ctrl-C cannot cut the stop (and the log) short."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise KeyboardInterrupt
+
+
+def _hold_interrupts():
+    """Ignore SIGINT while the parts are stopped and the log written; returns the handler to restore."""
+    try:
+        return signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread (a library caller): nothing to hold
+        return signal.getsignal(signal.SIGINT)
 
 
 def _alive(proc: subprocess.Popen) -> bool:
@@ -216,6 +227,7 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     if realtime:
         _yield_cpu()
     previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    previous_int = signal.signal(signal.SIGINT, _raise_interrupt)
     start = time.monotonic()
     interrupted = timed_out = False
     try:
@@ -235,10 +247,12 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
         echo("interrupted: stopping the plant and the fc")
     finally:
         wall = time.monotonic() - start
+        _hold_interrupts()  # a Ctrl-C while stopping must not cut the stop (and the log) short
         fc_rc, fc_rss = _stop(fc)
         plant_rc, plant_rss = _stop(plant)
         rss = {"plant": plant_rss, "fc": fc_rss}
         signal.signal(signal.SIGTERM, previous_term)
+        signal.signal(signal.SIGINT, previous_int)
         if realtime:
             _restore_cpu()
         if mcap or realtime:

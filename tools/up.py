@@ -17,7 +17,7 @@ from pathlib import Path
 
 from common.config import ConfigError
 from common.scenario import read_scenario
-from tools.fly import FlightError, _first_line, _raise_interrupt, _start, _stop, validate
+from tools.fly import FlightError, _first_line, _hold_interrupts, _raise_interrupt, _start, _stop, validate
 
 VEHICLE_PORT = 14580
 
@@ -73,6 +73,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"quadsitl up: vehicle 1/1 (PX4 flavour) on udp {', '.join(udp)} and tcp {args.tcp}; "
               f"logs in {out}; Ctrl-C stops", flush=True)
         signal.signal(signal.SIGTERM, _raise_interrupt)
+        signal.signal(signal.SIGINT, _raise_interrupt)
         while all(p.poll() is None for p in parts):
             time.sleep(0.2)
         print("quadsitl up: a part stopped; stopping the others", file=sys.stderr)
@@ -84,6 +85,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"quadsitl up: {exc}", file=sys.stderr)
         return 1
     finally:
+        _hold_interrupts()  # a second Ctrl-C must not cut the stop (and run.mcap) short
         for p in reversed(parts):
             _stop(p)
         if parts:
