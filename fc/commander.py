@@ -121,6 +121,7 @@ class Commander:
         self.events: list[tuple[int, str]] = []
         self.reached: list[int] = []  # MISSION_ITEM_REACHED to send
         self.disarm_at: float | None = None  # auto-disarm on the ground (COM_DISARM_PRFLT, COM_DISARM_LAND)
+        self._disarm_reason = "Disarmed: no takeoff"
         self.landed_since: float | None = None
         self.last_t = 0.0
         self.est: Estimate | None = None
@@ -237,6 +238,7 @@ class Commander:
         return OK
 
     def _preflight_disarm_at(self, t: float) -> float | None:
+        self._disarm_reason = "Disarmed: no takeoff"
         limit = self.params["COM_DISARM_PRFLT"]
         return t + limit if limit > 0.0 else None
 
@@ -375,7 +377,7 @@ class Commander:
         self.ref = ref
         self._detect_landing(t, est, ref)
         if self.landed and self.disarm_at is not None and t >= self.disarm_at:
-            self.disarm(t, reason="Disarmed: landed" if self.mode == "land" or self._phase == "land" else "Disarmed: no takeoff")
+            self.disarm(t, reason=self._disarm_reason)
         if not (self._phase == "land" and self.mode in ("return", "mission")):
             self._phase = self.mode
         return Setpoint(self._phase, self.armed, ref, self.yaw, -1.0)
@@ -488,6 +490,7 @@ class Commander:
                     self.reached.append(self.mission.items[self.mission.current].seq)
                     self._mission_done()
                 self.disarm_at = t + self.params["COM_DISARM_LAND"]
+                self._disarm_reason = "Disarmed: landed"
         else:
             self.landed_since = None
 

@@ -104,6 +104,8 @@ def test_arm_take_off_to_mis_takeoff_alt_and_land_then_disarm():
     assert st.mode() == PX4_AUTO_LAND
     assert st.run(30.0, until=lambda: not st.commander.armed)  # landed, then disarmed after COM_DISARM_LAND
     assert st.truth[2] == 0.0
+    st.run(0.1)
+    assert "Disarmed: landed" in st.texts()
     st.run(1.1)
     assert not st.last("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
