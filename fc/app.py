@@ -10,7 +10,7 @@ from common.config import ConfigError
 from common.runtime import on_stop_signal, setup_logging
 from common.scenario import read_scenario
 from common.transport import Link, LinkError
-from fc.core import frames_jitter, make_flight_computer
+from fc.core import make_flight_computer
 from fc.server import FcServer
 
 DEFAULT_SIM_LINK = "udpout:127.0.0.1:4560"
@@ -45,8 +45,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"fc: {check.describe()}", flush=True)
     capture = CaptureWriter(args.capture) if args.capture else None
     server = FcServer(fc, sim_link, gcs_link, lockstep=not args.realtime, capture=capture,
-                      exit_when_done=args.exit_when_done, params_file=args.params_file, seed=args.seed,
-                      frame_jitter=frames_jitter(scenario))
+                      exit_when_done=args.exit_when_done, params_file=args.params_file, seed=args.seed)
 
     def stop(name: str) -> None:
         log.info("%s received: stopping", name)

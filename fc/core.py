@@ -76,7 +76,8 @@ class TickResult(NamedTuple):
 
 
 class FlightComputer:
-    def __init__(self, vehicle: Vehicle, params: ParameterStore, flight: FlightConfig, home: Home) -> None:
+    def __init__(self, vehicle: Vehicle, params: ParameterStore, flight: FlightConfig, home: Home,
+                 timing: FcTimingConfig | None = None) -> None:
         self.vehicle = vehicle
         self.params = params
         self.home = home
@@ -88,7 +89,7 @@ class FlightComputer:
         self.controller = PaperController(vehicle.mass_kg, inertia, params.controller_gains())
         self.commander = Commander(flight, params, plan=flight.auto_start)
         self.truth_msg = None  # the latest HIL_STATE_QUATERNION, for EST_SOURCE = 1
-        self.timing = FcTimingConfig()
+        self.timing = timing or FcTimingConfig()  # faults the server injects into this loop
         self.gain_check: GainCheck = self.apply_params()
 
     def apply_params(self) -> GainCheck:
@@ -165,12 +166,4 @@ def make_flight_computer(scenario: dict) -> FlightComputer:
     vehicle = load_vehicle(fc_cfg.vehicle or scenario.get("vehicle") or "paper-plus")
     params = ParameterStore(fc_cfg.params)
     home = build(Home, (scenario.get("plant") or {}).get("home") or {}, "plant.home")
-    fc = FlightComputer(vehicle, params, flight, home)
-    fc.timing = fc_cfg.timing
-    return fc
-
-
-def frames_jitter(scenario: dict) -> bool:
-    """Whether the scenario's plant jitters its frames' sample times (the fc then ticks on every frame)."""
-    timing = (scenario.get("plant") or {}).get("timing") or {}
-    return float(timing.get("loop_jitter", 0.0) or 0.0) > 0.0
+    return FlightComputer(vehicle, params, flight, home, fc_cfg.timing)

@@ -59,7 +59,7 @@ class LoopStats:
 
 
 class LockstepTicker:
-    def __init__(self, rate_hz: float, early_fraction: float = 0.0) -> None:
+    def __init__(self, rate_hz: float, early_fraction: float = 0.5) -> None:
         self.period_us = int(round(1e6 / rate_hz))
         self.early_us = int(self.period_us * early_fraction)  # how early a frame may come and still tick
         self.next_tick_us: int | None = None
@@ -68,8 +68,9 @@ class LockstepTicker:
     def due(self, clock_us: int) -> bool:
         """True once per crossing of the next tick time by the received clock.
 
-        With `early_fraction` (0.5 when the plant jitters its frames' sample times, plant.timing.loop_jitter),
-        a frame up to that much of a period early still counts as its tick: one tick per frame, at its own time.
+        A frame up to `early_fraction` of a period early still counts: the tick runs on the frame nearest its
+        time. Frames at the tick rate (as `fly` sets them) tick once each, also when the plant jitters their
+        sample times (plant.timing.loop_jitter, at most 0.49 of a period).
         """
         if self.next_tick_us is None:
             self.next_tick_us = clock_us

@@ -64,7 +64,6 @@ class FcServer:
         exit_when_done: bool = False,
         params_file: str | None = None,
         seed: int = 0,
-        frame_jitter: bool = False,
     ) -> None:
         self.fc = fc
         self.sim_link = sim_link
@@ -96,7 +95,6 @@ class FcServer:
         self.done_at_us: int | None = None
         self._next_idle_hb = 0.0
         self.ticker: LockstepTicker | DeadlineTicker | None = None
-        self.frame_jitter = frame_jitter  # the plant jitters frame times: tick on each frame, early or late
         self.missed_tick_p = fc.timing.missed_tick_probability
         self._miss_rng = random.Random(seed * 1_000_003 + 17)
         self.missed_ticks = 0
@@ -298,7 +296,7 @@ class FcServer:
 
     def _run_lockstep(self) -> None:
         link = self.sim_link
-        self.ticker = ticker = LockstepTicker(self.rate_hz, 0.5 if self.frame_jitter else 0.0)
+        self.ticker = ticker = LockstepTicker(self.rate_hz)
         last_rx = time.monotonic()
         next_hello = last_rx + 1.0
         while not self.stop_requested and not self._finished():

@@ -42,7 +42,7 @@ def test_loop_jitter_moves_each_ticks_sample_time_and_keeps_one_tick_per_frame()
 def test_the_lockstep_ticker_ticks_once_per_jittered_frame():
     rng = np.random.default_rng(0)
     frames = np.arange(1, 2000) * 4000 + rng.integers(-1, 2, 1999) * 1000  # +-1 ms around 4 ms frames
-    strict, tolerant = LockstepTicker(250.0), LockstepTicker(250.0, early_fraction=0.5)
+    strict, tolerant = LockstepTicker(250.0, early_fraction=0.0), LockstepTicker(250.0)
     assert sum(tolerant.due(int(t)) for t in frames) == len(frames) and tolerant.skipped == 0
     assert sum(strict.due(int(t)) for t in frames) < len(frames)  # without it, early frames would lose ticks
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from common.transport import MemoryLink
-from fc.core import frames_jitter, make_flight_computer
+from fc.core import make_flight_computer
 from fc.server import FcServer
 from plant.app import build_simulator
 from plant.server import PlantServer
@@ -29,7 +29,7 @@ class InProcessFlight:
         sim = build_simulator(None, scenario, seed)
         plant = PlantServer(sim, plant_end)
         gcs_end, fc_gcs_end = MemoryLink.pair() if ground else (None, None)
-        fc = FcServer(make_flight_computer(scenario), fc_end, fc_gcs_end, seed=seed, frame_jitter=frames_jitter(scenario))
+        fc = FcServer(make_flight_computer(scenario), fc_end, fc_gcs_end, seed=seed)
         return cls(plant, fc, gcs_end)
 
     def exchange(self, on_answer=None) -> None:
