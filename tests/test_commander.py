@@ -72,6 +72,12 @@ class Station:
     def texts(self) -> list[str]:
         return [m.text for m in self.heard if m.get_type() == "STATUSTEXT"]
 
+    def start_offboard(self, stream: tuple) -> None:
+        """Stream a setpoint at 20 Hz, then ask for offboard (PX4's order) and expect it accepted."""
+        self.stream = stream
+        self.run(0.5)
+        assert self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+
     def take_off(self) -> None:
         self.run(1.0)
         assert self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
@@ -125,9 +131,7 @@ def test_offboard_needs_a_setpoint_stream_then_shapes_a_bare_position_step():
     here = st.commander.ref.pos
     # PX4's rule: no offboard before setpoints stream
     assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-    st.stream = (1, 0x09F8, here[0] + 8.0, here[1], here[2], 0, 0, 0, 0, 0, 0, 0.0, 0.0)
-    st.run(0.5)
-    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    st.start_offboard((1, 0x09F8, here[0] + 8.0, here[1], here[2], 0, 0, 0, 0, 0, 0, 0.0, 0.0))
     start = len(st.refs)
     st.run(20.0)
     assert st.mode() == PX4_OFFBOARD
@@ -144,9 +148,7 @@ def test_offboard_velocity_and_full_trajectory_points_reach_the_smc_as_given():
     st = Station()
     st.take_off()
     here = st.commander.ref.pos
-    st.stream = (1, 0x09C7, 0, 0, 0, 0.0, 1.0, 0.0, 0, 0, 0, 0.0, 0.0)  # 1 m/s east
-    st.run(0.5)
-    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    st.start_offboard((1, 0x09C7, 0, 0, 0, 0.0, 1.0, 0.0, 0, 0, 0, 0.0, 0.0))  # 1 m/s east
     st.run(8.0)
     assert abs(st.commander.ref.vel[1] - 1.0) < 1e-9
     assert abs(st.last("LOCAL_POSITION_NED").vy - 1.0) < 0.1
@@ -163,9 +165,7 @@ def test_bad_setpoints_are_refused_counted_and_do_not_move_the_vehicle():
     st = Station()
     st.take_off()
     here = st.commander.ref.pos
-    st.stream = (1, 0x09F8, here[0], here[1], here[2], 0, 0, 0, 0, 0, 0, 0.0, 0.0)
-    st.run(0.5)
-    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    st.start_offboard((1, 0x09F8, here[0], here[1], here[2], 0, 0, 0, 0, 0, 0, 0.0, 0.0))
     for bad in ((math.nan, 0.0, -3.0), (math.inf, 0.0, -3.0), (1e6, 0.0, -3.0), (0.0, 0.0, 50.0)):
         st.send(st.mav.set_position_target_local_ned_encode(0, 1, 1, 1, 0x09F8, *bad, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
         st.run(0.3)
@@ -181,9 +181,7 @@ def test_offboard_loss_takes_com_obl_rc_act():
     st = Station("fc.params.COM_OBL_RC_ACT=4", "fc.params.COM_OF_LOSS_T=0.5")  # 4: land
     st.take_off()
     here = st.commander.ref.pos
-    st.stream = (1, 0x09F8, *here, 0, 0, 0, 0, 0, 0, 0.0, 0.0)
-    st.run(0.5)
-    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    st.start_offboard((1, 0x09F8, *here, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
     st.run(2.0)
     st.stream = None
     assert st.run(1.0, until=lambda: st.commander.mode == "land")
@@ -309,9 +307,7 @@ def test_bad_mission_items_end_the_upload_with_the_reason():
 def test_offboard_velocity_from_the_ground_lifts_off_and_is_not_disarmed_as_landed():
     st = Station("fc.params.COM_DISARM_PRFLT=3")
     st.run(1.0)
-    st.stream = (1, 0x09C7, 0, 0, 0, 0.0, 0.0, -0.5, 0, 0, 0, 0.0, 0.0)  # climb at 0.5 m/s
-    st.run(0.3)
-    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    st.start_offboard((1, 0x09C7, 0, 0, 0, 0.0, 0.0, -0.5, 0, 0, 0, 0.0, 0.0))  # climb at 0.5 m/s
     assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
     st.run(6.0)
     assert st.commander.armed and not st.commander.landed
@@ -323,9 +319,7 @@ def test_land_while_moving_brakes_first_and_never_backtracks():
     st = Station()
     st.take_off()
     here = st.commander.ref.pos
-    st.stream = (1, 0x09C7, 0, 0, 0, 2.0, 0.0, 0.0, 0, 0, 0, 0.0, 0.0)  # 2 m/s north
-    st.run(0.3)
-    st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+    st.start_offboard((1, 0x09C7, 0, 0, 0, 2.0, 0.0, 0.0, 0, 0, 0, 0.0, 0.0))  # 2 m/s north
     st.run(6.0)
     start = len(st.refs)
     assert st.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
