@@ -26,5 +26,17 @@ def codec(system: int, component: int) -> mavlink.MAVLink:
 
 
 def wire_int(value: float, lo: int = -32767, hi: int = 32767) -> int:
-    """Round a value into the integer range a MAVLink field carries (int16 by default)."""
+    """Round a value into the integer range a MAVLink field carries (int16 by default); NaN gives 0."""
+    if value != value:
+        return 0
     return lo if value < lo else hi if value > hi else round(value)
+
+
+def param_int(value: float, lo: int, hi: int) -> int | None:
+    """A command parameter that must be a whole number in [lo, hi] (a message id, a stream id), or None.
+
+    COMMAND_LONG carries every parameter as a float: NaN, +/-inf, 1e30 and 3.5 all arrive here.
+    """
+    if not (lo <= value <= hi) or value != int(value):  # NaN fails the first test; inf the first too
+        return None
+    return int(value)

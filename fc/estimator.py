@@ -18,6 +18,13 @@ Design (the fc uses this estimate by default; `EST_SOURCE = 1` feeds ground trut
   and IMU inputs (`HISTORY_S`); a measurement stamped t_m rewinds to the stored state at t_m,
   corrects it, and replays the stored IMU inputs up to the newest sample. A motion-capture sample
   5 ms old costs a replay of one or two IMU steps; a GPS fix 100 ms old, of 25.
+- **Innovation gates, EKF2-style**: every fused measurement (pose position, velocity and attitude,
+  GPS, baro, mag heading) is compared with the prediction at its sample time first; one outside its
+  gate is rejected and counted (`rejected`). A source rejected without a break for its reset time,
+  by measurements that agree with each other, resets the state to it (a moved motion-capture origin,
+  GPS back after a long outage), as EKF2 resets after persistent rejection; random garbage never
+  agrees with itself and so never resets anything. A reading stamped more than `max_lead_s` after
+  the newest IMU sample is refused: one future stamp must not make a source look fresh for good.
 
 Inputs are typed samples (`ImuReading`, `PoseReading`, ...) that the wire layer makes from MAVLink;
 nothing here knows about sockets or clocks.
@@ -33,6 +40,7 @@ from typing import NamedTuple
 import numpy as np
 
 from common.rotation import (
+    euler_from_quat,
     quat_from_rotation_vector,
     quat_multiply,
     quat_normalize,
@@ -41,6 +49,7 @@ from common.rotation import (
 
 GRAVITY_M_S2 = 9.81
 HISTORY_S = 0.5
+SOURCES = ("imu", "pose", "gps", "baro", "mag")
 
 
 class ImuReading(NamedTuple):
@@ -74,6 +83,38 @@ class MagReading(NamedTuple):
     field_frd: tuple[float, float, float]
 
 
+class Gate:
+    """Innovation gate with EKF2's recovery: reject outliers; reset after persistent, self-consistent rejection."""
+
+    FUSE, REJECT, RESET = 0, 1, 2
+
+    def __init__(self, limit: float, reset_after_s: float) -> None:
+        self.limit = limit
+        self.reset_after_us = reset_after_s * 1e6
+        self._since_us: int | None = None  # first of the current run of consistent rejections
+        self._last: tuple[float, ...] | None = None
+        self.rejected = 0
+        self.resets = 0
+
+    def test(self, innovation: float, t_us: int, measured: tuple[float, ...]) -> int:
+        """FUSE when |innovation| is inside the gate, else REJECT, or RESET once the run is long enough."""
+        if innovation <= self.limit:  # NaN fails here too, so it is rejected
+            self._since_us = self._last = None
+            return Gate.FUSE
+        self.rejected += 1
+        last, self._last = self._last, measured
+        if last is None or not math.dist(last, measured) <= self.limit:
+            self._since_us = t_us  # disagrees with the previous rejected one: a new run starts
+            return Gate.REJECT
+        if self._since_us is None:
+            self._since_us = t_us
+        if t_us - self._since_us >= self.reset_after_us:
+            self._since_us = self._last = None
+            self.resets += 1
+            return Gate.RESET
+        return Gate.REJECT
+
+
 class Estimate(NamedTuple):
     time_us: int
     position_ned: tuple[float, float, float]
@@ -104,6 +145,20 @@ class EstimatorConfig:
     mag_yaw_gain: float = 0.005
     mag_declination_rad: float = 0.0473  # east of true north (PX4 SITL's home, Zurich: 2.71 deg)
     pose_timeout_s: float = 0.3  # no pose for this long: fall back to GPS, barometer and magnetometer
+    # innovation gates (a mocap pose is mm-accurate, GPS 0.5 m; the gates sit far outside the noise so
+    # manoeuvres never trip them) and the time of persistent rejection after which a source resets
+    pose_pos_gate_m: float = 0.5
+    pose_vel_gate_m_s: float = 2.0
+    pose_att_gate_rad: float = 0.35
+    pose_reset_s: float = 1.0
+    gps_pos_gate_m: float = 5.0
+    gps_vel_gate_m_s: float = 3.0
+    gps_reset_s: float = 5.0
+    baro_gate_m: float = 5.0
+    baro_reset_s: float = 5.0
+    mag_gate_rad: float = 1.0
+    mag_reset_s: float = 2.0
+    max_lead_s: float = 0.1  # a reading may be stamped at most this far after the newest IMU sample
 
 
 def steady_state_gain(
@@ -150,6 +205,22 @@ class Estimator:
         self.k_gps_vd = steady_state_gain(self.dt, steps_gps, an, bw, (cfg.gps_vel_noise_m_s,), (1,))
         self.k_baro = steady_state_gain(self.dt, steps_baro, an, bw, (cfg.baro_noise_m,), (0,))
         self.home_alt_m = home_alt_m
+        # health: the sample time of the newest reading fused per source (-1: never), how many were
+        # refused (time stamp or gate), how often a gate reset the state; fc/health and SYS_STATUS read them
+        self.last_fused_us: dict[str, int] = {k: -1 for k in SOURCES}
+        self.rejected: dict[str, int] = {k: 0 for k in SOURCES}
+        self.resets: dict[str, int] = {k: 0 for k in SOURCES}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the state (the plant restarted); counters and gains stay."""
+        cfg = self.cfg
+        self.gates = {
+            "pose_pos": Gate(cfg.pose_pos_gate_m, cfg.pose_reset_s), "pose_vel": Gate(cfg.pose_vel_gate_m_s, cfg.pose_reset_s),
+            "pose_att": Gate(cfg.pose_att_gate_rad, cfg.pose_reset_s),
+            "gps_pos": Gate(cfg.gps_pos_gate_m, cfg.gps_reset_s), "gps_vel": Gate(cfg.gps_vel_gate_m_s, cfg.gps_reset_s),
+            "baro": Gate(cfg.baro_gate_m, cfg.baro_reset_s), "mag": Gate(cfg.mag_gate_rad, cfg.mag_reset_s),
+        }
         self.quat = (1.0, 0.0, 0.0, 0.0)
         self.gyro_bias = [0.0, 0.0, 0.0]
         self.rates = (0.0, 0.0, 0.0)
@@ -224,6 +295,7 @@ class Estimator:
         )
         self._propagate(self.x, a_ned, dt)
         self.time_us = r.time_us
+        self.last_fused_us["imu"] = r.time_us
         self.history.append((r.time_us, self.quat, tuple(self.x), a_ned, dt, r.accel_frd))
         if len(self.history) > self.max_history:
             self.history.popleft()
@@ -297,20 +369,45 @@ class Estimator:
             x[o + 1] += k[1][0] * e0 + k[1][1] * e1
             x[o + 2] += k[2][0] * e0 + k[2][1] * e1
 
+    def _too_new(self, t_us: int, source: str) -> bool:
+        """A reading stamped after the newest IMU sample by more than max_lead_s: refused and counted."""
+        if self.time_us >= 0 and t_us - self.time_us > self.cfg.max_lead_s * 1e6:
+            self.rejected[source] += 1
+            return True
+        return False
+
+    def _predicted(self, t_us: int) -> list[float]:
+        """The position/velocity state at t_us, from the stored history (the current state without one)."""
+        i = self._rewind(t_us)
+        if i is None:
+            return self.x
+        t_i, _, x_i, a_i, _, _ = self.history[i]
+        x = list(x_i)
+        lead = (t_us - t_i) * 1e-6
+        if lead > 0.0:
+            self._propagate(x, a_i, lead)
+        return x
+
+    def _reset_position(self, t_us: int, p_ned, v_ned, axes: int = 3) -> None:
+        """Position and velocity from a measurement, carried from its sample time to now; biases zeroed."""
+        lag = max(0.0, (self.time_us - t_us) * 1e-6)
+        for a in range(axes):
+            self.x[3 * a: 3 * a + 3] = [p_ned[a] + v_ned[a] * lag, v_ned[a], 0.0]
+        self.history.clear()
+        self.have_position = True
+
     def on_pose(self, r: PoseReading) -> None:
-        """Fuse a motion-capture pose (position, velocity, attitude) at its own sample time."""
+        """Fuse a motion-capture pose (position, velocity, attitude) at its own sample time, gated."""
+        if self._too_new(r.time_us, "pose"):
+            return
         self.pose_count += 1
-        self.last_pose_us = max(self.last_pose_us, r.time_us)
+        v_ned = rotate_body_to_ned(r.quat, r.velocity_frd)
         if not self.have_pose:
             self.have_pose = True
             self.have_attitude = True
             self.quat = r.quat
-            v_ned = rotate_body_to_ned(r.quat, r.velocity_frd)
-            lag = max(0.0, (self.time_us - r.time_us) * 1e-6)  # carried from its sample time to now
-            self.x = [r.position_ned[0] + v_ned[0] * lag, v_ned[0], 0.0, r.position_ned[1] + v_ned[1] * lag, v_ned[1],
-                      0.0, r.position_ned[2] + v_ned[2] * lag, v_ned[2], 0.0]
-            self.history.clear()
-            self.have_position = True
+            self._reset_position(r.time_us, r.position_ned, v_ned)
+            self.last_pose_us = self.last_fused_us["pose"] = r.time_us
             return
         # attitude: error against the estimate stored at the sample time
         i = self._rewind(r.time_us)
@@ -319,13 +416,30 @@ class Estimator:
         q_err = quat_multiply((w, -x, -y, -z), r.quat)  # q_then^-1 * q_meas
         sgn = 1.0 if q_err[0] >= 0.0 else -1.0
         ex, ey, ez = 2.0 * sgn * q_err[1], 2.0 * sgn * q_err[2], 2.0 * sgn * q_err[3]
+        g = self.gates
+        x_then = self._predicted(r.time_us)
+        pos_err = math.dist(r.position_ned, (x_then[0], x_then[3], x_then[6]))
+        vel_err = math.dist(v_ned, (x_then[1], x_then[4], x_then[7]))
+        att = g["pose_att"].test(math.sqrt(ex * ex + ey * ey + ez * ez), r.time_us, tuple(r.quat))
+        pos = g["pose_pos"].test(pos_err, r.time_us, tuple(r.position_ned))
+        vel = g["pose_vel"].test(vel_err, r.time_us, tuple(v_ned))
+        if Gate.RESET in (att, pos, vel):
+            self.resets["pose"] += 1
+            if att == Gate.RESET:
+                self.quat = r.quat
+            self._reset_position(r.time_us, r.position_ned, v_ned)
+            self.last_pose_us = self.last_fused_us["pose"] = max(self.last_pose_us, r.time_us)
+            return
+        if Gate.REJECT in (att, pos, vel):
+            self.rejected["pose"] += 1  # an outlier: neither attitude nor position learns from it
+            return
+        self.last_pose_us = self.last_fused_us["pose"] = max(self.last_pose_us, r.time_us)
         k = self.cfg.att_gain
         self._rotate_attitude(quat_from_rotation_vector(k * ex, k * ey, k * ez), i, body=True)
         kb = self.cfg.att_bias_gain
         self.gyro_bias[0] -= kb * ex
         self.gyro_bias[1] -= kb * ey
         self.gyro_bias[2] -= kb * ez
-        v_ned = rotate_body_to_ned(r.quat, r.velocity_frd)
         k = self.k_pose
 
         def correct(xs):
@@ -398,16 +512,30 @@ class Estimator:
 
     def on_gps(self, r: GpsReading) -> None:
         """Fuse a GPS fix (horizontal position and velocity; vertical velocity) at its sample time."""
-        if self.pose_fresh:
+        if self.pose_fresh or self._too_new(r.time_us, "gps"):
             return  # motion capture is the better source when present
+        v = r.velocity_ned
         if not self.have_position:
-            lag = max(0.0, (self.time_us - r.time_us) * 1e-6)
-            v = r.velocity_ned
-            self.x = [r.position_ned[0] + v[0] * lag, v[0], 0.0, r.position_ned[1] + v[1] * lag, v[1], 0.0,
-                      self.x[6], v[2], 0.0]
-            self.history.clear()
-            self.have_position = True
+            self._reset_position(r.time_us, r.position_ned, v, axes=2)
+            self.x[7] = v[2]
+            self.last_fused_us["gps"] = r.time_us
             return
+        x_then = self._predicted(r.time_us)
+        g = self.gates
+        pos = g["gps_pos"].test(math.hypot(r.position_ned[0] - x_then[0], r.position_ned[1] - x_then[3]), r.time_us,
+                                tuple(r.position_ned[:2]))
+        vel = g["gps_vel"].test(math.dist(v, (x_then[1], x_then[4], x_then[7])), r.time_us, tuple(v))
+        if Gate.RESET in (pos, vel):
+            self.resets["gps"] += 1
+            self._reset_position(r.time_us, r.position_ned, v, axes=2)
+            self.x[7] = v[2]
+            self._last_fix = None
+            self.last_fused_us["gps"] = r.time_us
+            return
+        if Gate.REJECT in (pos, vel):
+            self.rejected["gps"] += 1
+            return
+        self.last_fused_us["gps"] = r.time_us
         k, kvd = self.k_gps, self.k_gps_vd
         self._tilt_from_gps(r)
         def correct(xs):
@@ -419,24 +547,44 @@ class Estimator:
 
     def on_baro(self, r: BaroReading) -> None:
         """Fuse barometric altitude (down = offset - altitude) when there is no pose source."""
-        if self.pose_fresh:
-            self.baro_offset_m = r.altitude_m + self.x[6]  # keep the offset current for a fallback
+        if self._too_new(r.time_us, "baro"):
             return
-        if self.baro_offset_m is None:
-            self.baro_offset_m = r.altitude_m + self.x[6]
+        if self.pose_fresh or self.baro_offset_m is None:
+            self.baro_offset_m = r.altitude_m + self.x[6]  # keep the offset current for a fallback
+            self.last_fused_us["baro"] = r.time_us
             return
         down = self.baro_offset_m - r.altitude_m
+        verdict = self.gates["baro"].test(abs(down - self._predicted(r.time_us)[6]), r.time_us, (r.altitude_m,))
+        if verdict == Gate.REJECT:
+            self.rejected["baro"] += 1
+            return
+        self.last_fused_us["baro"] = r.time_us
+        if verdict == Gate.RESET:  # EKF2's height reset: the barometer is the altitude reference now
+            self.resets["baro"] += 1
+            self.x[6] = down
+            self.history.clear()
+            return
         k = self.k_baro
         self._fuse(r.time_us, lambda xs: self._correct(xs, 2, k, down - xs[6]))
 
     def on_mag(self, r: MagReading) -> None:
         """Correct heading from the magnetometer when there is no pose source."""
-        if self.pose_fresh:
+        if self.pose_fresh or self._too_new(r.time_us, "mag"):
             return
         b = rotate_body_to_ned(self.quat, r.field_frd)
         heading_err = math.atan2(b[1], b[0]) - self.cfg.mag_declination_rad  # field points to magnetic north
         heading_err = (heading_err + math.pi) % (2.0 * math.pi) - math.pi
-        k = self.cfg.mag_yaw_gain
+        # the gate compares the heading the field implies; a persistent, consistent one resets the yaw
+        yaw = euler_from_quat(self.quat)[2] - heading_err
+        verdict = self.gates["mag"].test(abs(heading_err), r.time_us, (math.cos(yaw), math.sin(yaw)))
+        if self.last_fused_us["mag"] < 0 and verdict == Gate.REJECT:
+            verdict = Gate.RESET  # the first heading: align to it at once, as EKF2's yaw alignment does
+        if verdict == Gate.REJECT:
+            self.rejected["mag"] += 1
+            return
+        self.last_fused_us["mag"] = r.time_us
+        k = 1.0 if verdict == Gate.RESET else self.cfg.mag_yaw_gain
+        self.resets["mag"] += verdict == Gate.RESET
         # a rotation about NED down expressed in body: R^T (0, 0, -k err)
         w, x, y, z = self.quat
         dz = -k * heading_err

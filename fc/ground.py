@@ -21,6 +21,7 @@ import math
 from common.fastmav import FastPacker
 from common.geodesy import Home
 from common.mav import mavlink
+from common.ratelog import Throttle
 from common.rotation import euler_from_quat
 from fc.commander import MODE_OF_CUSTOM, Answer
 from fc.mission import MissionService
@@ -44,14 +45,16 @@ class GroundServices:
         self.commander = fc.commander
         self.packer = packer
         self.home = home
-        self.params = ParamService(fc, packer, params_file)
-        self.commands = CommandService(packer)
-        self.missions = MissionService(self.commander, packer, home)
+        self.throttle = Throttle(log)  # refusals are counted per kind; only some become log lines
+        self.params = ParamService(fc, packer, params_file, self.throttle)
+        self.commands = CommandService(packer, self.throttle)
+        self.missions = MissionService(self.commander, packer, home, self.throttle)
         self.setpoints = 0
         self.setpoints_refused = 0
         self._next_refusal_text_us = 0
         self._t_us = 0
         self._mission_seq = -1
+        self.sim_outbox: list[bytes] = []  # packets for the plant (e.g. injected failures); the server sends them
         M = mavlink
         for command, handler in (
             (M.MAV_CMD_COMPONENT_ARM_DISARM, self._arm_disarm),
@@ -83,9 +86,9 @@ class GroundServices:
             return self.missions.handle(m, src, t_us)
         if kind == "SET_MODE":
             if not m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                return [self._text(mavlink.MAV_SEVERITY_WARNING, "SET_MODE: only PX4 custom modes")]
+                return [self.text(mavlink.MAV_SEVERITY_WARNING, "SET_MODE: only PX4 custom modes")]
             answer = self._set_custom_mode(m.custom_mode)
-            return [] if answer.ok else [self._text(mavlink.MAV_SEVERITY_WARNING, answer.reason)]
+            return [] if answer.ok else [self.text(mavlink.MAV_SEVERITY_WARNING, answer.reason)]
         if kind == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_GCS:
             self.commander.gcs_heartbeat(self._t)
         return []
@@ -96,7 +99,7 @@ class GroundServices:
         out = self.missions.poll(t_us)
         for severity, text in c.events:
             log.info("%s", text)
-            out.append(self._text(severity, text))
+            out.append(self.text(severity, text))
         c.events.clear()
         for seq in c.reached:
             out.append(self.packer.pack("MISSION_ITEM_REACHED", seq))
@@ -111,9 +114,9 @@ class GroundServices:
     def _result(self, answer: Answer) -> tuple[int, list[bytes]]:
         if answer.ok:
             return mavlink.MAV_RESULT_ACCEPTED, []
-        log.warning("%s", answer.reason)
+        self.throttle("command_refused", "%s", answer.reason)
         result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED if answer.temporary else mavlink.MAV_RESULT_DENIED
-        return result, [self._text(mavlink.MAV_SEVERITY_WARNING if answer.temporary else mavlink.MAV_SEVERITY_CRITICAL,
+        return result, [self.text(mavlink.MAV_SEVERITY_WARNING if answer.temporary else mavlink.MAV_SEVERITY_CRITICAL,
                                    answer.reason)]
 
     def _arm_disarm(self, m) -> tuple[int, list[bytes]]:
@@ -180,14 +183,15 @@ class GroundServices:
                                      (m.afx, m.afy, m.afz), m.yaw, m.yaw_rate, heading)
         except ValueError as exc:
             self.setpoints_refused += 1
+            self.throttle("setpoint_refused", "setpoint refused: %s", exc)
             if t_us >= self._next_refusal_text_us:
                 self._next_refusal_text_us = t_us + REFUSAL_TEXT_EVERY_US
-                log.warning("setpoint refused (%d so far): %s", self.setpoints_refused, exc)
-                return [self._text(mavlink.MAV_SEVERITY_WARNING, f"setpoint refused: {exc}")]
+                return [self.text(mavlink.MAV_SEVERITY_WARNING, f"setpoint refused: {exc}")]
             return []
         self.setpoints += 1
         self.commander.offboard_setpoint(self._t, target)
         return []
 
-    def _text(self, severity: int, text: str) -> bytes:
+    def text(self, severity: int, text: str) -> bytes:
         return self.packer.pack("STATUSTEXT", severity, text.encode()[:50])
+

@@ -5,6 +5,10 @@ Upload: MISSION_COUNT -> the fc requests each seq in order with MISSION_REQUEST_
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT (or the legacy MISSION_REQUEST)
 per seq -> MISSION_ITEM_INT. Seq 0 is the first real item (PX4's habit: no home item). Items are
 checked as they arrive; a bad one ends the upload with the MAV_MISSION_RESULT that names its fault.
+Every frame gets the same limits (MAX_RANGE_M from home, 0.5..1000 m up); a parameter that is NaN
+means "the default", as PX4 reads it, and one that is infinite is refused; a legacy MISSION_ITEM whose
+x or y does not fit the MISSION_ITEM_INT it is stored as is refused, so a download never has to pack
+an impossible value.
 Fence and rally points are not kept: uploads of them are refused, downloads are empty.
 """
 
@@ -16,12 +20,16 @@ import math
 from common.fastmav import FastPacker
 from common.geodesy import Home
 from common.mav import mavlink
+from common.ratelog import Throttle
 from fc.commander import Commander, MissionItem
 
 log = logging.getLogger("quadsitl.fc")
 
 RETRY_S = 1.5
 RETRIES = 5
+MAX_RANGE_M = 10_000.0  # horizontal distance from home, in every frame
+MAX_HOLD_S = 3600.0
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 KINDS = {
     mavlink.MAV_CMD_NAV_WAYPOINT: "waypoint", mavlink.MAV_CMD_NAV_TAKEOFF: "takeoff",
     mavlink.MAV_CMD_NAV_LAND: "land", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: "return",
@@ -36,9 +44,12 @@ def item_to_ned(msg, home: Home) -> MissionItem:
     if kind is None:
         raise ValueError(mavlink.MAV_MISSION_UNSUPPORTED, f"command {msg.command} not supported in missions")
     params = (msg.param1, msg.param2, msg.param3, msg.param4)
-    for i, p in enumerate(params[:3]):
-        if not math.isfinite(p):
-            raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM1 + i, f"param{i + 1} not finite")
+    for i, p in enumerate(params):
+        if math.isinf(p):  # NaN is PX4's "default"; infinity is nobody's
+            raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM1 + i, f"param{i + 1} infinite")
+    hold_s = 0.0 if math.isnan(msg.param1) else msg.param1
+    if kind == "waypoint" and not 0.0 <= hold_s <= MAX_HOLD_S:
+        raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM1, f"hold time {hold_s:g} s outside 0..{MAX_HOLD_S:g}")
     if kind == "return":
         return MissionItem(msg.seq, kind, (math.nan, math.nan, math.nan))
     if not math.isfinite(msg.z):
@@ -46,6 +57,8 @@ def item_to_ned(msg, home: Home) -> MissionItem:
     yaw = math.radians(msg.param4) if math.isfinite(msg.param4) else math.nan
     if msg.frame == mavlink.MAV_FRAME_LOCAL_NED:
         n, e, d = msg.x * 1e-4, msg.y * 1e-4, msg.z
+        if math.hypot(n, e) > MAX_RANGE_M:
+            raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM5_X, f"waypoint {math.hypot(n, e):.0f} m from home")
     elif msg.frame in GLOBAL_FRAMES:
         lat, lon = msg.x * 1e-7, msg.y * 1e-7
         if not (-90.0 <= lat <= 90.0):
@@ -58,7 +71,7 @@ def item_to_ned(msg, home: Home) -> MissionItem:
             d = home.alt_m - alt_amsl
         else:
             n, e, d = home.to_ned(lat, lon, alt_amsl)
-            if math.hypot(n, e) > 10_000.0:
+            if math.hypot(n, e) > MAX_RANGE_M:
                 raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM5_X, f"waypoint {math.hypot(n, e):.0f} m from home")
     else:
         raise ValueError(mavlink.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {msg.frame} not supported")
@@ -66,12 +79,13 @@ def item_to_ned(msg, home: Home) -> MissionItem:
         raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM7, f"altitude {-d:.1f} m above home outside 0.5..1000")
     if kind == "takeoff":
         n = e = math.nan
-    return MissionItem(msg.seq, kind, (n, e, d), hold_s=max(msg.param1, 0.0) if kind == "waypoint" else 0.0, yaw_rad=yaw)
+    return MissionItem(msg.seq, kind, (n, e, d), hold_s=hold_s if kind == "waypoint" else 0.0, yaw_rad=yaw)
 
 
 class MissionService:
-    def __init__(self, commander: Commander, packer: FastPacker, home: Home) -> None:
+    def __init__(self, commander: Commander, packer: FastPacker, home: Home, throttle: Throttle | None = None) -> None:
         self.commander = commander
+        self.throttle = throttle or Throttle(log)
         self.packer = packer
         self.home = home
         self.items: list = []  # the uploaded MISSION_ITEM_INT messages, as received (for download)
@@ -151,16 +165,16 @@ class MissionService:
         expected = len(self._incoming)
         if msg.seq != expected:
             return [self._request(expected)]  # a resend of one we have, or one ahead: ask again in order
-        if msg.get_type() == "MISSION_ITEM":  # legacy float item: store as its INT form
-            msg = _as_int_item(msg, self.packer)
         self._last_rx_us = now_us
         try:
+            if msg.get_type() == "MISSION_ITEM":  # legacy float item: store as its INT form
+                msg = _as_int_item(msg)
             item_to_ned(msg, self.home)
         except ValueError as exc:
             result, reason = exc.args
             self.refused += 1
             self._partner = None
-            log.warning("mission item %d refused: %s", msg.seq, reason)
+            self.throttle("mission_item_refused", "mission item %d refused: %s", msg.seq, reason)
             return [self._ack(src, result), self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_WARNING,
                                                              f"mission item {msg.seq}: {reason}".encode()[:50])]
         self._incoming.append(msg)
@@ -190,13 +204,22 @@ class MissionService:
                                 mavlink.MAV_MISSION_TYPE_MISSION)
 
 
-def _as_int_item(msg, packer: FastPacker):
-    """A legacy MISSION_ITEM (float lat/lon) as the MISSION_ITEM_INT it stands for."""
+def _as_int_item(msg):
+    """A legacy MISSION_ITEM (float lat/lon) as the MISSION_ITEM_INT it stands for, or ValueError."""
     frame = {mavlink.MAV_FRAME_GLOBAL: mavlink.MAV_FRAME_GLOBAL_INT,
              mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}.get(msg.frame, msg.frame)
     scale = 1e4 if msg.frame == mavlink.MAV_FRAME_LOCAL_NED else 1e7
-    x = round(msg.x * scale) if math.isfinite(msg.x) else 0
-    y = round(msg.y * scale) if math.isfinite(msg.y) else 0
+    x, y = (_int32(v * scale, result) for v, result in ((msg.x, mavlink.MAV_MISSION_INVALID_PARAM5_X),
+                                                          (msg.y, mavlink.MAV_MISSION_INVALID_PARAM6_Y)))
     return mavlink.MAVLink_mission_item_int_message(
         msg.target_system, msg.target_component, msg.seq, frame, msg.command, msg.current, msg.autocontinue,
         msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z, getattr(msg, "mission_type", 0))
+
+
+def _int32(value: float, result: int) -> int:
+    """A legacy item's scaled x or y as the int32 MISSION_ITEM_INT carries (NaN: no position), or ValueError."""
+    if math.isnan(value):
+        return 0
+    if not INT32_MIN <= value <= INT32_MAX:  # +/-inf too
+        raise ValueError(result, f"coordinate {value:g} does not fit the item")
+    return round(value)

@@ -14,12 +14,14 @@ from __future__ import annotations
 import logging
 import random
 import time
+from collections import deque
 from dataclasses import dataclass
 
 from common.runtime import spin_seconds
 from common.capture import CaptureWriter
 from common.fastmav import BadData, FastPacker, FastParser, Lazy, Skipped, Unknown, fast_type, is_bad, is_unknown
-from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
+from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink, param_int
+from common.ratelog import Throttle
 from common.transport import Link, LinkError
 from fc.core import INTERNAL_FIELDS, FlightComputer, TickResult
 from fc.flight import GIVE_UP_AFTER_S
@@ -35,6 +37,18 @@ SPIN_S = spin_seconds()  # poll this long before blocking (DESIGN.md: poll brief
 BLOCK_S = 0.2
 WARN_EVERY_S = 5.0
 LINGER_S = 0.5  # keep answering this long (sim time) after the flight is done
+# Ground traffic must not starve control (a flood of junk once pushed a hovering vehicle 5-17 m off):
+# each tick handles at most GCS_BUDGET_MESSAGES ground messages (and, in realtime, at most GCS_SLICE_S
+# of work). Datagrams wait unparsed in a backlog of GCS_BACKLOG_DATAGRAMS (a burst, such as a ground
+# station's connect, is answered over the next ticks); what overflows it is read away, dropped and
+# counted, so a flood can neither queue stale commands for seconds nor grow memory.
+GCS_BUDGET_MESSAGES = 16
+GCS_DRAIN_DATAGRAMS = 512
+GCS_BACKLOG_DATAGRAMS = 256
+GCS_BACKLOG_MESSAGES = 256
+GCS_SLICE_S = 0.001
+MAX_MESSAGE_ID = 0xFFFFFF  # MAVLink 2 message ids are 24 bits
+MAX_INTERVAL_US = 1e10
 LOOP_FIELDS = ("ticks", "skipped", "period_err_p50_us", "period_err_p99_us", "period_err_max_us",
                "compute_p50_us", "compute_p99_us", "compute_max_us")
 
@@ -47,6 +61,8 @@ class FcCounters:
     unknown_messages: int = 0
     refused_readings: int = 0
     gcs_rejected: int = 0
+    gcs_dropped: int = 0  # over the per-tick budget: read and dropped unparsed, or backlog overflow
+    handler_errors: int = 0  # a message whose handling raised (a bug: logged with its traceback)
 
     def summary(self) -> str:
         return ", ".join(f"{k}={v}" for k, v in self.__dict__.items())
@@ -85,6 +101,9 @@ class FcServer:
         self.commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._set_message_interval, idempotent=True)
         self.commands.register(mavlink.MAV_CMD_GET_HOME_POSITION, self._home_position, idempotent=True)
         self.decoder = SimDecoder(fc, fc.home)
+        self.throttle = Throttle(log)
+        self._gcs_datagrams: deque[bytes] = deque()  # read, not parsed yet
+        self._gcs_messages: deque = deque()  # parsed, not handled yet
         self.rate_hz = fc.params["LOOP_RATE"]
         self.stats = LoopStats()
         self.counters = FcCounters()
@@ -108,11 +127,11 @@ class FcServer:
 
     # ------------------------------------------------------------------ shared
 
-    def _dispatch(self, data: bytes) -> list[int]:
-        """Parse one datagram or chunk; the times of the frames it ended (normally one, or none)."""
+    def _dispatch(self, data: bytes) -> list[tuple[int, bool]]:
+        """Parse one datagram or chunk; the frames it ended (normally one, or none) as (time, believed)."""
         return self._dispatch_messages(self.parser.parse(data))
 
-    def _dispatch_messages(self, msgs: list) -> list[int]:
+    def _dispatch_messages(self, msgs: list) -> list[tuple[int, bool]]:
         ends = []
         c = self.counters
         dec = self.decoder
@@ -125,8 +144,11 @@ class FcServer:
                 c.unknown_messages += 1
             else:
                 c.rx_messages += 1
-                if kind is not Skipped and dec.handle(m):
-                    ends.append(dec.clock_us)
+                try:
+                    if kind is not Skipped and dec.handle(m):
+                        ends.append((dec.frame_us, dec.frame_ok))
+                except Exception:  # the last line: a bug, never the way input is refused
+                    self._handler_error("sim", m)
         if dec.saw_marker and len(ends) > 1:
             ends = ends[-1:]  # a frame with a marker is answered once, on its marker
         c.refused_readings = dec.refused
@@ -135,6 +157,16 @@ class FcServer:
             if isinstance(self.ticker, LockstepTicker):
                 self.ticker.next_tick_us = None
         return ends
+
+    def answer_frames(self, frames: list[tuple[int, bool]], due) -> None:
+        """Answer each frame: a believed one runs the tick when `due(t)` says so; any other is answered
+        with the standing controls (a lockstep plant is never left waiting) and moves nothing."""
+        for t, believed in frames:
+            if believed:
+                self.counters.frames += 1
+                self.answer(t, due(t), 0.0, True)
+            else:
+                self.sim_link.send(actuator_controls(self.packer_sim, t, self.controls, self.armed, True))
 
     def answer(self, t_us: int, tick: bool, period_error_s: float, lockstep: bool) -> None:
         """Run the tick (if due), send the controls, then do what can wait until they are sent."""
@@ -156,6 +188,9 @@ class FcServer:
         self.decoder.fuse_deferred()
         if self.gcs_link is not None:
             self._serve_gcs(t_us)
+            if self.ground.sim_outbox:  # commands for the plant (injected failures)
+                self.sim_link.send(b"".join(self.ground.sim_outbox))
+                self.ground.sim_outbox.clear()
             if tick and (self.fc.commander.events or self.fc.commander.reached or self.ground.missions.uploading
                          or self.fc.commander.mission.items):
                 self._to_gcs(t_us, self.ground.drain(t_us))
@@ -173,9 +208,24 @@ class FcServer:
                     log.info("flight done at t=%.3f s (phase %s)", t_us * 1e-6, r.setpoint.phase)
         self._publish(t_us, t_us if lockstep else int(time.monotonic() * 1e6))
 
+    def _handler_error(self, link: str, m) -> None:
+        """A message whose handling raised: count it, log the first of each kind with its traceback, drop it."""
+        self.counters.handler_errors += 1
+        kind = f"{link}_{m.get_type()}_error"
+        if self.throttle.counts.get(kind, 0) == 0:
+            log.exception("%s message %s raised (dropped; the loop goes on)", link, m.get_type())
+        self.throttle(kind, "%s message %s raised (dropped)", link, m.get_type())
+
+    def _refuse(self, text: str) -> tuple[int, list[bytes]]:
+        """DENIED with a STATUSTEXT and a rate-limited log line: a request that can never work as sent."""
+        self.throttle("command_denied", "%s", text)
+        return mavlink.MAV_RESULT_DENIED, [self.ground.text(mavlink.MAV_SEVERITY_WARNING, text)]
+
     def _request_message(self, m) -> tuple[int, list[bytes]]:
         """REQUEST_MESSAGE: acknowledge, then send it once (AUTOPILOT_VERSION or any stream we have)."""
-        wanted = int(m.param1) if m.param1 == m.param1 else -1
+        wanted = param_int(m.param1, 0, MAX_MESSAGE_ID)
+        if wanted is None:
+            return self._refuse("REQUEST_MESSAGE: param1 not a message id")
         if wanted == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return mavlink.MAV_RESULT_ACCEPTED, [self.telemetry.autopilot_version()]
         name = self.telemetry.by_id.get(wanted)
@@ -194,37 +244,77 @@ class FcServer:
         c = self.fc.commander
         return Status(c.custom_mode, c.is_armed, c.landed_state, c.mission.current, len(self.ground.missions.items))
 
-    def _set_message_interval(self, m) -> int:
-        ok = m.param1 == m.param1 and self.telemetry.set_interval(int(m.param1), m.param2)
+    def _set_message_interval(self, m) -> int | tuple[int, list[bytes]]:
+        """SET_MESSAGE_INTERVAL: param1 a message id, param2 the interval in us (-1 stop, 0 default)."""
+        wanted = param_int(m.param1, 0, MAX_MESSAGE_ID)
+        if wanted is None:
+            return self._refuse("SET_MESSAGE_INTERVAL: param1 not a message id")
+        if not -1.0 <= m.param2 <= MAX_INTERVAL_US:  # NaN and +/-inf fail this too
+            return self._refuse("SET_MESSAGE_INTERVAL: interval out of range")
+        interval = -1 if m.param2 < 0 else int(m.param2)
+        ok = self.telemetry.set_interval(wanted, interval)
         return mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_UNSUPPORTED
 
     def _serve_gcs(self, t_us: int) -> None:
-        """Answer what the ground sent: parameters and commands addressed to us (or to everyone)."""
-        for data in self.gcs_link.recv():
-            if self.capture is not None:
-                self.capture.raw(self._ch_gcs_rx, t_us, data)
-            for m in self.gcs_parser.parse(data):
-                if is_bad(m) or is_unknown(m):
-                    self.counters.gcs_rejected += 1
-                    continue
-                target = getattr(m, "target_system", 0)
-                component = getattr(m, "target_component", 0)
-                if target not in (0, FC_SYSTEM) or component not in (0, FC_COMPONENT):
-                    continue  # for another system or component (a camera, a gimbal): not ours to answer
-                kind = m.get_type()
-                if kind == "TIMESYNC":
-                    if m.tc1 != 0:
-                        continue  # an answer (ours or someone's): never answer an answer
-                    out = [self.gcs_packer.pack("TIMESYNC", t_us * 1000, m.ts1)]
-                elif kind == "PING":
-                    if m.target_system != 0:
-                        continue  # a reply to someone's ping
-                    out = [self.gcs_packer.pack("PING", m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent())]
-                else:
-                    out = self.ground.handle(m, t_us)
-                    out.extend(self.ground.drain(t_us))
-                if out:
-                    self._to_gcs(t_us, out)
+        """Answer what the ground sent, within the per-tick budget (see GCS_BUDGET_MESSAGES)."""
+        link, datagrams, msgs, c = self.gcs_link, self._gcs_datagrams, self._gcs_messages, self.counters
+        dropped = c.gcs_dropped
+        for _ in range(GCS_DRAIN_DATAGRAMS):
+            data = link.recv_one()
+            if data is None:
+                break
+            if len(datagrams) < GCS_BACKLOG_DATAGRAMS:
+                datagrams.append(data)
+            else:
+                c.gcs_dropped += 1
+        slice_end = None if self.lockstep else time.perf_counter() + GCS_SLICE_S
+        handled = 0
+        while handled < GCS_BUDGET_MESSAGES and (msgs or datagrams):
+            if not msgs:
+                data = datagrams.popleft()
+                if self.capture is not None:
+                    self.capture.raw(self._ch_gcs_rx, t_us, data)
+                msgs.extend(self.gcs_parser.parse(data))
+                while len(msgs) > GCS_BACKLOG_MESSAGES:  # one datagram packed with thousands of messages
+                    msgs.pop()
+                    c.gcs_dropped += 1
+                continue
+            m = msgs.popleft()
+            handled += 1
+            try:
+                out = self._ground_message(m, t_us)
+            except Exception:  # the last line: a bug, never the way input is refused
+                self._handler_error("ground", m)
+                continue
+            if out:
+                self._to_gcs(t_us, out)
+            if slice_end is not None and time.perf_counter() > slice_end:
+                break  # the rest waits for the next tick
+        if c.gcs_dropped != dropped:
+            self.throttle("gcs_over_budget", "ground traffic over the per-tick budget: %d datagrams dropped so far",
+                          c.gcs_dropped)
+
+    def _ground_message(self, m, t_us: int) -> list[bytes]:
+        """The answer to one ground message addressed to us (or to everyone)."""
+        if is_bad(m) or is_unknown(m):
+            self.counters.gcs_rejected += 1
+            return []
+        target = getattr(m, "target_system", 0)
+        component = getattr(m, "target_component", 0)
+        if target not in (0, FC_SYSTEM) or component not in (0, FC_COMPONENT):
+            return []  # for another system or component (a camera, a gimbal): not ours to answer
+        kind = m.get_type()
+        if kind == "TIMESYNC":
+            if m.tc1 != 0:
+                return []  # an answer (ours or someone's): never answer an answer
+            return [self.gcs_packer.pack("TIMESYNC", t_us * 1000, m.ts1)]
+        if kind == "PING":
+            if m.target_system != 0:
+                return []  # a reply to someone's ping
+            return [self.gcs_packer.pack("PING", m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent())]
+        out = self.ground.handle(m, t_us)
+        out.extend(self.ground.drain(t_us))
+        return out
 
     def _idle_heartbeat(self) -> None:
         """No frames from the plant: keep the ground stations seeing us, 1 Hz of wall time."""
@@ -317,9 +407,7 @@ class FcServer:
                     continue
                 if not link.wait_readable(BLOCK_S):
                     if link.is_stream and self.parser.pending:  # a partial frame that never completes
-                        for t in self._dispatch_messages(self.parser.resync()):
-                            self.counters.frames += 1
-                            self.answer(t, ticker.due(t), 0.0, True)
+                        self.answer_frames(self._dispatch_messages(self.parser.resync()), ticker.due)
                         continue
                     if self.gcs_link is not None:  # the plant is quiet: ground stations still get answers
                         self._serve_gcs(max(self.decoder.clock_us, 0))
@@ -333,9 +421,7 @@ class FcServer:
                         last_rx = now
                 continue
             for data in got:
-                for t in self._dispatch(data):
-                    self.counters.frames += 1
-                    self.answer(t, ticker.due(t), 0.0, True)
+                self.answer_frames(self._dispatch(data), ticker.due)
             last_rx = time.monotonic()  # the spin budget starts once we have answered
 
     def _run_realtime(self) -> None:
@@ -352,11 +438,11 @@ class FcServer:
                 if remaining > 0.0007:
                     if link.wait_readable(min(remaining - 0.0005, BLOCK_S)):
                         for data in link.recv():
-                            self.counters.frames += len(self._dispatch(data))
+                            self._count_frames(self._dispatch(data))
             start = time.monotonic()
             error = start - ticker.deadline_s
             for data in link.recv():
-                self.counters.frames += len(self._dispatch(data))
+                self._count_frames(self._dispatch(data))
             if self.decoder.clock_us >= 0:
                 self.answer(self.decoder.clock_us, True, error, False)
             else:
@@ -367,6 +453,10 @@ class FcServer:
                     self._serve_gcs(0)
                     self._idle_heartbeat()
             ticker.after_tick(time.monotonic())
+
+    def _count_frames(self, frames: list[tuple[int, bool]]) -> None:
+        """Realtime: frames only move the clock (the tick answers on its own deadline)."""
+        self.counters.frames += sum(1 for _, believed in frames if believed)
 
     def flight_wall_s(self) -> float | None:
         """Wall seconds from the first frame to the flight's end (or to now)."""

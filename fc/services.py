@@ -9,9 +9,11 @@ Each service takes a decoded message and returns the packets to answer with; the
   the float whose bytes are the integer's. A change goes through `FlightComputer.set_param` (so the gain
   check runs again) and is saved to the parameter file, which is read back at start.
 - Commands: every COMMAND_LONG / COMMAND_INT gets exactly one COMMAND_ACK; a command nobody handles gets
-  MAV_RESULT_UNSUPPORTED; a resent duplicate of an accepted command (same sender, command and parameters
-  within 1.5 s, as MAVSDK retries, with no other command from that sender in between) is acknowledged
-  again and not run twice. A refused command changed nothing, so sending it again (say, take-off once
+  MAV_RESULT_UNSUPPORTED; a resent duplicate of an accepted command with an effect (same sender, command
+  and parameters within 1.5 s, as MAVSDK retries, with no other command from that sender in between) is
+  acknowledged again and not run twice; a request (REQUEST_MESSAGE, SET_MESSAGE_INTERVAL, ...) is
+  answered every time, since MAVSDK asks for AUTOPILOT_VERSION twice within 60 ms and wants both. A
+  handler that raises answers MAV_RESULT_FAILED (a bug, logged with its traceback), never stops the fc. A refused command changed nothing, so sending it again (say, take-off once
   armed) runs it again; arm, disarm, arm runs all three.
 """
 
@@ -26,6 +28,7 @@ from typing import Callable
 from common.config import ConfigError
 from common.fastmav import FastPacker
 from common.mav import mavlink
+from common.ratelog import Throttle, wire_text
 from fc.params import BY_NAME, PARAMS
 
 log = logging.getLogger("quadsitl.fc")
@@ -60,10 +63,12 @@ def param_id(raw) -> str:
 
 
 class ParamService:
-    def __init__(self, fc, packer: FastPacker, store_path: str | Path | None = None) -> None:
+    def __init__(self, fc, packer: FastPacker, store_path: str | Path | None = None,
+                 throttle: Throttle | None = None) -> None:
         self.fc = fc
         self.packer = packer
         self.store_path = Path(store_path) if store_path else None
+        self.throttle = throttle or Throttle(log)
         self.refused = 0
         self.load()
 
@@ -75,6 +80,10 @@ class ParamService:
             saved = json.loads(self.store_path.read_text())
         except (OSError, ValueError) as exc:
             log.error("parameter file %s unreadable (%s): ignored", self.store_path, exc)
+            return
+        if not isinstance(saved, dict):
+            log.error("parameter file %s: expected an object of NAME: value, got %s: ignored", self.store_path,
+                      type(saved).__name__)
             return
         for name, value in saved.items():
             try:
@@ -112,14 +121,14 @@ class ParamService:
         p = BY_NAME.get(name)
         if p is None:
             self.refused += 1
-            log.warning("PARAM_SET %s: unknown parameter", name)
-            return [self._text(mavlink.MAV_SEVERITY_WARNING, f"param {name}: unknown")]
+            self.throttle("param_unknown", "PARAM_SET %s: unknown parameter", wire_text(name))
+            return [self._text(mavlink.MAV_SEVERITY_WARNING, f"param {name!r}: unknown")]
         value = decode_param(p.kind, msg.param_value, msg.param_type)
         try:
             check = self.fc.set_param(name, value)
         except ConfigError as exc:
             self.refused += 1
-            log.warning("PARAM_SET refused: %s", exc)
+            self.throttle("param_refused", "PARAM_SET refused: %s", exc)
             return [self.value_packet(PARAMS.index(p)), self._text(mavlink.MAV_SEVERITY_WARNING, f"param {exc}")]
         self.save()
         out = [self.value_packet(PARAMS.index(p))]
@@ -137,8 +146,10 @@ Handler = Callable[[object], "int | tuple[int, list[bytes]]"]  # -> MAV_RESULT, 
 
 
 class CommandService:
-    def __init__(self, packer: FastPacker) -> None:
+    def __init__(self, packer: FastPacker, throttle: Throttle | None = None) -> None:
         self.packer = packer
+        self.throttle = throttle or Throttle(log)
+        self.failed = 0
         self.handlers: dict[int, Handler] = {}
         self.idempotent: set[int] = set()  # commands a resend simply runs again (requests for messages)
         self._recent: dict[tuple, tuple[int, int]] = {}  # key -> (result, time_us)
@@ -164,7 +175,7 @@ class CommandService:
         self._recent = {k: v for k, v in self._recent.items() if now_us - v[1] < DUPLICATE_WINDOW_US}
         key = self._key(msg, src)
         extra: list[bytes] = []
-        if key in self._recent:
+        if key in self._recent and msg.command not in self.idempotent:
             self.duplicates += 1
             result = self._recent[key][0]
         else:
@@ -178,10 +189,17 @@ class CommandService:
                     if isinstance(result, tuple):
                         result, extra = result
                 except (ValueError, ConfigError) as exc:
-                    log.warning("command %d refused: %s", msg.command, exc)
+                    self.throttle("command_denied", "command %d refused: %s", msg.command, exc)
                     result = mavlink.MAV_RESULT_DENIED
+                except Exception:  # a bug in a handler: answer FAILED, keep flying
+                    self.failed += 1
+                    if self.failed == 1:
+                        log.exception("command %d: handler raised; answered FAILED", msg.command)
+                    self.throttle("command_failed", "command %d: handler raised; answered FAILED", msg.command)
+                    result = mavlink.MAV_RESULT_FAILED
             if msg.command not in self.idempotent:  # a new command from this sender: its earlier ones are done
                 self._recent = {k: v for k, v in self._recent.items() if k[0] != src}
-            if result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
+            if result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS) \
+                    and msg.command not in self.idempotent:
                 self._recent[key] = (result, now_us)  # a refusal changed nothing: a resend may run again
         return [self.packer.pack("COMMAND_ACK", msg.command, result, 0, 0, src[0], src[1]), *extra]

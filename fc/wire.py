@@ -3,15 +3,26 @@
 HIL_SENSOR becomes an IMU reading (accel and gyro bits set), a barometric altitude and a magnetometer
 reading (their bits set); ODOMETRY a pose (frame LOCAL_NED, child BODY_FRD); HIL_GPS a NED fix about
 home; HIL_STATE_QUATERNION a ground-truth estimate (for EST_SOURCE = 1) and the lockstep frame time.
+
+Nothing from the plant is believed blindly (an autopilot's sensor drivers check what they read):
+- A frame time moves the fc's clock only forward, and by at most MAX_FRAME_STEP_US. A jump (back: a
+  restarted plant; far ahead: a stalled one, or a bad stamp) is believed only once EPOCH_CONFIRM_FRAMES
+  frames in a row continue from it; until then those frames are answered (so a lockstep plant is
+  never left waiting) but the clock does not move and no tick runs. One bad stamp moves nothing.
+- A sample stamped more than SAMPLE_LEAD_US after the fc's clock, or more than SAMPLE_AGE_US before
+  it, is refused; so is a value no sensor can read (non-finite, or beyond the ranges below).
+Every refusal is counted by kind (`refusals`) and logged rate-limited.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 
 from common.fastmav import FastPacker, Lazy
 from common.geodesy import Home
 from common.mav import mavlink
+from common.ratelog import Throttle
 from fc.estimator import BaroReading, Estimate, GpsReading, ImuReading, MagReading, PoseReading
 
 ACCEL_GYRO_BITS = 0b111111
@@ -21,10 +32,20 @@ ARMED_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_M
 POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
 VELOCITY_FRAMES = (mavlink.MAV_FRAME_BODY_FRD,)
 
+MAX_FRAME_STEP_US = 1_000_000  # lockstep frames are 1-20 ms apart; a realtime plant may stall a little
+EPOCH_CONFIRM_FRAMES = 5
+SAMPLE_LEAD_US = 100_000  # a frame's samples carry its time, which is one frame ahead of the clock
+SAMPLE_AGE_US = 1_000_000  # older than the estimator's history (fc/estimator.py HISTORY_S) anyway
+# what no sensor reads: far outside any IMU's range (16 g, 2000 deg/s), the Earth's field (0.25-0.65 G)
+# and the altitudes a multicopter flies at
+ACCEL_MAX_M_S2 = 1000.0
+GYRO_MAX_RAD_S = 100.0
+MAG_MIN_GAUSS, MAG_MAX_GAUSS = 0.05, 4.0
+ALT_MIN_M, ALT_MAX_M = -1000.0, 20_000.0
+POSE_MAX_M = 100_000.0
+SPEED_MAX_M_S = 100.0
 
-def finite(*values: float) -> bool:
-    """All finite (NaN and infinity propagate through a sum; so does overflow of absurd values)."""
-    return math.isfinite(sum(values))
+log = logging.getLogger("quadsitl.fc")
 
 
 class SimDecoder:
@@ -47,6 +68,17 @@ class SimDecoder:
         self.last_gps = None  # the newest HIL_GPS, for GPS_RAW_INT
         self.saw_marker = False  # our plant ends each frame with HIL_STATE_QUATERNION; others may not
         self.restarts = 0
+        self.skips = 0  # confirmed jumps forward (a plant that stalled)
+        self.frame_us = -1  # the time of the frame just ended (answered with it even when refused)
+        self.frame_ok = True  # whether that frame moved the clock (False: answer it, run no tick)
+        self._epoch: tuple[int, int] | None = None  # (newest time, frames) of an unconfirmed jump
+        self.refusals: dict[str, int] = {}
+        self.throttle = Throttle(log)
+
+    def _refuse(self, kind: str, value=None) -> None:
+        self.refused += 1
+        self.refusals[kind] = self.refusals.get(kind, 0) + 1
+        self.throttle(f"sim_{kind}", "sim link: refused %s (%s)", kind, value)
 
     def fuse_deferred(self) -> None:
         """Fuse the readings held back while the frame was being answered."""
@@ -55,13 +87,42 @@ class SimDecoder:
         self.deferred.clear()
 
     def _advance_clock(self, time_usec: int) -> bool:
-        """Move the fc's clock to a frame time; a jump back means the plant restarted."""
-        if time_usec < self.clock_us:
-            self.restarts += 1
-            self.clock_us = time_usec
+        """A frame ends at time_usec: move the clock if it is believable (see the module docstring).
+
+        Always True (the frame is answered); `frame_ok` says whether the clock moved.
+        """
+        self.frame_us = t = time_usec
+        c = self.clock_us
+        if c < 0 or c <= t <= c + MAX_FRAME_STEP_US:
+            self.clock_us = max(c, t)
+            self._epoch = None
+            self.frame_ok = True
             return True
-        if time_usec > self.clock_us:
-            self.clock_us = time_usec
+        e = self._epoch
+        n = e[1] + 1 if e is not None and e[0] < t <= e[0] + MAX_FRAME_STEP_US else 1
+        if n < EPOCH_CONFIRM_FRAMES:
+            self._epoch = (t, n)
+            self.frame_ok = False
+            self._refuse("frame_time", f"t={t} us against the clock's {c} us")
+            return True
+        self._epoch = None
+        if t < c:  # the plant restarted: what the estimator knew belongs to the old run
+            self.restarts += 1
+            self.est.reset()
+            self.deferred.clear()
+        else:
+            self.skips += 1
+            log.warning("the plant's clock jumped %.3f s ahead; following it", (t - c) * 1e-6)
+        self.clock_us = t
+        self.frame_ok = True
+        return True
+
+    def _sample_time_ok(self, t_us: int, kind: str) -> bool:
+        """A sample stamped near the fc's clock (not from the future, not too old for the history)."""
+        c = self.clock_us
+        if c >= 0 and not c - SAMPLE_AGE_US <= t_us <= c + SAMPLE_LEAD_US:
+            self._refuse(f"{kind}_time", f"t={t_us} us, clock {c} us")
+            return False
         return True
 
     def handle(self, msg) -> bool:
@@ -72,50 +133,95 @@ class SimDecoder:
         """
         t = msg.get_type()
         if t == "HIL_SENSOR":
-            bits = msg.fields_updated
-            if bits & ACCEL_GYRO_BITS == ACCEL_GYRO_BITS:
-                if not finite(msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro):
-                    self.refused += 1
-                    return False
-                self.est.on_imu(ImuReading(msg.time_usec, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
-            if bits & BARO_ALT_BIT and finite(msg.pressure_alt):
-                self.deferred.append((self.est.on_baro, BaroReading(msg.time_usec, msg.pressure_alt)))
-            if bits & MAG_BITS == MAG_BITS and finite(msg.xmag, msg.ymag, msg.zmag):
-                self.deferred.append((self.est.on_mag, MagReading(msg.time_usec, (msg.xmag, msg.ymag, msg.zmag))))
-            if msg.id == 0 and not self.saw_marker:
-                return self._advance_clock(msg.time_usec)
-            return False
+            ends = msg.id == 0 and not self.saw_marker
+            if ends:
+                self._advance_clock(msg.time_usec)
+                if not self.frame_ok:
+                    return True  # answered, but nothing in it is believed
+            if msg.id != 0 or not self._sample_time_ok(msg.time_usec, "hil_sensor"):
+                return ends  # another instance than the one fused (PX4 fuses per instance), or a bad stamp
+            self._sensor(msg)
+            return ends
         if t == "ODOMETRY":
+            if not self._sample_time_ok(msg.time_usec, "odometry"):
+                return False
             if self.est.have_pose:
                 self.deferred.append((self._pose, msg))
             else:
                 self._pose(msg)  # the first one initialises the estimate at once
             return False
         if t == "HIL_GPS":
-            self.deferred.append((self._gps, msg))
+            if self._sample_time_ok(msg.time_usec, "hil_gps"):
+                self.deferred.append((self._gps, msg))
             return False
         if t == "HIL_STATE_QUATERNION":
-            self.fc.truth_msg = msg  # converted only when asked for (EST_SOURCE = 1)
             self.saw_marker = True
-            return self._advance_clock(msg.time_usec)
+            self._advance_clock(msg.time_usec)
+            if self.frame_ok:  # kept undecoded unless flown on (EST_SOURCE = 1): then it is checked first
+                if not self.fc.use_truth or _truth_ok(msg):
+                    self.fc.truth_msg = msg
+                else:
+                    self._refuse("hil_state_quaternion_value")
+            return True
         return False
+
+    def _sensor(self, msg) -> None:
+        """The IMU, baro and mag parts of a HIL_SENSOR that its bits mark as new, each range-checked."""
+        bits = msg.fields_updated
+        if bits & ACCEL_GYRO_BITS == ACCEL_GYRO_BITS:
+            acc, gyro = (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)
+            if within(acc, ACCEL_MAX_M_S2) and within(gyro, GYRO_MAX_RAD_S):
+                self.est.on_imu(ImuReading(msg.time_usec, acc, gyro))
+            else:
+                self._refuse("imu_value", (acc, gyro))
+        if bits & BARO_ALT_BIT:
+            if ALT_MIN_M <= msg.pressure_alt <= ALT_MAX_M:  # NaN fails too
+                self.deferred.append((self.est.on_baro, BaroReading(msg.time_usec, msg.pressure_alt)))
+            else:
+                self._refuse("baro_value", msg.pressure_alt)
+        if bits & MAG_BITS == MAG_BITS:
+            field = (msg.xmag, msg.ymag, msg.zmag)
+            norm = math.sqrt(sum(c * c for c in field)) if within(field, MAG_MAX_GAUSS) else math.nan
+            if MAG_MIN_GAUSS <= norm <= MAG_MAX_GAUSS:
+                self.deferred.append((self.est.on_mag, MagReading(msg.time_usec, field)))
+            else:
+                self._refuse("mag_value", field)
 
 
     def _pose(self, msg) -> None:
         msg = msg.decode() if isinstance(msg, Lazy) else msg
-        if (not finite(msg.x, msg.y, msg.z, *msg.q, msg.vx, msg.vy, msg.vz)
-                or msg.frame_id not in POSE_FRAMES or msg.child_frame_id not in VELOCITY_FRAMES
+        if (not within((msg.x, msg.y, msg.z), POSE_MAX_M) or not within((msg.vx, msg.vy, msg.vz), SPEED_MAX_M_S)
+                or not within(msg.q, 1.01) or msg.frame_id not in POSE_FRAMES or msg.child_frame_id not in VELOCITY_FRAMES
                 or abs(sum(c * c for c in msg.q) - 1.0) > 0.01):
-            self.refused += 1  # not finite, not NED/FRD, or not a rotation
+            self._refuse("odometry_value", (msg.x, msg.y, msg.z))  # absurd, not NED/FRD, or not a rotation
             return
         self.est.on_pose(PoseReading(msg.time_usec, (msg.x, msg.y, msg.z), tuple(msg.q), (msg.vx, msg.vy, msg.vz)))
 
     def _gps(self, msg) -> None:
         msg = msg.decode() if isinstance(msg, Lazy) else msg
+        if not (-900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon <= 1_800_000_000
+                and ALT_MIN_M <= msg.alt * 1e-3 <= ALT_MAX_M):
+            self._refuse("hil_gps_value", (msg.lat, msg.lon, msg.alt))
+            return
         self.last_gps = msg
         if msg.fix_type >= 3:
             n, e, d = self.home.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
             self.est.on_gps(GpsReading(msg.time_usec, (n, e, d), (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01)))
+
+
+def within(values, limit: float) -> bool:
+    """Every value finite and at most `limit` in size (NaN fails the comparison)."""
+    return all(-limit <= v <= limit for v in values)
+
+
+def _truth_ok(msg) -> bool:
+    """A HIL_STATE_QUATERNION worth keeping as ground truth: a rotation, rates and a place on Earth."""
+    msg = msg.decode() if isinstance(msg, Lazy) else msg
+    q = msg.attitude_quaternion
+    return (within(q, 1.01) and abs(sum(c * c for c in q) - 1.0) <= 0.01
+            and within((msg.rollspeed, msg.pitchspeed, msg.yawspeed), GYRO_MAX_RAD_S)
+            and abs(msg.lat) <= 900_000_000 and abs(msg.lon) <= 1_800_000_000
+            and ALT_MIN_M <= msg.alt * 1e-3 <= ALT_MAX_M)
 
 
 def truth_estimate(msg, home: Home) -> Estimate:

@@ -5,85 +5,9 @@ import math
 
 import pytest
 
-from common.mav import codec, mavlink
-from common.scenario import read_scenario
+from common.mav import mavlink
 from fc.commander import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_TAKEOFF, PX4_OFFBOARD, PX4_POSCTL
-from tools.inprocess import InProcessFlight
-
-RATE = 250  # frames per simulated second (LOOP_RATE)
-NAN7 = (math.nan,) * 7
-
-
-class Station:
-    """A ground station (255/190) on the fc's in-memory ground link; time advances only in `run`."""
-
-    def __init__(self, *overrides: str) -> None:
-        sc = read_scenario("paper-case1", ["flight.auto_start=false", *overrides])
-        self.flight = InProcessFlight.from_scenario(sc, seed=3, ground=True)
-        self.mav = codec(255, 190)
-        self.rx = codec(255, 190)
-        self.heard: list = []
-        self.stream: tuple | None = None  # a SET_POSITION_TARGET_LOCAL_NED repeated at 20 Hz
-        self.refs: list = []
-
-    @property
-    def t(self) -> float:
-        return self.flight.plant.sim.time_s
-
-    @property
-    def truth(self):
-        return self.flight.plant.sim.state
-
-    @property
-    def commander(self):
-        return self.flight.fc.fc.commander
-
-    def send(self, msg) -> None:
-        self.flight.ground.send(msg.pack(self.mav))
-
-    def command(self, cmd: int, *params: float) -> int:
-        """COMMAND_LONG, then the result of its one COMMAND_ACK."""
-        p = (list(params) + [0.0] * 7)[:7]
-        start = len(self.heard)
-        self.send(self.mav.command_long_encode(1, 1, cmd, 0, *p))
-        self.run(0.1)
-        acks = [m for m in self.heard[start:] if m.get_type() == "COMMAND_ACK" and m.command == cmd]
-        assert len(acks) == 1, acks
-        return acks[0].result
-
-    def run(self, seconds: float, until=None) -> bool:
-        for i in range(round(seconds * RATE)):
-            if self.stream is not None and i % (RATE // 20) == 0:
-                self.send(self.mav.set_position_target_local_ned_encode(0, 1, 1, *self.stream))
-            self.flight.exchange()
-            self.refs.append(self.commander.ref)
-            for data in self.flight.ground.recv():
-                self.heard.extend(self.rx.parse_buffer(data) or [])
-            if until is not None and until():
-                return True
-        return until is None
-
-    def last(self, kind: str):
-        return next((m for m in reversed(self.heard) if m.get_type() == kind), None)
-
-    def mode(self) -> int:
-        return self.last("HEARTBEAT").custom_mode
-
-    def texts(self) -> list[str]:
-        return [m.text for m in self.heard if m.get_type() == "STATUSTEXT"]
-
-    def start_offboard(self, stream: tuple) -> None:
-        """Stream a setpoint at 20 Hz, then ask for offboard (PX4's order) and expect it accepted."""
-        self.stream = stream
-        self.run(0.5)
-        assert self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
-
-    def take_off(self) -> None:
-        self.run(1.0)
-        assert self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
-        assert self.command(mavlink.MAV_CMD_NAV_TAKEOFF, *NAN7) == mavlink.MAV_RESULT_ACCEPTED
-        assert self.run(15.0, until=lambda: self.commander.mode == "hold")
-
+from tests.station import NAN7, RATE, Station  # noqa: F401 (RATE: re-exported for other test modules)
 
 def test_arm_take_off_to_mis_takeoff_alt_and_land_then_disarm():
     st = Station("fc.params.MIS_TAKEOFF_ALT=4.0")
@@ -293,7 +217,7 @@ def test_bad_mission_items_end_the_upload_with_the_reason():
     st = Station()
     st.run(0.5)
     bad = st.mav.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT,
-                                         0, 1, math.nan, 0, 0, 0, 473977420, 85455940, 5.0, 0)
+                                         0, 1, math.inf, 0, 0, 0, 473977420, 85455940, 5.0, 0)
     assert [a.type for a in _upload(st, [bad])] == [mavlink.MAV_MISSION_INVALID_PARAM1]
     odd = st.mav.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 183,  # DO_SET_SERVO
                                          0, 1, 0, 0, 0, 0, 0, 0, 0.0, 0)
@@ -302,6 +226,24 @@ def test_bad_mission_items_end_the_upload_with_the_reason():
     st.run(0.1)
     assert st.last("MISSION_ACK").type == mavlink.MAV_MISSION_UNSUPPORTED
     assert st.flight.fc.ground.missions.items == []
+    far = st.mav.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_CMD_NAV_WAYPOINT,
+                                         0, 1, 0, 0, 0, 0, 300_000, 0, -5.0, 0)  # x in 1e-4 m: 30 m, fine
+    assert [a.type for a in _upload(st, [far])] == [mavlink.MAV_MISSION_ACCEPTED]
+    far = st.mav.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_CMD_NAV_WAYPOINT,
+                                         0, 1, 0, 0, 0, 0, 2_000_000_000, 0, -5.0, 0)  # 200 km
+    assert [a.type for a in _upload(st, [far])] == [mavlink.MAV_MISSION_INVALID_PARAM5_X]
+    huge = st.mav.mission_item_encode(1, 1, 0, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_CMD_NAV_WAYPOINT,
+                                      0, 1, 0, 0, 0, 0, 1e30, 0, -5.0, 0)  # legacy float item
+    assert [a.type for a in _upload(st, [huge])] == [mavlink.MAV_MISSION_INVALID_PARAM5_X]
+    assert [m.x for m in st.flight.fc.ground.missions.items] == [300_000]  # refusals left the mission alone
+    default_hold = st.mav.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                                  mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, math.nan, math.nan, math.nan,
+                                                  math.nan, 473977420, 85455940, 5.0, 0)  # NaN: PX4's "default"
+    assert [a.type for a in _upload(st, [default_hold])] == [mavlink.MAV_MISSION_ACCEPTED]
+    st.heard.clear()
+    st.send(st.mav.mission_request_int_encode(1, 1, 0, 0))  # the download packs what was stored
+    st.run(0.1)
+    assert st.last("MISSION_ITEM_INT").x == 473977420
 
 
 def test_offboard_velocity_from_the_ground_lifts_off_and_is_not_disarmed_as_landed():

@@ -37,8 +37,7 @@ class InProcessFlight:
         p, f = self.plant, self.fc
         p._send_frame()
         for data in f.sim_link.recv():
-            for t in f._dispatch(data):
-                f.answer(t, True, 0.0, True)
+            f.answer_frames(f._dispatch(data), lambda t: True)
         p._handle_incoming()
         if p._pending_controls is None:
             raise RuntimeError(f"no controls answered frame t={p.sim.time_us} us")
