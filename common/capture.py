@@ -1,23 +1,47 @@
 """Capture files: what a part saw and did, appended cheaply on the hot path, read while written.
 
-A capture is a sequence of records `<IHq` (payload length, channel id, time in simulation
-microseconds) followed by the payload. Channel 0 declares channels: its payload is JSON
-`{"id", "name", "kind", "fields"}`, kind "mavlink" (payload = raw MAVLink bytes, one or several
-packets) or "floats" (payload = little-endian doubles named by `fields`). Writers buffer and flush
-every `flush_every` records, so a killed process leaves every flushed record readable; `CaptureReader`
-reads what is complete and keeps a partial tail for the next call, so a live capture can be
-followed while its writer runs. `tools/recorder.py` turns captures into MCAP.
+A capture starts with a magic line and is a sequence of records, each a header and a payload.
+Channel 0 declares channels: its payload is JSON `{"id", "name", "kind", "fields"}`, kind "mavlink"
+(payload = raw MAVLink bytes, one or several packets) or "floats" (payload = little-endian doubles
+named by `fields`). A channel is declared before its first record.
+
+Formats:
+
+- `QSCAP2` (written): header `<IIqI` = payload length, channel id (uint32), time in simulation
+  microseconds (int64), CRC-32 of the first 16 header bytes and the payload.
+- `QSCAP1` (read only): header `<IHq`, channel id uint16 and no CRC.
+
+Channel ids are widened, not reused: the gcs bridge opens one channel per TCP client, and 65,536 of
+them over a long run overflowed the uint16 id. With uint32 ids a channel keeps one meaning for the
+whole file (a reader never has to follow re-declarations, and each client stays its own MCAP topic),
+and the 2^32 - 1 ids would take hundreds of GB of declarations to exhaust.
+
+Surviving a kill: writers buffer and flush every `flush_every` records or `flush_interval_s`
+seconds (checked when a record is written), so a killed process leaves every flushed record readable.
+`CaptureReader` reads what is complete and keeps a partial tail for the next call, so a live capture
+can be followed while its writer runs; a record cut short by a kill is that tail (`tail_bytes`).
+A record that cannot be what a writer wrote (bad CRC, undeclared channel, impossible length, floats
+of the wrong size) stops the reader there: `error` says where and why, and everything before it
+has been read. `tools/recorder.py` turns captures into MCAP.
 """
 
 from __future__ import annotations
 
 import json
 import struct
+import time
+import zlib
 from pathlib import Path
-from typing import Iterator, NamedTuple
+from typing import Iterable, Iterator, NamedTuple
 
-MAGIC = b"QSCAP1\n"
-_HEAD = struct.Struct("<IHq")
+MAGIC = b"QSCAP2\n"
+MAGIC_V1 = b"QSCAP1\n"  # uint16 channel ids, no CRC: still read
+_PRE = struct.Struct("<IIq")  # length, channel, time: what the CRC covers ahead of the payload
+_HEAD = struct.Struct("<IIqI")
+_HEAD_V1 = struct.Struct("<IHq")
+MAX_CHANNEL = 0xFFFFFFFF
+MAX_PAYLOAD = 1 << 24  # 16 MiB: far above any datagram or TCP read a part records
+_INT64 = (-(1 << 63), (1 << 63) - 1)
 
 
 class Channel(NamedTuple):
@@ -28,7 +52,9 @@ class Channel(NamedTuple):
 
 
 class CaptureWriter:
-    def __init__(self, path: str | Path, flush_every: int = 256) -> None:
+    """Appends records to a QSCAP2 capture; flushes often enough that a kill loses little."""
+
+    def __init__(self, path: str | Path, flush_every: int = 256, flush_interval_s: float = 1.0) -> None:
         self.path = Path(path)
         self._f = open(self.path, "wb", buffering=1 << 16)
         self._f.write(MAGIC)
@@ -37,6 +63,9 @@ class CaptureWriter:
         self._structs: dict[int, struct.Struct] = {}
         self._count = 0
         self.flush_every = flush_every
+        self.flush_interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
+        self.dropped = 0  # records refused (payload over MAX_PAYLOAD)
 
     def channel(self, name: str, kind: str = "mavlink", fields: tuple[str, ...] = ()) -> int:
         """Declare (once) and return a channel id."""
@@ -44,6 +73,8 @@ class CaptureWriter:
         if cid is not None:
             return cid
         cid = len(self._channels) + 1
+        if cid > MAX_CHANNEL:
+            raise OverflowError(f"{self.path}: more than {MAX_CHANNEL} channels")
         self._channels[name] = cid
         if kind == "floats":
             self._structs[cid] = struct.Struct(f"<{len(fields)}d")
@@ -55,22 +86,34 @@ class CaptureWriter:
         f = self._f
         if f is None:
             return
-        f.write(_HEAD.pack(len(payload), cid, time_us))
+        n = len(payload)
+        if n > MAX_PAYLOAD:
+            self.dropped += 1
+            return
+        try:
+            pre = _PRE.pack(n, cid, time_us)
+        except struct.error:  # a stamp beyond int64 (a runaway clock) must not stop the part
+            pre = _PRE.pack(n, cid, min(max(int(time_us), _INT64[0]), _INT64[1]))
+        f.write(pre)
+        f.write((zlib.crc32(payload, zlib.crc32(pre))).to_bytes(4, "little"))
         f.write(payload)
         self._count += 1
         if self._count >= self.flush_every:
-            f.flush()
-            self._count = 0
+            self.flush()
+        elif time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
 
     def raw(self, cid: int, time_us: int, payload: bytes) -> None:
         self._write(cid, time_us, payload)
 
-    def floats(self, cid: int, time_us: int, values) -> None:
+    def floats(self, cid: int, time_us: int, values: Iterable[float]) -> None:
         self._write(cid, time_us, self._structs[cid].pack(*values))
 
     def flush(self) -> None:
         if self._f is not None:
             self._f.flush()
+            self._count = 0
+            self._last_flush = time.monotonic()
 
     def close(self) -> None:
         if self._f is not None:
@@ -79,14 +122,19 @@ class CaptureWriter:
 
 
 class CaptureReader:
-    """Reads complete records from a capture that may still be growing."""
+    """Reads complete records from a capture that may still be growing (QSCAP2 or QSCAP1)."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._f = None
         self._buf = b""
+        self._v1 = False
         self.channels: dict[int, Channel] = {}
         self._structs: dict[int, struct.Struct] = {}
+        self.records = 0  # records read, declarations included
+        self.offset = 0  # file offset just past the last record read
+        self.skipped_declarations = 0  # declarations whose JSON could not be used
+        self.error: str | None = None  # why reading stopped before the end, if it did
 
     def _open(self) -> bool:
         if self._f is None:
@@ -95,40 +143,90 @@ class CaptureReader:
             except FileNotFoundError:
                 return False
             magic = self._f.read(len(MAGIC))
-            if len(magic) < len(MAGIC) and MAGIC.startswith(magic):
+            if len(magic) < len(MAGIC) and (MAGIC.startswith(magic) or MAGIC_V1.startswith(magic)):
                 self._f.close()  # not written yet: try again on the next call
                 self._f = None
                 return False
-            if magic != MAGIC:
-                raise ValueError(f"{self.path}: not a quadsitl capture")
+            if magic not in (MAGIC, MAGIC_V1):
+                self._f.close()
+                self.error = f"{self.path}: not a quadsitl capture (starts with {magic!r})"
+                return False
+            self._v1 = magic == MAGIC_V1
+            self.offset = len(magic)
         return True
+
+    @property
+    def tail_bytes(self) -> int:
+        """Bytes after the last complete record: a record still being written, or cut by a kill."""
+        return len(self._buf)
+
+    def _stop(self, pos: int, reason: str) -> None:
+        self.error = (f"{self.path}: {reason} at byte {self.offset + pos}; "
+                      f"read the {self.records} records before it")
+
+    def _declare(self, payload: bytes) -> None:
+        """Channel 0: learn a channel, or skip a declaration that is not one."""
+        try:
+            meta = json.loads(payload)
+            ch = Channel(int(meta["id"]), str(meta["name"]), str(meta["kind"]), tuple(str(f) for f in meta["fields"]))
+            if ch.id <= 0 or ch.kind not in ("mavlink", "floats"):
+                raise ValueError(ch)
+        except (ValueError, KeyError, TypeError, AttributeError, RecursionError):
+            self.skipped_declarations += 1
+            return
+        self.channels[ch.id] = ch
+        if ch.kind == "floats":
+            self._structs[ch.id] = struct.Struct(f"<{len(ch.fields)}d")
 
     def read(self) -> Iterator[tuple[Channel, int, bytes]]:
         """(channel, time_us, payload) for every complete record not yet read."""
-        if not self._open():
+        if self.error is not None or not self._open():
             return
         self._buf += self._f.read()
         buf = self._buf
         pos = 0
         n = len(buf)
-        head = _HEAD.size
-        while pos + head <= n:
-            length, cid, t = _HEAD.unpack_from(buf, pos)
-            if pos + head + length > n:
-                break
-            payload = buf[pos + head: pos + head + length]
-            pos += head + length
-            if cid == 0:
-                meta = json.loads(payload)
-                ch = Channel(meta["id"], meta["name"], meta["kind"], tuple(meta["fields"]))
-                self.channels[ch.id] = ch
-                if ch.kind == "floats":
-                    self._structs[ch.id] = struct.Struct(f"<{len(ch.fields)}d")
-                continue
-            ch = self.channels.get(cid)
-            if ch is not None:
-                yield ch, t, payload
-        self._buf = buf[pos:]
+        v1 = self._v1
+        head_s = _HEAD_V1 if v1 else _HEAD
+        head = head_s.size
+        crc32 = zlib.crc32
+        view = memoryview(buf)
+        try:
+            while pos + head <= n:
+                if v1:
+                    length, cid, t = head_s.unpack_from(buf, pos)
+                else:
+                    length, cid, t, crc = head_s.unpack_from(buf, pos)
+                if length > MAX_PAYLOAD or (cid and cid not in self.channels):
+                    self._stop(pos, f"record of {length} bytes on undeclared channel {cid}"
+                               if length <= MAX_PAYLOAD else f"record of impossible length {length}")
+                    break
+                end = pos + head + length
+                if end > n:
+                    break  # not complete yet (or cut by a kill)
+                if not v1 and crc32(view[pos + head:end], crc32(view[pos:pos + 16])) != crc:
+                    self._stop(pos, "bad CRC")
+                    break
+                payload = buf[pos + head:end]
+                if cid == 0:
+                    self._declare(payload)
+                else:
+                    st = self._structs.get(cid)
+                    if st is not None and st.size != length:
+                        self._stop(pos, f"float record of {length} bytes on a {st.size}-byte channel {cid}")
+                        break
+                pos = end
+                self.records += 1
+                if cid:
+                    yield self.channels[cid], t, payload
+        finally:
+            view.release()
+            self.offset += pos
+            if self.error is not None:
+                self._buf = b""
+                self.close()
+            else:
+                self._buf = buf[pos:]
 
     def floats(self, ch: Channel, payload: bytes) -> tuple[float, ...]:
         return self._structs[ch.id].unpack(payload)

@@ -288,8 +288,8 @@ class FastParser:
             else:
                 try:
                     out.append(self._slow.decode(bytearray(data[pos:end])))
-                except mavlink.MAVError as exc:
-                    out.append(BadData(data[pos:end], str(exc)))
+                except Exception as exc:  # pymavlink raises MAVError, struct.error and others on odd frames
+                    out.append(BadData(data[pos:end], f"{type(exc).__name__}: {exc}"))
             pos = end
         junk_until(pos)
         if pos < n:

@@ -11,6 +11,15 @@ fly` starts in it; a ground station's mode change, land, return or disarm takes 
 
 Requests answer `Answer(ok, reason)`; the caller turns that into a MAV_RESULT and a STATUSTEXT.
 Things the ground should hear (failsafes, refusals, mission progress) queue in `events`.
+
+Sensor failsafes (PX4's fallback order) read the tick's `HealthReport` (fc/health.py): in the air, no
+IMU -> flight termination (no attitude: nothing can fly it; PX4 falls through to Terminate too); no
+position estimate for COM_POS_FS_DELAY -> Land on the altitude estimate; no altitude either ->
+Descend, a blind descent at MPC_LAND_SPEED held on the IMU-propagated vertical velocity (PX4's
+Descend holds a fixed thrust below hover; heartbeat AUTO_LAND as PX4 shows it). Nothing is restored
+automatically; modes that need what is missing are refused. An attitude failure (tilt beyond
+FD_FAIL_TILT_DEG for FD_FAIL_TILT_S, e.g. a motor gone) is reported, as PX4 does with flight
+termination disabled (its default, CBRK_FLIGHTTERM).
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from fc.estimator import Estimate
+from fc.health import HealthReport
 from fc.flight import LAND_SINK_M, LANDED_HEIGHT_M, LANDED_SPEED_M_S, LANDED_TIME_S, FlightConfig, ScenarioFlight, Setpoint
 from fc.params import ParameterStore
 from fc.trajectory import Limits, Move, Reference, brake, hold, move_to
@@ -33,6 +43,7 @@ PX4_AUTO_LOITER = 0x03040000
 PX4_AUTO_MISSION = 0x04040000
 PX4_AUTO_RTL = 0x05040000
 PX4_AUTO_LAND = 0x06040000
+PX4_DESCEND = PX4_AUTO_LAND  # PX4 shows its Descend failsafe as AUTO_LAND to ground stations
 
 MODES = {
     "position": PX4_POSCTL, "offboard": PX4_OFFBOARD, "takeoff": PX4_AUTO_TAKEOFF, "hold": PX4_AUTO_LOITER,
@@ -54,7 +65,14 @@ GROUND_PRESS_M = 0.1  # the idle reference on the ground lies this far below it
 # MAV_LANDED_STATE values (kept here so the commander stays free of the MAVLink dialect)
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
 
-SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 4, 5, 6
+SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
+NEEDS_POSITION = ("hold", "position", "mission", "return", "takeoff", "offboard")  # PX4: local position
+FD_FAIL_TILT_DEG = 60.0  # PX4's FD_FAIL_R / FD_FAIL_P defaults
+FD_FAIL_TILT_S = 0.3  # PX4's FD_FAIL_R_TTRI / FD_FAIL_P_TTRI defaults
+DESCEND_MIN_S = 1.0  # a blind descent is not taken for landed before it has run this long
+DESCEND_PRESS_M_S = 1.0  # landed after a blind descent: asked to sink this much faster than it seems to
+DESCEND_PAST_FLOOR_M = 1.0  # a blind descent has landed once its IMU-integrated height is this far below the
+# floor (the floor stops the vehicle without a jolt the fc could feel; 1 m covers the integration's drift)
 
 
 class Answer(NamedTuple):
@@ -134,12 +152,21 @@ class Commander:
         self.link_lost = False
         self._offboard_t: float | None = None
         self._phase = "ready"
+        self.nav: HealthReport | None = None  # the tick's health (None: not watched, no sensor failsafes)
+        self.failsafe: str | None = None  # the sensor failsafe taken ("land", "descend", "terminate")
+        self._plan_failsafe = False  # a failsafe took over from the scenario plan
+        self._descend_since = 0.0
+        self._fd_since: float | None = None
+        self._fd_said = False
 
     # ------------------------------------------------------------------ what the ground sees
 
     @property
     def done(self) -> bool:
-        """The scenario plan has landed and disarmed (never, once a ground station took over)."""
+        """The scenario plan has landed and disarmed (never, once a ground station took over; a failsafe
+        that took over ends the run once it has landed and disarmed)."""
+        if self._plan_failsafe:
+            return not self.armed and self.landed
         return self.plan is not None and self.plan.done
 
     @property
@@ -152,7 +179,7 @@ class Commander:
     def custom_mode(self) -> int:
         if self.plan is not None:
             return PLAN_MODE[self.plan.phase]
-        return MODES[self.mode]
+        return PX4_DESCEND if self.mode == "descend" else MODES[self.mode]
 
     @property
     def landed_state(self) -> int:
@@ -195,22 +222,48 @@ class Commander:
         self.plan = None
         self._hold_here()
 
+    def can_arm(self, t: float) -> Answer:
+        """PX4's pre-arm checks for the current mode (the SYS_STATUS PREARM_CHECK bit), without arming."""
+        if self.est is None or not self.est.valid:
+            return Answer(False, "Arming denied: no position estimate yet", temporary=True)
+        nav = self.nav
+        if nav is not None:
+            if not nav.attitude_valid:
+                return Answer(False, "Arming denied: no attitude (IMU)", temporary=True)
+            if not nav.position_valid:
+                return Answer(False, "Arming denied: no position estimate", temporary=True)
+        if not self.landed and self.plan is None:
+            return Answer(False, "Arming denied: not landed")
+        mode = self.mode if self.plan is None else "hold"
+        if mode in ("land", "return", "descend"):
+            return Answer(False, f"Arming denied: not in {mode.capitalize()} mode")
+        if mode == "offboard" and not self._offboard_streaming(t):
+            return Answer(False, "Arming denied: no offboard setpoints")
+        if mode == "mission" and not self.mission.items:
+            return Answer(False, "Arming denied: no mission")
+        return OK
+
+    def _mode_denied(self, mode: str) -> Answer | None:
+        """A mode that cannot run on what the estimate has now (PX4's mode requirements), else None."""
+        nav = self.nav
+        if nav is None:
+            return None
+        if mode in NEEDS_POSITION and not nav.position_valid:
+            return Answer(False, f"{mode.capitalize()} denied: no position estimate")
+        if mode == "land" and not nav.altitude_valid:
+            return Answer(False, "Land denied: no altitude estimate")
+        return None
+
     def arm(self, t: float, force: bool = False) -> Answer:
         self._take_over()
         if self.armed:
             return OK
         if not force:
-            if self.est is None or not self.est.valid:
-                return Answer(False, "Arming denied: no position estimate yet", temporary=True)
-            if not self.landed:
-                return Answer(False, "Arming denied: not landed")
-            if self.mode in ("land", "return"):
-                return Answer(False, f"Arming denied: not in {self.mode.capitalize()} mode")
-            if self.mode == "offboard" and not self._offboard_streaming(t):
-                return Answer(False, "Arming denied: no offboard setpoints")
-            if self.mode == "mission" and not self.mission.items:
-                return Answer(False, "Arming denied: no mission")
+            answer = self.can_arm(t)
+            if not answer.ok:
+                return answer
         self.armed = True
+        self.failsafe = None
         self.disarm_at = self._preflight_disarm_at(t)
         if self.est is not None and self.est.valid:
             self.ground_ned = self.est.position_ned
@@ -232,7 +285,7 @@ class Commander:
         self.landed_since = None
         self.disarm_at = None
         self.landed = True  # PX4 too: a disarmed vehicle is on the ground (or will be)
-        if self.mode in ("land", "return", "takeoff"):
+        if self.mode in ("land", "return", "takeoff", "descend"):
             self.mode = "hold"  # the next arming should not be refused for the mode a landing left behind
         self._say(SEVERITY_INFO, reason)
         return OK
@@ -256,6 +309,9 @@ class Commander:
             return Answer(False, "Offboard denied: setpoints must stream first", temporary=True)
         if mode == "mission" and not self.mission.items:
             return Answer(False, "Mission denied: no mission uploaded")
+        denied = self._mode_denied(mode)
+        if denied is not None and self.is_armed:
+            return denied
         self._take_over()
         previous = self.mode
         self.mode = mode
@@ -271,6 +327,9 @@ class Commander:
 
     def takeoff(self, t: float, altitude_m: float | None, yaw_rad: float | None = None) -> Answer:
         """Climb to `altitude_m` above home (MIS_TAKEOFF_ALT when None), then hold."""
+        denied = self._mode_denied("takeoff")
+        if denied is not None:
+            return denied
         self._take_over()
         if not self.armed:
             return Answer(False, "Takeoff denied: disarmed")
@@ -286,6 +345,9 @@ class Commander:
         return OK
 
     def land(self, t: float) -> Answer:
+        denied = self._mode_denied("land")
+        if denied is not None and self.is_armed:
+            return denied
         self._take_over()
         if not self.armed or self.landed:
             self.mode = "land"
@@ -295,6 +357,9 @@ class Commander:
         return OK
 
     def return_to_launch(self, t: float) -> Answer:
+        denied = self._mode_denied("return")
+        if denied is not None and self.is_armed:
+            return denied
         self._take_over()
         self.mode = "return"
         if not self.armed or self.landed:
@@ -308,6 +373,9 @@ class Commander:
 
     def reposition(self, t: float, target_ned: tuple[float, float, float], yaw_rad: float | None) -> Answer:
         """Go to a point and hold there (DO_REPOSITION); NaN on an axis keeps where the vehicle is."""
+        denied = self._mode_denied("hold")
+        if denied is not None:
+            return Answer(False, "Reposition denied: no position estimate")
         self._take_over()
         if not self.armed or self.landed:
             return Answer(False, "Reposition denied: not flying")
@@ -329,6 +397,9 @@ class Commander:
         """MISSION_START: switch to mission mode and fly from the first item."""
         if not self.mission.items:
             return Answer(False, "Mission denied: no mission uploaded")
+        denied = self._mode_denied("mission")
+        if denied is not None and self.is_armed:
+            return denied
         self._take_over()
         self.mode = "mission"
         self.mission.current = 0
@@ -350,9 +421,12 @@ class Commander:
 
     # ------------------------------------------------------------------ the tick
 
-    def update(self, t: float, est: Estimate) -> Setpoint:
+    def update(self, t: float, est: Estimate, nav: HealthReport | None = None) -> Setpoint:
         self.last_t = t
         self.est = est
+        self.nav = nav
+        if nav is not None:
+            self._sensor_failsafes(t)
         if self.plan is not None:
             return self.plan.update(t, est)
         if self.origin is None and est.valid:
@@ -365,20 +439,25 @@ class Commander:
                 self.ref = hold(est.position_ned)
             return Setpoint(self._phase, False, self.ref, self.yaw, -1.0)
         self._failsafes(t)
-        if self.mode == "offboard":
+        if self.mode == "descend":
+            ref = self._descend_ref()
+        elif self.mode == "offboard":
             ref = self._offboard_ref(t)
         elif self.leg is not None:
             ref = self._follow_leg(t)
         else:
             ref = hold(self.ref.pos)
-        if self.landed and ref.pos[2] >= self.ground_ned[2] - IN_AIR_HEIGHT_M and self.leg is None and self.mode != "offboard":
+        if (self.landed and ref.pos[2] >= self.ground_ned[2] - IN_AIR_HEIGHT_M and self.leg is None
+                and self.mode not in ("offboard", "descend")):
             g = self.ground_ned  # armed on the ground: idle, pressed a little into the floor
             ref = hold((g[0], g[1], g[2] + GROUND_PRESS_M))
         self.ref = ref
         self._detect_landing(t, est, ref)
         if self.landed and self.disarm_at is not None and t >= self.disarm_at:
             self.disarm(t, reason=self._disarm_reason)
-        if not (self._phase == "land" and self.mode in ("return", "mission")):
+        if self.mode == "descend":
+            self._phase = "land"
+        elif not (self._phase == "land" and self.mode in ("return", "mission")):
             self._phase = self.mode
         return Setpoint(self._phase, self.armed, ref, self.yaw, -1.0)
 
@@ -394,6 +473,71 @@ class Commander:
             self._say(SEVERITY_WARNING, "Data link lost" + (f": switching to {action.capitalize()}" if action else ""))
             if action is not None:
                 self._switch(t, action)
+
+    def _in_air(self) -> bool:
+        if self.plan is not None:
+            return self.plan.phase in ("takeoff", "hold_before", "trajectory", "hold_after", "land")
+        return self.armed and not self.landed
+
+    def _sensor_failsafes(self, t: float) -> None:
+        """PX4's fallbacks on what the estimate lost: Terminate, Descend or Land (see the module doc)."""
+        nav = self.nav
+        self._failure_detector(t)
+        if not self._in_air():
+            return
+        was_plan = self.plan is not None
+        taken = None
+        delay = self.params["COM_POS_FS_DELAY"]
+
+        def lost(since_us: int) -> bool:  # the realtime server's "plant silent" has waited already
+            return nav.silent or (since_us >= 0 and t - since_us * 1e-6 >= delay)
+
+        if not nav.attitude_valid:
+            taken = "terminate"
+            self._take_over()
+            self._say(SEVERITY_CRITICAL, "IMU lost: no attitude: flight termination")
+            self.disarm(t, force=True, reason="Disarmed: flight termination")
+        elif not nav.altitude_valid and lost(nav.altitude_invalid_since_us):
+            if self.mode != "descend":
+                taken = "descend"
+                self._take_over()
+                self._say(SEVERITY_CRITICAL, "Altitude lost: Descend (blind)")
+                self.mode = "descend"
+                self.leg = None
+                self._descend_since = t
+        elif not nav.position_valid and lost(nav.position_invalid_since_us):
+            if self.mode not in ("land", "descend"):
+                taken = "land"
+                self._say(SEVERITY_CRITICAL, "Position lost: switching to Land")
+                self.land(t)
+        if taken is not None:
+            self.failsafe = taken
+            self._plan_failsafe = self._plan_failsafe or was_plan
+
+    def _failure_detector(self, t: float) -> None:
+        """PX4's attitude failure detection: tilt beyond FD_FAIL_TILT_DEG for FD_FAIL_TILT_S, reported."""
+        if not self.is_armed or self.est is None:
+            self._fd_since = None
+            return
+        w, x, y, z = self.est.quat
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+        if tilt < FD_FAIL_TILT_DEG:
+            self._fd_since = None
+            return
+        if self._fd_since is None:
+            self._fd_since = t
+        elif t - self._fd_since >= FD_FAIL_TILT_S and not self._fd_said:
+            self._fd_said = True
+            self._say(SEVERITY_CRITICAL, f"Critical failure: attitude (tilt {tilt:.0f} deg)")
+
+    def _descend_ref(self) -> Reference:
+        """Descend: no altitude or position to hold, so the reference follows the estimate (no position
+        error) and asks for MPC_LAND_SPEED down and no horizontal motion, held on IMU-propagated velocity.
+        Landed, it asks for DESCEND_PRESS_M_S more than the (drifting) estimate's sink: thrust stays low."""
+        p, v = self.est.position_ned, self.est.velocity_ned
+        zero = (0.0, 0.0, 0.0)
+        sink = v[2] + DESCEND_PRESS_M_S if self.landed else self.params["MPC_LAND_SPEED"]
+        return Reference(p, (0.0, 0.0, sink), zero, zero)
 
     def _switch(self, t: float, mode: str) -> None:
         if mode == "land":
@@ -474,10 +618,16 @@ class Commander:
         """PX4's land detector, simplified: low, slow and asked to be lower, for LANDED_TIME_S."""
         if self.landed:
             return
-        h = self.ground_ned[2] - est.position_ned[2]
-        asked_down = ref.pos[2] >= self.ground_ned[2] - LANDED_HEIGHT_M and ref.vel[2] >= 0.0  # not climbing
         still = abs(est.velocity_ned[2]) < LANDED_SPEED_M_S and math.hypot(*est.velocity_ned[:2]) < LANDED_XY_SPEED_M_S
-        if h < LANDED_HEIGHT_M and still and asked_down:
+        if self.mode == "descend":  # no altitude: stopped, or far past the floor on the IMU alone
+            asked_down = t - self._descend_since >= DESCEND_MIN_S
+            low = True
+            if est.position_ned[2] - self.ground_ned[2] > DESCEND_PAST_FLOOR_M:
+                still = True
+        else:
+            low = self.ground_ned[2] - est.position_ned[2] < LANDED_HEIGHT_M
+            asked_down = ref.pos[2] >= self.ground_ned[2] - LANDED_HEIGHT_M and ref.vel[2] >= 0.0  # not climbing
+        if low and still and asked_down:
             if self.landed_since is None:
                 self.landed_since = t
             elif t - self.landed_since >= LANDED_TIME_S:

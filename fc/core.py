@@ -1,7 +1,9 @@
 """One fc tick without I/O: estimator -> flight logic -> controller -> mixer.
 
 `FlightComputer` takes typed sensor readings as they arrive and, once per control tick, `step(t_us)`
-returns the rotor controls and the internals to log. The scheduler that calls it (lockstep or
+returns the rotor controls and the internals to log. `health` (fc/health.py) watches the readings on
+their way into the estimator; each tick its report goes to the commander (sensor failsafes) and out
+with the tick (SYS_STATUS bits, which position telemetry is fresh). The scheduler that calls it (lockstep or
 realtime, in fc/app.py) owns time; this class only receives it.
 """
 
@@ -19,6 +21,7 @@ from fc.estimator import Estimate, Estimator, EstimatorConfig
 from fc.commander import Commander
 from fc.flight import PHASES, FlightConfig, Setpoint
 from fc.gains import GainCheck, check_sliding_gains
+from fc.health import Health, HealthReport
 from fc.mixer import Mixer
 from fc.params import ParameterStore
 from common.vehicle import Vehicle, load_vehicle
@@ -68,6 +71,7 @@ class TickResult(NamedTuple):
     setpoint: Setpoint
     control: ControlOutput | None
     estimate: Estimate
+    health: HealthReport | None = None  # what the fc received and what its estimate is worth, this tick
 
     @property
     def internals(self) -> tuple[float, ...]:
@@ -88,6 +92,7 @@ class FlightComputer:
         inertia = [float(v) for v in vehicle.inertia_matrix.ravel()]
         self.controller = PaperController(vehicle.mass_kg, inertia, params.controller_gains())
         self.commander = Commander(flight, params, plan=flight.auto_start)
+        self.health = Health(self.estimator, self.commander.events)  # its texts go out with the commander's
         self.truth_msg = None  # the latest HIL_STATE_QUATERNION, for EST_SOURCE = 1
         self.timing = timing or FcTimingConfig()  # faults the server injects into this loop
         self.gain_check: GainCheck = self.apply_params()
@@ -127,15 +132,21 @@ class FlightComputer:
         return self.estimator.estimate()
 
     def step(self, t_us: int) -> TickResult:
+        nav = self.health.update(t_us)
+        if self.use_truth and self.truth_msg is not None:  # the truth is the estimate: valid while it comes
+            nav = nav._replace(attitude_valid=True, altitude_valid=True, position_valid=True,
+                               attitude_invalid_since_us=-1, altitude_invalid_since_us=-1, position_invalid_since_us=-1)
         est = self.state()
-        sp = self.commander.update(t_us * 1e-6, est)
+        t = t_us * 1e-6
+        sp = self.commander.update(t, est, nav)
+        nav = nav._replace(prearm_ok=self.commander.can_arm(t).ok)
         if not sp.armed:
             controls = [0.0] * self.mixer.n
             ctrl = None
         else:
             ctrl = self.controller.update(est, sp.ref, sp.yaw_rad)
             controls = self.mixer.mix(ctrl.thrust_n, ctrl.torque_frd_nm).controls
-        return TickResult(controls, sp.armed, sp, ctrl, est)
+        return TickResult(controls, sp.armed, sp, ctrl, est, nav)
 
 
 def internals_of(tick: TickResult) -> tuple[float, ...]:

@@ -64,6 +64,7 @@ class GroundServices:
             (M.MAV_CMD_DO_REPOSITION, self._reposition),
             (M.MAV_CMD_DO_SET_MODE, self._do_set_mode),
             (M.MAV_CMD_MISSION_START, lambda m: self._result(self.commander.start_mission(self._t))),
+            (M.MAV_CMD_INJECT_FAILURE, self._inject_failure),
         ):
             self.commands.register(command, handler)
 
@@ -195,3 +196,23 @@ class GroundServices:
     def text(self, severity: int, text: str) -> bytes:
         return self.packer.pack("STATUSTEXT", severity, text.encode()[:50])
 
+    def _inject_failure(self, m) -> tuple[int, list[bytes]]:
+        """MAV_CMD_INJECT_FAILURE (gated by SYS_FAILURE_EN, as PX4): checked here, applied by the plant.
+
+        An accepted one goes to the plant as the same COMMAND_LONG (sim_outbox, sent by the server); the
+        plant applies it at its next frame, in simulation time.
+        """
+        from common.mav import PLANT_COMPONENT, PLANT_SYSTEM
+        from fc.health import check_failure_command
+
+        verdict, text = check_failure_command(m.param1, m.param2, m.param3, self.fc.params["SYS_FAILURE_EN"] == 1,
+                                              self.fc.mixer.n)
+        if verdict != "accepted":
+            log.warning("%s", text)
+            result = mavlink.MAV_RESULT_DENIED if verdict == "denied" else mavlink.MAV_RESULT_UNSUPPORTED
+            severity = mavlink.MAV_SEVERITY_CRITICAL if verdict == "denied" else mavlink.MAV_SEVERITY_WARNING
+            return result, [self.packer.pack("STATUSTEXT", severity, text.encode()[:50])]
+        log.warning("%s", text)
+        self.sim_outbox.append(self.packer.pack("COMMAND_LONG", PLANT_SYSTEM, PLANT_COMPONENT, mavlink.MAV_CMD_INJECT_FAILURE,
+                                                0, m.param1, m.param2, m.param3, 0.0, 0.0, 0.0, 0.0))
+        return mavlink.MAV_RESULT_ACCEPTED, [self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_WARNING, text.encode()[:50])]

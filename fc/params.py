@@ -68,6 +68,8 @@ PARAMS: tuple[Param, ...] = (
     Param("COM_OBL_RC_ACT", "int", 0, 0, 5, "", "offboard loss: 0 Position, 1 Altitude, 2 Manual (all hold here), 3 Return, 4 Land, 5 Hold"),
     Param("COM_DL_LOSS_T", "float", 10.0, 5.0, 300.0, "s", "no ground-station heartbeat this long: data link lost"),
     Param("NAV_DLL_ACT", "int", 0, 0, 3, "", "data-link loss while flying: 0 nothing, 1 Hold, 2 Return, 3 Land"),
+    Param("COM_POS_FS_DELAY", "float", 1.0, 1.0, 100.0, "s", "position (or altitude) estimate invalid this long in the air: Land (or Descend)"),
+    Param("SYS_FAILURE_EN", "int", 0, 0, 1, "", "MAV_CMD_INJECT_FAILURE: 0 refused, 1 forwarded to the simulator"),
 )
 BY_NAME = {p.name: p for p in PARAMS}
 

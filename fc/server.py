@@ -47,6 +47,7 @@ GCS_DRAIN_DATAGRAMS = 512
 GCS_BACKLOG_DATAGRAMS = 256
 GCS_BACKLOG_MESSAGES = 256
 GCS_SLICE_S = 0.001
+PLANT_SILENT_S = 0.5  # realtime: no frame for this long and the fc says so and stops pretending (fc/health.py)
 MAX_MESSAGE_ID = 0xFFFFFF  # MAVLink 2 message ids are 24 bits
 MAX_INTERVAL_US = 1e10
 LOOP_FIELDS = ("ticks", "skipped", "period_err_p50_us", "period_err_p99_us", "period_err_max_us",
@@ -118,6 +119,7 @@ class FcServer:
         self._miss_rng = random.Random(seed * 1_000_003 + 17)
         self.missed_ticks = 0
         self.first_frame_wall: float | None = None  # monotonic seconds of the first frame answered
+        self._last_frame_wall: float | None = None  # realtime: when a frame last moved the clock
         self.done_wall: float | None = None
         if capture is not None:
             self._ch_internals = capture.channel("fc/internals", "floats", INTERNAL_FIELDS)
@@ -443,6 +445,7 @@ class FcServer:
             error = start - ticker.deadline_s
             for data in link.recv():
                 self._count_frames(self._dispatch(data))
+            self._watch_plant(start)
             if self.decoder.clock_us >= 0:
                 self.answer(self.decoder.clock_us, True, error, False)
             else:
@@ -456,7 +459,23 @@ class FcServer:
 
     def _count_frames(self, frames: list[tuple[int, bool]]) -> None:
         """Realtime: frames only move the clock (the tick answers on its own deadline)."""
-        self.counters.frames += sum(1 for _, believed in frames if believed)
+        n = sum(1 for _, believed in frames if believed)
+        if n:
+            self.counters.frames += n
+            self._last_frame_wall = time.monotonic()
+
+    def _watch_plant(self, now: float) -> None:
+        """Realtime: a plant silent for PLANT_SILENT_S leaves the clock frozen, so every sample would look
+        fresh; tell the health monitor (it says so, clears the health bits, stops position telemetry)."""
+        if self._last_frame_wall is None:
+            return
+        silent = now - self._last_frame_wall > PLANT_SILENT_S
+        if silent != self.fc.health.silent:
+            if silent:
+                log.warning("no frame from the plant for %.1f s: sensor data lost", now - self._last_frame_wall)
+            else:
+                log.info("frames from the plant again")
+            self.fc.health.plant_silent(silent, self.decoder.clock_us)
 
     def flight_wall_s(self) -> float | None:
         """Wall seconds from the first frame to the flight's end (or to now)."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import struct
 from pathlib import Path
 from typing import Callable
@@ -70,6 +71,7 @@ class ParamService:
         self.store_path = Path(store_path) if store_path else None
         self.throttle = throttle or Throttle(log)
         self.refused = 0
+        self.stored: dict[str, float] = {}  # what the file holds: loaded ones and accepted PARAM_SETs only
         self.load()
 
     def load(self) -> None:
@@ -88,14 +90,20 @@ class ParamService:
         for name, value in saved.items():
             try:
                 self.fc.set_param(name, value)
+                self.stored[name] = self.fc.params[name]
             except ConfigError as exc:
                 log.error("parameter file %s: %s: ignored", self.store_path, exc)
 
-    def save(self) -> None:
+    def save(self, name: str) -> None:
+        """Store an accepted change (with what the file held): written whole, synced, then renamed."""
+        self.stored[name] = self.fc.params[name]
         if self.store_path is None:
             return
         tmp = self.store_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.fc.params.values, indent=1, sort_keys=True))
+        with open(tmp, "w") as f:
+            json.dump(self.stored, f, indent=1, sort_keys=True)
+            f.flush()
+            os.fsync(f.fileno())
         tmp.replace(self.store_path)  # atomic: a crash never leaves half a file
 
     def value_packet(self, index: int) -> bytes:
@@ -130,7 +138,7 @@ class ParamService:
             self.refused += 1
             self.throttle("param_refused", "PARAM_SET refused: %s", exc)
             return [self.value_packet(PARAMS.index(p)), self._text(mavlink.MAV_SEVERITY_WARNING, f"param {exc}")]
-        self.save()
+        self.save(name)
         out = [self.value_packet(PARAMS.index(p))]
         if name in RESTART_PARAMS:
             out.append(self._text(mavlink.MAV_SEVERITY_NOTICE, f"param {name}: applies after a restart"))

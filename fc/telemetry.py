@@ -3,6 +3,12 @@
 Streams go out by default at PX4-like rates (QGroundControl does not ask PX4 for streams); each
 rate can be changed with SET_MESSAGE_INTERVAL, and any stream (plus AUTOPILOT_VERSION) can be asked
 for once with REQUEST_MESSAGE. Times are the fc's clock (simulation time in lockstep).
+
+What depends on health reads the tick's `HealthReport` (fc/health.py, carried by `TickResult.health`):
+SYS_STATUS present/enabled/health bits say what the fc really receives and what its estimate is worth,
+and, as PX4 does, LOCAL_POSITION_NED and GLOBAL_POSITION_INT stop while the position estimate is
+invalid (ALTITUDE while the altitude is, ATTITUDE while the IMU is); GPS_RAW_INT says NO_FIX while GPS
+is unhealthy rather than repeat the last fix.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from common.rotation import euler_from_quat
 from fc.commander import PX4_AUTO_READY
 from fc.core import INTERNAL_FIELDS, TickResult
 from fc.estimator import Estimate
+from fc.health import HealthReport
 
 POS_VEL_ACC_MASK = 0  # POSITION_TARGET_LOCAL_NED: position, velocity and acceleration all valid
 
@@ -29,14 +36,42 @@ DEFAULT_INTERVALS_US = {
     "LOCAL_POSITION_NED": 100_000, "GLOBAL_POSITION_INT": 100_000, "POSITION_TARGET_LOCAL_NED": 100_000,
     "DEBUG_VECT": 100_000, "NAMED_VALUE_FLOAT": 1_000_000, "MISSION_CURRENT": 1_000_000,
 }
-# SYS_STATUS sensor bits this vehicle has: gyro, accel, mag, absolute pressure, GPS, angular rate,
-# attitude, z/altitude and x/y position control, motor outputs, AHRS
-SENSOR_BITS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-               | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-               | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-               | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-               | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-               | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS)
+# SYS_STATUS bits per source the fc may receive (present once seen, healthy while fresh: fc/health.py)
+SOURCE_BITS = {
+    "imu": mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+    "mag": mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG,
+    "baro": mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+    "gps": mavlink.MAV_SYS_STATUS_SENSOR_GPS,
+    "pose": mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION,
+}
+# what the fc itself does, always present: rate and attitude control (healthy with an attitude),
+# altitude and position control (healthy with those estimates), motor outputs, the AHRS, pre-arm checks
+ATTITUDE_BITS = (mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                 | mavlink.MAV_SYS_STATUS_AHRS)
+CONTROL_BITS = (ATTITUDE_BITS | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+                | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+
+
+def sys_status_bits(h: HealthReport | None) -> tuple[int, int, int]:
+    """(present, enabled, health) of SYS_STATUS for a tick's health (None: nothing received yet)."""
+    present = CONTROL_BITS
+    if h is None:
+        return present, present, 0
+    for name in h.present:
+        present |= SOURCE_BITS[name]
+    health = 0 if h.silent else mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    for name in h.healthy:
+        health |= SOURCE_BITS[name]
+    if h.attitude_valid:
+        health |= ATTITUDE_BITS
+    if h.altitude_valid:
+        health |= mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    if h.position_valid:
+        health |= mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    if h.prearm_ok:
+        health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    return present, present, health
 # honest capability bits: what the fc does today
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
@@ -107,11 +142,12 @@ class Telemetry:
         pack = self.packer.pack
         ms = (t_us // 1000) & 0xFFFFFFFF
         p, v = est.position_ned, est.velocity_ned
+        h = tick.health if tick is not None else None
         if name == "HEARTBEAT":
             return [self.heartbeat(status)]
         if name == "SYS_STATUS":
-            ok = SENSOR_BITS | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if est.valid else 0)
-            return [pack("SYS_STATUS", SENSOR_BITS | mavlink.MAV_SYS_STATUS_PREARM_CHECK, ok, ok, 0,
+            present, enabled, health = sys_status_bits(h)
+            return [pack("SYS_STATUS", present, enabled, health, 0,
                          int(BATTERY_V * 1000), -1, 100, 0, 0, 0, 0, 0, 0)]
         if name == "BATTERY_STATUS":
             return [pack("BATTERY_STATUS", 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
@@ -127,12 +163,15 @@ class Telemetry:
         if name == "SYSTEM_TIME":
             return [pack("SYSTEM_TIME", unix_us, ms)]
         if name == "GPS_RAW_INT":
-            if gps is None:
+            if gps is None or (h is not None and "gps" not in h.healthy):  # no fix, or none fresh
                 return [pack("GPS_RAW_INT", t_us, mavlink.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 65535, 65535, 0)]
             return [pack("GPS_RAW_INT", gps.time_usec, gps.fix_type, gps.lat, gps.lon, gps.alt, gps.eph, gps.epv,
                          gps.vel, gps.cog, gps.satellites_visible)]
         if not est.valid:
             return []
+        if h is not None and not (h.position_valid if name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT") else
+                                  h.altitude_valid if name == "ALTITUDE" else h.attitude_valid):
+            return []  # PX4 stops publishing what its estimate no longer knows
         if name == "ATTITUDE":
             roll, pitch, yaw = euler_from_quat(est.quat)
             return [pack("ATTITUDE", ms, roll, pitch, yaw, *est.rates_frd)]

@@ -10,20 +10,22 @@ Nothing from the plant is believed blindly (an autopilot's sensor drivers check 
   frames in a row continue from it; until then those frames are answered (so a lockstep plant is
   never left waiting) but the clock does not move and no tick runs. One bad stamp moves nothing.
 - A sample stamped more than SAMPLE_LEAD_US after the fc's clock, or more than SAMPLE_AGE_US before
-  it, is refused; so is a value no sensor can read (non-finite, or beyond the ranges below).
+  it, is refused; so is a message that is not what it claims (a pose that is not a rotation or not in
+  NED/FRD, a fix off the globe). What the values are worth is fc/health.py's to judge (`admit`):
+  every reading goes through it on its way into the estimator.
 Every refusal is counted by kind (`refusals`) and logged rate-limited.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 
 from common.fastmav import FastPacker, Lazy
 from common.geodesy import Home
 from common.mav import mavlink
 from common.ratelog import Throttle
 from fc.estimator import BaroReading, Estimate, GpsReading, ImuReading, MagReading, PoseReading
+from fc.health import within
 
 ACCEL_GYRO_BITS = 0b111111
 MAG_BITS = 0b111000000
@@ -36,14 +38,7 @@ MAX_FRAME_STEP_US = 1_000_000  # lockstep frames are 1-20 ms apart; a realtime p
 EPOCH_CONFIRM_FRAMES = 5
 SAMPLE_LEAD_US = 100_000  # a frame's samples carry its time, which is one frame ahead of the clock
 SAMPLE_AGE_US = 1_000_000  # older than the estimator's history (fc/estimator.py HISTORY_S) anyway
-# what no sensor reads: far outside any IMU's range (16 g, 2000 deg/s), the Earth's field (0.25-0.65 G)
-# and the altitudes a multicopter flies at
-ACCEL_MAX_M_S2 = 1000.0
-GYRO_MAX_RAD_S = 100.0
-MAG_MIN_GAUSS, MAG_MAX_GAUSS = 0.05, 4.0
-ALT_MIN_M, ALT_MAX_M = -1000.0, 20_000.0
-POSE_MAX_M = 100_000.0
-SPEED_MAX_M_S = 100.0
+TRUTH_RATE_MAX_RAD_S = 100.0
 
 log = logging.getLogger("quadsitl.fc")
 
@@ -58,6 +53,7 @@ class SimDecoder:
     def __init__(self, fc, home: Home) -> None:
         self.fc = fc
         self.est = fc.estimator
+        self.health = fc.health
         self.home = home
         self.refused = 0
         self.clock_us = -1
@@ -86,6 +82,17 @@ class SimDecoder:
             fuse(reading)
         self.deferred.clear()
 
+    def _feed(self, source: str, reading) -> None:
+        """One reading into the estimator, if fc/health.py admits it (plausible, not stuck)."""
+        if self.health.admit(source, reading):
+            getattr(self.est, f"on_{source}")(reading)
+
+    def _baro(self, r: BaroReading) -> None:
+        self._feed("baro", r)
+
+    def _mag(self, r: MagReading) -> None:
+        self._feed("mag", r)
+
     def _advance_clock(self, time_usec: int) -> bool:
         """A frame ends at time_usec: move the clock if it is believable (see the module docstring).
 
@@ -109,6 +116,7 @@ class SimDecoder:
         if t < c:  # the plant restarted: what the estimator knew belongs to the old run
             self.restarts += 1
             self.est.reset()
+            self.health.restart()
             self.deferred.clear()
         else:
             self.skips += 1
@@ -166,52 +174,36 @@ class SimDecoder:
         return False
 
     def _sensor(self, msg) -> None:
-        """The IMU, baro and mag parts of a HIL_SENSOR that its bits mark as new, each range-checked."""
+        """The IMU, baro and mag parts of a HIL_SENSOR that its bits mark as new."""
         bits = msg.fields_updated
+        t = msg.time_usec
         if bits & ACCEL_GYRO_BITS == ACCEL_GYRO_BITS:
-            acc, gyro = (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)
-            if within(acc, ACCEL_MAX_M_S2) and within(gyro, GYRO_MAX_RAD_S):
-                self.est.on_imu(ImuReading(msg.time_usec, acc, gyro))
-            else:
-                self._refuse("imu_value", (acc, gyro))
+            imu = ImuReading(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro))
+            if self.health.admit("imu", imu):  # on the critical path: fused at once
+                self.est.on_imu(imu)
         if bits & BARO_ALT_BIT:
-            if ALT_MIN_M <= msg.pressure_alt <= ALT_MAX_M:  # NaN fails too
-                self.deferred.append((self.est.on_baro, BaroReading(msg.time_usec, msg.pressure_alt)))
-            else:
-                self._refuse("baro_value", msg.pressure_alt)
+            self.deferred.append((self._baro, BaroReading(t, msg.pressure_alt)))
         if bits & MAG_BITS == MAG_BITS:
-            field = (msg.xmag, msg.ymag, msg.zmag)
-            norm = math.sqrt(sum(c * c for c in field)) if within(field, MAG_MAX_GAUSS) else math.nan
-            if MAG_MIN_GAUSS <= norm <= MAG_MAX_GAUSS:
-                self.deferred.append((self.est.on_mag, MagReading(msg.time_usec, field)))
-            else:
-                self._refuse("mag_value", field)
+            self.deferred.append((self._mag, MagReading(t, (msg.xmag, msg.ymag, msg.zmag))))
 
 
     def _pose(self, msg) -> None:
         msg = msg.decode() if isinstance(msg, Lazy) else msg
-        if (not within((msg.x, msg.y, msg.z), POSE_MAX_M) or not within((msg.vx, msg.vy, msg.vz), SPEED_MAX_M_S)
-                or not within(msg.q, 1.01) or msg.frame_id not in POSE_FRAMES or msg.child_frame_id not in VELOCITY_FRAMES
+        if (msg.frame_id not in POSE_FRAMES or msg.child_frame_id not in VELOCITY_FRAMES or not within(msg.q, 1.01)
                 or abs(sum(c * c for c in msg.q) - 1.0) > 0.01):
-            self._refuse("odometry_value", (msg.x, msg.y, msg.z))  # absurd, not NED/FRD, or not a rotation
+            self._refuse("odometry_frame", (msg.frame_id, msg.child_frame_id))  # not NED/FRD, or not a rotation
             return
-        self.est.on_pose(PoseReading(msg.time_usec, (msg.x, msg.y, msg.z), tuple(msg.q), (msg.vx, msg.vy, msg.vz)))
+        self._feed("pose", PoseReading(msg.time_usec, (msg.x, msg.y, msg.z), tuple(msg.q), (msg.vx, msg.vy, msg.vz)))
 
     def _gps(self, msg) -> None:
         msg = msg.decode() if isinstance(msg, Lazy) else msg
-        if not (-900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon <= 1_800_000_000
-                and ALT_MIN_M <= msg.alt * 1e-3 <= ALT_MAX_M):
-            self._refuse("hil_gps_value", (msg.lat, msg.lon, msg.alt))
+        if not (-900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon <= 1_800_000_000):
+            self._refuse("hil_gps_position", (msg.lat, msg.lon))  # off the globe
             return
         self.last_gps = msg
         if msg.fix_type >= 3:
             n, e, d = self.home.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-            self.est.on_gps(GpsReading(msg.time_usec, (n, e, d), (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01)))
-
-
-def within(values, limit: float) -> bool:
-    """Every value finite and at most `limit` in size (NaN fails the comparison)."""
-    return all(-limit <= v <= limit for v in values)
+            self._feed("gps", GpsReading(msg.time_usec, (n, e, d), (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01)))
 
 
 def _truth_ok(msg) -> bool:
@@ -219,9 +211,8 @@ def _truth_ok(msg) -> bool:
     msg = msg.decode() if isinstance(msg, Lazy) else msg
     q = msg.attitude_quaternion
     return (within(q, 1.01) and abs(sum(c * c for c in q) - 1.0) <= 0.01
-            and within((msg.rollspeed, msg.pitchspeed, msg.yawspeed), GYRO_MAX_RAD_S)
-            and abs(msg.lat) <= 900_000_000 and abs(msg.lon) <= 1_800_000_000
-            and ALT_MIN_M <= msg.alt * 1e-3 <= ALT_MAX_M)
+            and within((msg.rollspeed, msg.pitchspeed, msg.yawspeed), TRUTH_RATE_MAX_RAD_S)
+            and abs(msg.lat) <= 900_000_000 and abs(msg.lon) <= 1_800_000_000)
 
 
 def truth_estimate(msg, home: Home) -> Estimate:

@@ -1,4 +1,4 @@
-"""The plant's section of a scenario: rates, home, start pose, sensors, disturbances, link faults."""
+"""The plant's section of a scenario: rates, home, start pose, sensors, disturbances, link faults, failures."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from typing import Any, Literal
 from common.config import ConfigError, build, spec
 from common.geodesy import Home
 from plant.disturbance import DisturbanceConfig, build_disturbance
+from plant.failures import FailureConfig, build_failures
 from plant.sensors import SensorSuiteConfig
 
 
@@ -63,6 +64,7 @@ class PlantConfig:
     realtime: RealtimeConfig = spec(default_factory=RealtimeConfig)
     timing: TimingConfig = spec(default_factory=TimingConfig)
     disturbances: tuple[Any, ...] = field(default=())  # built by build_plant_config
+    failures: tuple[FailureConfig, ...] = field(default=())  # injected failures (plant/failures.py), likewise
 
     def __post_init__(self) -> None:
         for key, rate in (("physics_rate_hz", self.physics_rate_hz), ("frame_rate_hz", self.frame_rate_hz)):
@@ -92,5 +94,6 @@ def build_plant_config(section: Any) -> PlantConfig:
     dists: tuple[DisturbanceConfig, ...] = tuple(
         build_disturbance(d, f"plant.disturbances[{i}]") for i, d in enumerate(raw)
     )
+    failures = build_failures(data.pop("failures", None), "plant.failures")
     cfg = build(PlantConfig, data, "plant")
-    return PlantConfig(**{**cfg.__dict__, "disturbances": dists})
+    return PlantConfig(**{**cfg.__dict__, "disturbances": dists, "failures": failures})

@@ -23,7 +23,8 @@ import numpy as np
 
 from common.config import ConfigError, spec
 from common.geodesy import Home
-from common.rotation import quat_from_rotation_vector, quat_multiply, rotate_ned_to_body
+from common.rotation import quat_from_rotation_vector, quat_multiply, quat_normalize, rotate_ned_to_body
+from plant.failures import SensorFailure
 
 Vec3 = tuple[float, float, float]
 
@@ -194,6 +195,13 @@ class Normals:
         return self.buf[pos:pos + n]
 
 
+def huge(rng: np.random.Generator, lo: float, hi: float, n: int) -> tuple[float, ...]:
+    """n values of magnitude uniform in [lo, hi] and random sign (injected garbage)."""
+    mags = rng.uniform(lo, hi, n)
+    signs = rng.choice((-1.0, 1.0), n)
+    return tuple(float(m * s) for m, s in zip(mags, signs))
+
+
 def quantize(value: float, step: float) -> float:
     """Round to the nearest multiple of step (no-op for step 0)."""
     return round(value / step) * step if step > 0.0 else value
@@ -238,6 +246,7 @@ class Sensor:
         self.jitter_us = cfg.delay_jitter_s * 1e6
         self.queue: deque = deque()
         self.last_delivery_us = 0
+        self.failure: SensorFailure | None = None  # set by the simulator (plant/failures.py)
 
     def _walk(self, bias: list[float], density: float) -> None:
         if density > 0.0:
@@ -246,11 +255,22 @@ class Sensor:
                 bias[i] += s * v
 
     def sample(self, time_us: int, truth: Truth) -> None:
-        """Take a sample now and queue it for delivery."""
+        """Take a sample now and queue it for delivery (unless an injected failure says otherwise).
+
+        The sensor measures and draws its delay whatever its failure mode, so its random streams
+        (noise, bias walk, jitter) stay those of the unfailed run and an "ok" resumes them exactly.
+        """
         value = self.measure(time_us, truth)
         deliver = time_us + self.delay_us
         if self.jitter_us > 0.0:
             deliver += int(self.rng.uniform(0.0, self.jitter_us))
+        f = self.failure
+        if f is not None:
+            if f.mode != "ok":
+                value = self._failed(f, value, time_us)
+                if value is None:
+                    return
+            f.last = value
         if deliver < self.last_delivery_us:
             deliver = self.last_delivery_us  # keep time order within this sensor
         self.last_delivery_us = deliver
@@ -258,6 +278,20 @@ class Sensor:
 
     def measure(self, time_us: int, truth: Truth):  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def garbage(self, time_us: int, rng: np.random.Generator):  # pragma: no cover - abstract
+        """A sample of random values far outside anything this sensor reads (finite)."""
+        raise NotImplementedError
+
+    def _failed(self, f: SensorFailure, value, time_us: int):
+        """What a failed sensor delivers instead of `value` (None: nothing)."""
+        if f.mode == "off":
+            return None
+        if f.mode == "stuck":
+            return f.last._replace(time_us=time_us) if f.last is not None else None
+        if f.mode == "garbage":
+            return self.garbage(time_us, f.rng)
+        return value if f.passes(time_us) else None  # intermittent
 
     def due(self, now_us: int) -> list:
         """Samples whose delivery time has come, oldest first."""
@@ -299,6 +333,9 @@ class Imu(Sensor):
         )
         return ImuSample(time_us, accel, gyro)
 
+    def garbage(self, time_us: int, rng: np.random.Generator) -> ImuSample:
+        return ImuSample(time_us, huge(rng, 200.0, 2000.0, 3), huge(rng, 50.0, 500.0, 3))  # > 16 g, > 2000 deg/s
+
 
 class Baro(Sensor):
     name = "baro"
@@ -317,6 +354,9 @@ class Baro(Sensor):
         temperature = ISA_T0_K - ISA_LAPSE_K_M * alt - 273.15
         return BaroSample(time_us, p, isa_altitude_m(p), round(temperature, 2))
 
+    def garbage(self, time_us: int, rng: np.random.Generator) -> BaroSample:
+        return BaroSample(time_us, float(rng.uniform(2000.0, 1e5)), huge(rng, 1e4, 1e6, 1)[0], float(rng.uniform(-200.0, 500.0)))
+
 
 class Mag(Sensor):
     name = "mag"
@@ -334,6 +374,9 @@ class Mag(Sensor):
         n = self.normals.next
         sd, q = c.noise_std_gauss, c.quantization_gauss
         return MagSample(time_us, tuple(quantize(b[i] + self.bias[i] + sd * n(), q) for i in range(3)))
+
+    def garbage(self, time_us: int, rng: np.random.Generator) -> MagSample:
+        return MagSample(time_us, huge(rng, 5.0, 500.0, 3))  # the earth's field is under 0.7 gauss
 
 
 class Gps(Sensor):
@@ -357,6 +400,12 @@ class Gps(Sensor):
         vel = (s[3] + svel * n(), s[4] + svel * n(), s[5] + svel * n())
         return GpsSample(time_us, lat, lon, alt, vel, max(sh, 0.01), max(sv, 0.01), c.satellites)
 
+    def garbage(self, time_us: int, rng: np.random.Generator) -> GpsSample:
+        c = self.cfg
+        return GpsSample(time_us, float(rng.uniform(-90.0, 90.0)), float(rng.uniform(-180.0, 180.0)),
+                         huge(rng, 1e4, 1e6, 1)[0], huge(rng, 100.0, 300.0, 3), max(c.horizontal_noise_std_m, 0.01),
+                         max(c.vertical_noise_std_m, 0.01), c.satellites)
+
 
 class Odometry(Sensor):
     name = "odometry"
@@ -377,6 +426,10 @@ class Odometry(Sensor):
         vel = (v_frd[0] + sv * n[6], v_frd[1] + sv * n[7], v_frd[2] + sv * n[8])
         rates = (s[10] + sr * n[9], s[11] + sr * n[10], s[12] + sr * n[11])
         return OdometrySample(time_us, pos, q, vel, rates)
+
+    def garbage(self, time_us: int, rng: np.random.Generator) -> OdometrySample:
+        q = quat_normalize(tuple(float(v) for v in rng.standard_normal(4)))  # a rotation: the position is the garbage
+        return OdometrySample(time_us, huge(rng, 1e4, 1e6, 3), q, huge(rng, 100.0, 1000.0, 3), huge(rng, 50.0, 500.0, 3))
 
 
 def build_sensors(

@@ -157,6 +157,11 @@ class PlantServer:
                 self._last_controls_wall = time.monotonic()
         elif mtype == "HEARTBEAT":
             c.fc_heartbeats += 1
+        elif mtype == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_INJECT_FAILURE:
+            refused = self.sim.failures.request_mavlink(msg.param1, msg.param2, msg.param3)  # applied next frame
+            if refused:
+                c.ignored_messages += 1
+                log.warning("INJECT_FAILURE from the fc refused: %s", refused)
         else:
             c.ignored_messages += 1
 

@@ -15,6 +15,7 @@ from plant.config import PlantConfig
 from plant.disturbance import DisturbanceSample, Disturbances
 from common.vehicle import GRAVITY_M_S2
 from plant.dynamics import BodyInputs, RigidBody, RotorSet, _rk4, initial_state
+from plant.failures import Failures
 from plant.sensors import Truth, build_sensors
 from common.vehicle import Vehicle
 
@@ -49,7 +50,7 @@ class Simulator:
         self.dt_us = int(round(1e6 / cfg.physics_rate_hz))
         self.steps_per_frame = cfg.steps_per_frame
         root = np.random.SeedSequence(seed)
-        dist_seed, sensor_seed, self.link_seed, timing_seed = root.spawn(4)  # (spawn keys: earlier streams unchanged)
+        dist_seed, sensor_seed, self.link_seed, timing_seed, failure_seed = root.spawn(5)  # (spawn keys: earlier streams unchanged)
         self.timing = cfg.timing
         self._timing_rng = np.random.default_rng(timing_seed)
         self._frames = 0
@@ -59,6 +60,9 @@ class Simulator:
         self.rotors = RotorSet(vehicle, self.dt_s)
         self.disturbances = Disturbances(cfg.disturbances, self.dt_s, dist_seed)
         self.sensors = build_sensors(cfg.sensors, cfg.physics_rate_hz, sensor_seed, cfg.home)
+        self.failures = Failures(cfg.failures, self.rotors.n, failure_seed)
+        for s in self.sensors:
+            s.failure = self.failures.sensors[s.name]
         # which sensors sample at step k depends on k mod the periods' least common multiple
         cycle = math.lcm(*(s.period_steps for s in self.sensors)) if self.sensors else 1
         self._due_table = [[s for s in self.sensors if k % s.period_steps == 0] for k in range(cycle)]
@@ -90,7 +94,11 @@ class Simulator:
         """Hold these (clamped) rotor controls until the next call."""
         self.controls = controls
         self.armed = armed
-        self.commanded_rad_s = self.rotors.command_speeds(controls, armed)
+        w = self.rotors.command_speeds(controls, armed)
+        off = self.failures.motor_off
+        if True in off:
+            w = [0.0 if dead else v for v, dead in zip(w, off)]  # a failed motor: no speed, no thrust
+        self.commanded_rad_s = w
 
     def command(self, controls: list[float], armed: bool) -> None:
         """The fc's answer to the frame just sent: applied now, or after the configured latency."""
@@ -167,7 +175,12 @@ class Simulator:
         return self._sf
 
     def advance_frame(self) -> None:
-        """Integrate one frame of physics steps, sampling sensors at each step boundary."""
+        """Integrate one frame of physics steps, sampling sensors at each step boundary.
+
+        Injected failures due by now (scheduled or requested) take effect first.
+        """
+        if self.failures.pending and self.failures.apply_due(self.time_us):
+            self.set_controls(self.controls, self.armed)
         if self.body.use_c and self.rotors.use_c:
             self._advance_frame_c()
             return

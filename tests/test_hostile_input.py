@@ -139,6 +139,7 @@ def test_absurd_sim_values_are_refused_and_counted():
     here = tuple(st.truth[:3])
     t = _now_us(st)
     dec = st.flight.fc.decoder
+    refused_before = dict(st.flight.fc.fc.health.refused())
     _inject(st,
             PLANT.odometry_encode(t, 1, mavlink.MAV_FRAME_BODY_FRD, 1e30, 0, -3, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, [0.0] * 21, [0.0] * 21),
             PLANT.hil_sensor_encode(t, 1e30, 0, -9.81, 0, 0, 0, 0, 0, 0, 0, 0, 0, 20, 0b111111, 0),
@@ -146,8 +147,10 @@ def test_absurd_sim_values_are_refused_and_counted():
                                     0b111000000 | 1 << 11, 0),
             PLANT.hil_gps_encode(t, 3, 2**31 - 1, 0, 0, 100, 100, 0, 0, 0, 0, 0, 10))
     st.run(0.1)
-    for kind in ("odometry_value", "imu_value", "mag_value", "baro_value", "hil_gps_value"):
-        assert dec.refusals[kind] == 1, (kind, dec.refusals)
+    refused = st.flight.fc.fc.health.refused()
+    for source in ("pose", "imu", "mag", "baro"):  # fc/health.py judges values
+        assert refused[source] == refused_before[source] + 1, (source, refused)
+    assert dec.refusals["hil_gps_position"] == 1  # a fix off the globe is not even a fix
     st.run(3.0)
     assert math.dist(st.truth[:3], here) < 0.1
     assert math.dist(st.flight.fc.fc.state().position_ned, st.truth[:3]) < 0.02
@@ -215,3 +218,37 @@ def test_gate_rejects_outliers_and_garbage_but_resets_on_a_consistent_jump():
     assert math.dist(est.estimate().position_ned, (3.0, 0.0, -3.0)) < 1e-2
     g = Gate(1.0, 1.0)
     assert g.test(math.nan, 0, (math.nan,)) == Gate.REJECT  # NaN innovation never passes
+
+
+def test_a_dead_plant_in_realtime_is_said_and_position_telemetry_stops():
+    import signal
+    import subprocess
+    import sys
+
+    from tests.procs import ROOT, Part
+    from tests.test_services import Ground
+
+    ground = Ground()
+    plant = Part("plant", "--link", "udpin:127.0.0.1:0", "--scenario", "paper-case1", "--realtime")
+    fc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "fc", "--scenario", "paper-case1", "--realtime", "--sim-link",
+         f"udpout:127.0.0.1:{plant.port()}", "--gcs-link", f"udpout:127.0.0.1:{ground.port}"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        got = ground.receive(20.0, want=lambda ms: any(m.get_type() == "LOCAL_POSITION_NED" for m in ms))
+        assert any(m.get_type() == "LOCAL_POSITION_NED" for m in got)
+        plant.proc.send_signal(signal.SIGKILL)
+        plant.proc.wait(10)
+        said = ground.receive(10.0, want=lambda ms: any(m.get_type() == "STATUSTEXT" and "Simulator silent" in m.text
+                                                        for m in ms))
+        assert any(m.get_type() == "STATUSTEXT" and "Simulator silent" in m.text for m in said)
+        after = ground.receive(3.0, want=lambda ms: sum(m.get_type() == "SYS_STATUS" for m in ms) >= 2)
+        assert not any(m.get_type() == "LOCAL_POSITION_NED" for m in after)  # no pretending
+        status = [m for m in after if m.get_type() == "SYS_STATUS"][-1]
+        assert not status.onboard_control_sensors_health & (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                                                            | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
+        assert any(m.get_type() == "HEARTBEAT" for m in after)  # the fc itself is alive and says so
+    finally:
+        fc.terminate()
+        fc.wait(10)
+        plant.stop()

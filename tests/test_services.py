@@ -85,11 +85,12 @@ def test_parameter_protocol(flying):
     ground.send(ground.mav.param_set_encode(1, 1, b"SMC_RHO", 0.8, mavlink.MAV_PARAM_TYPE_REAL32))
     got = answer("SMC_RHO")
     assert got[-1].param_value == pytest.approx(0.8)
-    assert json.loads(params_file.read_text())["SMC_RHO"] == pytest.approx(0.8)  # persisted
+    assert json.loads(params_file.read_text()) == {"SMC_RHO": pytest.approx(0.8)}  # persisted: only what was set
     ground.send(ground.mav.param_set_encode(1, 1, b"SMC_RHO", math.nan, mavlink.MAV_PARAM_TYPE_REAL32))
     got = answer("SMC_RHO")
     assert [m.param_value for m in got if m.get_type() == "PARAM_VALUE"][-1] == pytest.approx(0.8)  # old value echoed
     assert any(m.get_type() == "STATUSTEXT" and "finite" in m.text for m in got)
+    assert json.loads(params_file.read_text()) == {"SMC_RHO": pytest.approx(0.8)}  # a refusal stores nothing
     for k in ("SMC_K1", "SMC_K2", "SMC_K3"):
         ground.send(ground.mav.param_set_encode(1, 1, k.encode(), 0.8, mavlink.MAV_PARAM_TYPE_REAL32))
         got = answer(k)

@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import os
@@ -190,7 +189,7 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
         overrides: list[str] = (), timeout_s: float = 900.0, figures: bool = True, echo=print,
         mcap: bool = True) -> FlightRun:
     """Fly one scenario end to end; raises ConfigError for a bad scenario before starting anything."""
-    from tools.metrics import compute_metrics, load_floats
+    from tools.metrics import compute_metrics, load_floats, write_metrics
     from tools.recorder import McapRecorder
 
     scenario = read_scenario(scenario_arg, list(overrides))
@@ -257,6 +256,8 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
             _restore_cpu()
         if mcap or realtime:
             recorder.finish()
+            for problem in recorder.problems():  # a part killed mid-record, or a damaged capture
+                echo(f"note: {problem}")
         else:
             recorder.abandon()
 
@@ -278,7 +279,7 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     wall_part["flight_sim_seconds"] = sim_s
     wall_part["real_time_factor"] = sim_s / wall if wall > 0 else math.nan
     wall_part["peak_rss_mb"] = rss
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True))
+    write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
     files = []
     if figures and truth.t_us.size and internals.t_us.size:
         from tools.figures import make_figures
@@ -288,7 +289,7 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     if rc == 1:
         echo(f"a part failed (fc exit {fc_rc}, plant exit {plant_rc}); logs: {out / 'fc.log'}, {out / 'plant.log'}")
     metrics["wall"]["total_seconds"] = time.monotonic() - start
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True))
+    write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
     echo(summary(metrics, out, len(files), recorder.messages))
     return FlightRun(out, metrics, gain_line, rc)
 

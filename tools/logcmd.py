@@ -1,12 +1,15 @@
 """`quadsitl mcap RUN_DIR`: (re)build a run's flight.mcap from its capture files.
 
-A run whose `fly` process was killed keeps its captures (each part flushes them as it goes); this
-turns whatever they hold into a complete MCAP.
+A run whose `fly` or `up`, or one of whose parts, was killed keeps its captures (each part flushes
+them as it goes); this turns whatever they hold into a complete MCAP. A record cut short by the kill
+is dropped with a note (exit 0); a capture holding bytes that are no record (garbage, a bad CRC) is
+converted up to them, named on stderr, and the exit code is 1: the MCAP is still written.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from tools.recorder import McapRecorder
@@ -26,5 +29,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else run / "flight.mcap"
     rec = McapRecorder(out, captures)
     rec.finish()
+    for problem in rec.problems():
+        print(f"quadsitl mcap: {problem}", file=sys.stderr)
     print(f"wrote {out}: {rec.messages} messages from {', '.join(p.name for p in captures)}")
-    return 0
+    return 1 if any(r.error for r in rec.readers) else 0

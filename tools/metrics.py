@@ -3,11 +3,16 @@
 The plant's ground truth (full precision, at each frame time) and the fc's reference (its internals,
 at each tick) are joined on simulation time. Wall-clock figures live under "wall" so that everything
 else is identical between two lockstep runs with the same seed.
+
+metrics.json is strict JSON: a number that is not finite (no trajectory flown, a run that blew up
+to inf) is written as null by `write_metrics`, atomically, so a kill never leaves half a file.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +31,8 @@ class Series:
     values: np.ndarray  # rows = samples
 
     def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self.fields and not len(self.values):
+            return np.zeros(0)  # a capture cut before its channel was declared: no samples
         return self.values[:, self.fields.index(name)]
 
 
@@ -40,6 +47,47 @@ def load_floats(path: str | Path, channel: str) -> Series:
             rows.append(r.floats(ch, payload))
     r.close()
     return Series(np.array(t, dtype=np.int64), fields, np.array(rows, dtype=float).reshape(len(rows), len(fields)))
+
+
+def _int(x: float) -> int | None:
+    """A counter as an int; None if it is not finite (int(inf) would raise and lose metrics.json)."""
+    return int(x) if math.isfinite(x) else None
+
+
+def jsonable(obj):
+    """obj with every non-finite float (numpy's too) as None: JSON has no NaN or infinity."""
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def write_metrics(path: str | Path, metrics: dict) -> None:
+    """metrics.json as strict JSON (non-finite -> null), replaced atomically."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(jsonable(metrics), indent=2, allow_nan=False))
+    os.replace(tmp, path)
+
+
+def read_metrics(path: str | Path) -> dict:
+    """metrics.json with every null back as NaN (the only nulls `write_metrics` writes are non-finite numbers)."""
+
+    def nan(v):
+        if isinstance(v, dict):
+            return {k: nan(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [nan(x) for x in v]
+        return math.nan if v is None else v
+
+    return nan(json.loads(Path(path).read_text()))
 
 
 def _rms(x: np.ndarray) -> float:
@@ -95,10 +143,10 @@ def compute_metrics(truth: Series, internals: Series, loop: Series | None, bound
         "disturbance": {"bound_L": bound_L, "max_abs_gamma_applied": float(gamma.max()) if gamma.size else 0.0,
                         "rho": rho, "rho_exceeds_L": rho > bound_L},
         "sim_seconds": float(truth.t_us[-1] * 1e-6) if truth.t_us.size else 0.0,
-        "phases_reached": sorted({int(p) for p in internals["phase"]}),
+        "phases_reached": sorted({int(p) for p in internals["phase"] if math.isfinite(p)}),
     }
     if loop is not None and loop.t_us.size:
         last = loop.values[-1]
-        m["loop"] = {"ticks": int(last[loop.fields.index("ticks")]), "skipped": int(last[loop.fields.index("skipped")])}
+        m["loop"] = {"ticks": _int(last[loop.fields.index("ticks")]), "skipped": _int(last[loop.fields.index("skipped")])}
         m["wall"] = {"loop": {f: float(last[loop.fields.index(f)]) for f in loop.fields if f not in ("ticks", "skipped")}}
     return m

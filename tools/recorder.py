@@ -5,6 +5,12 @@ channel per message type and link), JSON-encoded from pymavlink's field names, w
 `mavlink.<MESSAGE>`. Float channels (`/fc/internals`, `/plant/truth`, `/fc/loop`) become JSON objects
 of their named fields. log_time and publish_time are simulation time in nanoseconds.
 
+JSON has no NaN or infinity: every non-finite float (NaN, +inf, -inf), in MAVLink fields and arrays
+and in float channels alike, is written as null, and the schemas say so (`["number", "null"]`).
+Stamps are clamped into MCAP's unsigned 64-bit nanoseconds, so no value a part records can stop the
+log. A capture that stops early (a record cut by a kill, or bytes that are no record) is converted up
+to that point and named in `problems()`.
+
 The writer closes a chunk every `flush_every` messages, so a run killed half way leaves a file
 that reads back up to its last chunk (`read_mcap(..., tolerate_truncation=True)`).
 """
@@ -23,8 +29,9 @@ from common.capture import CaptureReader, Channel
 from common.fastmav import FastParser, is_bad, is_unknown
 from common.mav import mavlink
 
+_NUMBER = ["number", "null"]  # null: a non-finite float
 _JSON_TYPES = {
-    "float": "number", "double": "number", "char": "string",
+    "float": _NUMBER, "double": _NUMBER, "char": "string",
     "int8_t": "integer", "uint8_t": "integer", "int16_t": "integer", "uint16_t": "integer",
     "int32_t": "integer", "uint32_t": "integer", "int64_t": "integer", "uint64_t": "integer",
     "uint8_t_mavlink_version": "integer",
@@ -38,7 +45,7 @@ def mavlink_schema(name: str) -> dict:
     for fname, ftype in zip(cls.fieldnames, cls.fieldtypes):
         wire_index = cls.ordered_fieldnames.index(fname)
         length = cls.array_lengths[wire_index]
-        base = _JSON_TYPES.get(ftype, "number")
+        base = _JSON_TYPES.get(ftype, _NUMBER)
         if length and ftype != "char":
             props[fname] = {"type": "array", "items": {"type": base}, "minItems": length, "maxItems": length}
         else:
@@ -48,10 +55,23 @@ def mavlink_schema(name: str) -> dict:
 
 
 def floats_schema(name: str, fields: tuple[str, ...]) -> dict:
-    return {"title": name, "type": "object", "properties": {f: {"type": "number"} for f in fields}}
+    return {"title": name, "type": "object", "properties": {f: {"type": _NUMBER} for f in fields}}
 
 
 _dumps = json.JSONEncoder(check_circular=False, allow_nan=False).encode
+_MAX_NS = (1 << 64) - 1
+_isfinite = math.isfinite
+
+
+def json_value(v):
+    """A MAVLink field value as JSON can hold it: non-finite floats -> None, bytes -> text, arrays -> lists."""
+    if isinstance(v, float):
+        return v if _isfinite(v) else None
+    if isinstance(v, (tuple, list)):
+        return [json_value(x) for x in v]
+    if isinstance(v, (bytes, bytearray)):
+        return bytes(v).decode("ascii", "replace")
+    return v
 
 
 class McapRecorder:
@@ -86,8 +106,8 @@ class McapRecorder:
         return cid
 
     def _emit(self, cid: int, time_us: int, data: bytes) -> None:
-        t = max(0, time_us) * 1000
-        self.writer.add_message(cid, log_time=t, publish_time=t, data=data, sequence=self.messages)
+        t = min(max(0, time_us) * 1000, _MAX_NS)
+        self.writer.add_message(cid, log_time=t, publish_time=t, data=data, sequence=self.messages & 0xFFFFFFFF)
         self.messages += 1
         self._since_flush += 1
         if self._since_flush >= self.flush_every:
@@ -109,12 +129,11 @@ class McapRecorder:
                 data = msg.to_dict()
                 data.pop("mavpackettype", None)
             for k, v in data.items():
-                if isinstance(v, tuple):
-                    data[k] = [None if x != x else x for x in v]
-                elif isinstance(v, bytes):
-                    data[k] = v.decode("ascii", "replace")
-                elif isinstance(v, float) and v != v:
-                    data[k] = None  # JSON has no NaN
+                if isinstance(v, float):
+                    if not _isfinite(v):
+                        data[k] = None
+                elif not isinstance(v, int):  # ints of any size are JSON as they are
+                    data[k] = json_value(v)
             topic = f"/{ch.name}/{name}"
             cid = self.channels.get(topic) or self._channel(topic, f"mavlink.{name}", lambda: mavlink_schema(name))
             self._emit(cid, time_us, _dumps(data).encode())
@@ -133,12 +152,20 @@ class McapRecorder:
                     if cid is None:
                         cid = self._channel(topic, ch.name, lambda: floats_schema(ch.name, ch.fields))
                         self._templates[cid] = "{" + ", ".join(f'"{f}": %r' for f in ch.fields) + "}"
-                    if math.isfinite(sum(values)):
+                    if _isfinite(sum(values)):  # all finite (a sum of huge ones may overflow: the slow path then)
                         text = self._templates[cid] % values  # repr of a finite float is valid JSON
                     else:
-                        text = _dumps({f: (v if math.isfinite(v) else None) for f, v in zip(ch.fields, values)})
+                        text = _dumps({f: (v if _isfinite(v) else None) for f, v in zip(ch.fields, values)})
                     self._emit(cid, t, text.encode())
         return self.messages - before
+
+    def problems(self) -> list[str]:
+        """Why a capture was not read to its end: corrupt records (reading stopped there) or a cut tail."""
+        out = [r.error for r in self.readers if r.error]
+        for r in self.readers:
+            if r.error is None and r.tail_bytes:
+                out.append(f"{r.path}: last record cut short ({r.tail_bytes} bytes dropped), as a killed writer leaves it")
+        return out
 
     def flush(self) -> None:
         """Close the open chunk and push it to disk (what a killed run keeps)."""

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tools.metrics import read_metrics
+
 ROOT = Path(__file__).resolve().parents[1]
 ALIASES = {
     "smc.rho": ["fc.params.SMC_RHO={v}"], "smc.phi": ["fc.params.SMC_PHI={v}"],
@@ -102,7 +104,7 @@ def run_point(scenario: str, keys: list[str], values: list[float], seed: int, ou
         row.update(status="failed", reason=(lines[-1] if lines else f"fly exited {run.returncode}")[:300])
         if not metrics_file.exists():
             return row
-    m = json.loads(metrics_file.read_text())
+    m = read_metrics(metrics_file)  # null (a run with no finite figure) comes back as NaN
     row.update(
         tracking_rms_m=m["tracking_rms_m"]["horizontal"], tracking_max_m=m["tracking_max_m"]["horizontal"],
         final_error_m=m["final_error_m"], diverged=bool(m["diverged"]),

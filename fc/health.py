@@ -1,0 +1,272 @@
+"""Sensor health and the validity of the estimate, PX4's way. Pure: no I/O, no clock (time comes in).
+
+`Health` sees every reading on its way from the wire (fc/wire.py) into the estimator: the wire layer
+asks `admit(source, reading)` and fuses only what it admits. Per source it keeps when a reading was
+last seen and when a good one was last passed on. A reading is refused, counted and not fused when it
+fails a plausibility check (values no such sensor can read, NaN and infinity included: PX4's sensors
+module does the same before EKF2) or repeats the previous values exactly for STUCK_US (PX4's
+DataValidator: a live sensor has noise). Time stamps are the wire layer's to check (against the fc's
+clock), gates the estimator's (against its prediction); this module checks values.
+
+Once per tick `update(t_us)` gives a `HealthReport`:
+
+- per source: present (seen once) and healthy (a good reading within its timeout, TIMEOUT_US);
+- attitude valid (a fresh IMU), altitude valid (a fresh pose, barometer or GPS aiding the vertical),
+  position valid (a fresh pose or GPS aiding the horizontal), each with the time it became invalid
+  (the commander's failsafes wait COM_POS_FS_DELAY on it);
+- `silent`: the plant is not talking (set by the realtime server, `plant_silent`), which clears
+  everything at once, since a frozen clock would keep every sample looking fresh.
+
+"Aiding" uses the estimator's own `last_fused_us` for a source once it reports one (its innovation
+gates may refuse what looks plausible here), and this module's good-reading times otherwise.
+Transitions are said as STATUSTEXT through `events` (the commander's queue): lost, refused, regained.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+SOURCES = ("imu", "baro", "mag", "gps", "pose")
+LABELS = {"imu": "IMU", "baro": "Barometer", "mag": "Compass", "gps": "GPS", "pose": "Vision position"}
+
+# No good reading for this long: the source is lost (sample time against the fc's clock).
+TIMEOUT_US = {
+    "imu": 100_000,  # 25 samples at 250 Hz: beyond it attitude and velocity are not propagated at all
+    "baro": 300_000,  # 15 samples at 50 Hz
+    "mag": 300_000,  # 15 samples at 50 Hz
+    "gps": 500_000,  # 5 fixes at 10 Hz; fixes arrive 100 ms after their sample time already
+    "pose": 300_000,  # the estimator's own pose timeout (EstimatorConfig.pose_timeout_s): it falls back then
+}
+STUCK_US = 500_000  # identical values this long: stuck (noise makes two real samples differ)
+TEXT_EVERY_US = 2_000_000  # at most one text per source this often (an intermittent sensor flaps)
+
+# plausibility: what no sensor of this vehicle can read
+IMU_ACCEL_MAX = 16 * 9.81  # m/s^2: the accelerometer's full scale (16 g)
+IMU_GYRO_MAX = math.radians(2000.0)  # rad/s: the gyro's full scale
+BARO_ALT_RANGE = (-500.0, 9000.0)  # m AMSL: below the Dead Sea shore to above any take-off site
+BARO_RATE_MAX = 100.0  # m/s between samples: no multirotor climbs or sinks faster
+MAG_NORM_RANGE = (0.05, 2.0)  # gauss: the earth's field is 0.25..0.65 G, motors add well under 1 G
+GPS_RANGE_M = 50_000.0  # m from home, per horizontal axis: far beyond any flight of this vehicle
+POSE_RANGE_M = 10_000.0  # m: a motion-capture volume is metres wide; 10 km is generous
+SPEED_MAX = 100.0  # m/s per axis, for GPS and pose velocities
+
+
+def within(values, limit: float) -> bool:
+    """Every value finite and at most `limit` in size (NaN fails the comparison, so it is refused)."""
+    return all(-limit <= v <= limit for v in values)
+
+
+class HealthReport(NamedTuple):
+    """One tick's view of what the fc receives and what its estimate is worth."""
+
+    time_us: int
+    present: frozenset[str]  # sources seen at least once
+    healthy: frozenset[str]  # sources with a good reading within their timeout
+    attitude_valid: bool
+    altitude_valid: bool
+    position_valid: bool
+    attitude_invalid_since_us: int  # -1 while valid
+    altitude_invalid_since_us: int
+    position_invalid_since_us: int
+    silent: bool = False  # the plant stopped talking (realtime)
+    prearm_ok: bool = False  # arming would be allowed now (filled in by the FlightComputer)
+
+
+class _Source:
+    __slots__ = ("name", "present", "seen_us", "good_us", "refused", "values", "same_since_us", "why", "healthy",
+                 "was_healthy", "quiet_until_us")
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.present = False  # seen at least once (a plant restart keeps it)
+        self.seen_us = -1  # sample time of the newest reading seen (-1: never)
+        self.good_us = -1  # of the newest reading passed on to the estimator
+        self.refused = 0
+        self.values = None  # the previous reading's values, for the stuck check
+        self.same_since_us = -1
+        self.why = ""  # why the newest reading was refused ("" when it was passed on)
+        self.healthy = False
+        self.was_healthy = False  # healthy at some point: only then is a recovery news
+        self.quiet_until_us = -1  # no text about this source before then (TEXT_EVERY_US)
+
+
+class Health:
+    """Watches the estimator's inputs; `update(t_us)` once per tick gives the HealthReport."""
+
+    def __init__(self, estimator, events: list | None = None) -> None:
+        self.est = estimator
+        self.events: list[tuple[int, str]] = events if events is not None else []
+        self.sources = {name: _Source(name) for name in SOURCES}
+        self.silent = False
+        self.now_us = 0
+        self._since = {"attitude": 0, "altitude": 0, "position": 0}  # invalid since (-1: valid)
+        self._prev_gps = None
+        self._prev_baro = None
+        self.report = self._report()
+
+    # ------------------------------------------------------------------ readings
+
+    def admit(self, name: str, reading) -> bool:
+        """Note a reading of source `name` (a fc/estimator.py reading); True when it may be fused."""
+        src = self.sources[name]
+        t = reading.time_us
+        src.present = True
+        if t > src.seen_us:
+            src.seen_us = t
+        why = getattr(self, f"_check_{name}")(reading)
+        if not why:
+            values = reading[1:]
+            if values != src.values:
+                src.values = values
+                src.same_since_us = t
+            elif t - src.same_since_us >= STUCK_US:
+                why = "stuck"
+        if why:
+            src.refused += 1
+            src.why = why
+            return False
+        src.why = ""
+        if t > src.good_us:
+            src.good_us = t
+        return True
+
+    def restart(self) -> None:
+        """The plant restarted (the wire layer saw its clock go back): old sample times mean nothing now."""
+        for s in self.sources.values():
+            s.seen_us = s.good_us = s.same_since_us = -1
+            s.values = None
+        self._prev_baro = None
+
+    @staticmethod
+    def _check_imu(r) -> str:
+        return "" if within(r.accel_frd, IMU_ACCEL_MAX) and within(r.gyro_frd, IMU_GYRO_MAX) else "data implausible"
+
+    def _check_baro(self, r) -> str:
+        if not BARO_ALT_RANGE[0] <= r.altitude_m <= BARO_ALT_RANGE[1]:
+            return "data implausible"
+        prev, self._prev_baro = self._prev_baro, r
+        if prev is not None and r.time_us > prev.time_us:
+            if abs(r.altitude_m - prev.altitude_m) > BARO_RATE_MAX * (r.time_us - prev.time_us) * 1e-6 + 1.0:
+                return "data implausible"
+        return ""
+
+    @staticmethod
+    def _check_mag(r) -> str:
+        f = r.field_frd
+        n = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]) if within(f, MAG_NORM_RANGE[1]) else math.nan
+        return "" if MAG_NORM_RANGE[0] <= n <= MAG_NORM_RANGE[1] else "data implausible"
+
+    @staticmethod
+    def _check_gps(r) -> str:
+        p, v = r.position_ned, r.velocity_ned
+        if not within(p[:2], GPS_RANGE_M) or not -BARO_ALT_RANGE[1] <= p[2] <= -BARO_ALT_RANGE[0]:
+            return "data implausible"
+        return "" if within(v, SPEED_MAX) else "data implausible"
+
+    @staticmethod
+    def _check_pose(r) -> str:
+        return "" if within(r.position_ned, POSE_RANGE_M) and within(r.velocity_frd, SPEED_MAX) else "data implausible"
+
+    # ------------------------------------------------------------------ the tick
+
+    def plant_silent(self, silent: bool, t_us: int) -> None:
+        """The realtime server's word: no frame from the plant for its timeout (True), or frames again.
+
+        While silent every source is unhealthy and the estimate invalid, at once: the fc's clock stands
+        still without frames, so sample ages alone would never show it.
+        """
+        if silent == self.silent:
+            return
+        self.silent = silent
+        if silent:
+            self._say(2, "Simulator silent: no sensor data")
+        else:
+            self._say(6, "Simulator data back")
+        self.update(max(t_us, self.now_us))
+
+    def _fresh(self, name: str, now: int, fused: bool) -> bool:
+        """A good reading within the timeout; with fused=True, the estimator's word when it gives one."""
+        t = self.sources[name].good_us
+        if fused:
+            f = getattr(self.est, "last_fused_us", {}).get("pose" if name == "pose" else name, -1)
+            if f >= 0:
+                t = f
+        return t >= 0 and now - t <= TIMEOUT_US[name]
+
+    def update(self, t_us: int) -> HealthReport:
+        """Evaluate freshness at the fc's time t_us; say what changed; the report for this tick."""
+        self.now_us = t_us
+        silent = self.silent
+        for name, s in self.sources.items():
+            healthy = not silent and self._fresh(name, t_us, False)
+            if healthy != s.healthy and not silent and s.was_healthy and t_us >= s.quiet_until_us:
+                s.quiet_until_us = t_us + TEXT_EVERY_US
+                label = LABELS[name]
+                severity = 2 if name == "imu" else 4  # critical: no attitude without it
+                if healthy:
+                    self._say(6, f"{label} regained")
+                elif s.why:
+                    self._say(severity, f"{label} {s.why}: ignored")
+                else:
+                    self._say(severity, f"{label} lost: no data for {TIMEOUT_US[name] // 1000} ms")
+            s.healthy = healthy
+            s.was_healthy = s.was_healthy or healthy
+        self.report = self._report()
+        return self.report
+
+    def _report(self) -> HealthReport:
+        now = self.now_us
+        est = self.est
+        ok = not self.silent
+        fresh = {n: ok and self._fresh(n, now, True) for n in ("imu", "pose", "gps", "baro")}
+        attitude = fresh["imu"] and est.have_attitude
+        estimate = attitude and est.have_position
+        altitude = estimate and (fresh["pose"] or fresh["baro"] or fresh["gps"])
+        position = estimate and (fresh["pose"] or fresh["gps"])
+        since = self._since
+        for key, valid in (("attitude", attitude), ("altitude", altitude), ("position", position)):
+            if valid:
+                since[key] = -1
+            elif since[key] < 0:
+                since[key] = now
+        return HealthReport(
+            now,
+            frozenset(n for n, s in self.sources.items() if s.present),
+            frozenset(n for n, s in self.sources.items() if s.healthy),
+            attitude, altitude, position, since["attitude"], since["altitude"], since["position"], self.silent,
+        )
+
+    def refused(self) -> dict[str, int]:
+        """Readings refused here per source (implausible, stuck or stamped in the future)."""
+        return {n: s.refused for n, s in self.sources.items()}
+
+    def _say(self, severity: int, text: str) -> None:
+        self.events.append((severity, text))
+
+
+# MAV_CMD_INJECT_FAILURE: the units and types the simulator can apply (MAVLink FAILURE_UNIT / FAILURE_TYPE)
+FAILURE_UNITS = {2: "mag", 3: "baro", 4: "gps", 6: "vision", 101: "motor"}
+FAILURE_TYPES = {0: "ok", 1: "off", 2: "stuck", 3: "garbage", 7: "intermittent"}
+
+
+def check_failure_command(unit: float, kind: float, instance: float, enabled: bool, n_motors: int) -> tuple[str, str]:
+    """MAV_CMD_INJECT_FAILURE before it goes to the plant: ("accepted" | "denied" | "unsupported", why).
+
+    PX4's order: refused while SYS_FAILURE_EN is 0; then what the simulator cannot do is unsupported.
+    """
+    if not enabled:
+        return "denied", "Failure injection disabled"
+    if not all(math.isfinite(v) and v == int(v) for v in (unit, kind, instance)):
+        return "denied", "Failure injection: parameters not whole numbers"
+    u, k, i = int(unit), int(kind), int(instance)
+    name = FAILURE_UNITS.get(u)
+    if name is None:
+        return "unsupported", f"Failure injection: unit {u} not supported"
+    mode = FAILURE_TYPES.get(k)
+    if mode is None or (name == "motor" and mode not in ("ok", "off")):
+        return "unsupported", f"Failure injection: type {k} not supported for {name}"
+    if not 0 <= i <= (n_motors if name == "motor" else 1):
+        return "denied", f"Failure injection: no {name} instance {i}"
+    what = f"motor {i}" if name == "motor" and i else "all motors" if name == "motor" else name
+    return "accepted", f"Failure injected: {what} {mode}"
