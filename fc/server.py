@@ -69,6 +69,13 @@ class FcCounters:
         return ", ".join(f"{k}={v}" for k, v in self.__dict__.items())
 
 
+def _without_keys(data: bytes, msgs: list) -> bytes:
+    """A ground datagram as it may be logged: a SETUP_SIGNING's secret key never goes into a capture."""
+    if not any(m.get_type() == "SETUP_SIGNING" for m in msgs):
+        return data
+    return b"".join(bytes(m.get_msgbuf()) for m in msgs if hasattr(m, "get_msgbuf") and m.get_type() != "SETUP_SIGNING")
+
+
 class FcServer:
     def __init__(
         self,
@@ -274,9 +281,10 @@ class FcServer:
         while handled < GCS_BUDGET_MESSAGES and (msgs or datagrams):
             if not msgs:
                 data = datagrams.popleft()
+                parsed = self.gcs_parser.parse(data)
                 if self.capture is not None:
-                    self.capture.raw(self._ch_gcs_rx, t_us, data)
-                msgs.extend(self.gcs_parser.parse(data))
+                    self.capture.raw(self._ch_gcs_rx, t_us, _without_keys(data, parsed))
+                msgs.extend(parsed)
                 while len(msgs) > GCS_BACKLOG_MESSAGES:  # one datagram packed with thousands of messages
                     msgs.pop()
                     c.gcs_dropped += 1

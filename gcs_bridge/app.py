@@ -7,6 +7,7 @@ import logging
 
 from common.capture import CaptureWriter
 from common.runtime import on_stop_signal, setup_logging
+from common.signing import SigningError, read_key_file
 from common.transport import LinkError
 from gcs_bridge.server import BridgeServer
 
@@ -19,6 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a UDP ground endpoint (default 127.0.0.1:14550 and 127.0.0.1:14540)")
     p.add_argument("--tcp", default="127.0.0.1:5760", help="TCP listen address for ground clients ('' for none)")
     p.add_argument("--capture", default=None, help="record every link's traffic to this capture file")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing on the ground links: FILE holds a passphrase (key = its SHA-256, as "
+                        "MAVProxy's 'signing setup'); unsigned or badly signed ground messages are dropped")
     p.add_argument("--log-file", default=None, help="also write the log here")
 
 
@@ -26,8 +30,10 @@ def main(args: argparse.Namespace) -> int:
     setup_logging("bridge", args.log_file)
     udp = args.udp if args.udp is not None else ["127.0.0.1:14550", "127.0.0.1:14540"]
     try:
-        server = BridgeServer(args.vehicle, udp, args.tcp or None, CaptureWriter(args.capture) if args.capture else None)
-    except (LinkError, OSError) as exc:
+        key = read_key_file(args.signing_key) if args.signing_key else None
+        server = BridgeServer(args.vehicle, udp, args.tcp or None, CaptureWriter(args.capture) if args.capture else None,
+                              signing_key=key)
+    except (LinkError, SigningError, OSError) as exc:
         log.error("%s", exc)
         return 2
 
@@ -37,7 +43,8 @@ def main(args: argparse.Namespace) -> int:
 
     on_stop_signal(stop)
     print(f"bridge: vehicle {server.vehicle.local_url}; udp {', '.join(udp)}; tcp "
-          f"{args.tcp.split(':')[0] + ':' + str(server.tcp_port) if server.tcp_port else 'off'}", flush=True)
+          f"{args.tcp.split(':')[0] + ':' + str(server.tcp_port) if server.tcp_port else 'off'}; "
+          f"signing {'on' if key is not None else 'off'}", flush=True)
     try:
         server.run()
     finally:

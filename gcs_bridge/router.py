@@ -19,6 +19,16 @@ class LinkCounters:
     tx_messages: int = 0
     bad_packets: int = 0
     dropped_no_route: int = 0
+    unsigned: int = 0  # signing on: refused, no signature
+    bad_signature: int = 0  # signing on: refused, signed with another key (or forged)
+    replayed: int = 0  # signing on: refused, timestamp not newer than its stream's (or too old)
+    foreign: int = 0  # datagrams from another sender than the link's peer, refused by the transport
+    setup_signing: int = 0  # SETUP_SIGNING heard (never forwarded); accepted ones changed the key
+
+    def summary(self) -> str:
+        return (f"rx {self.rx_messages}, tx {self.tx_messages}, bad {self.bad_packets}, no route "
+                f"{self.dropped_no_route}, unsigned {self.unsigned}, bad signature {self.bad_signature}, "
+                f"replayed {self.replayed}, foreign {self.foreign}, setup_signing {self.setup_signing}")
 
 
 @dataclass

@@ -7,7 +7,19 @@
 - a TCP server (5760, MAVProxy and friends) taking any number of clients; they may come and go.
 
 Messages are routed by `router.Router` and forwarded as the bytes they came as; bad bytes are
-dropped and counted per link. With a capture file, everything heard on every link is recorded.
+dropped and counted per link. With a capture file, every frame heard on every link is recorded
+(SETUP_SIGNING never: it carries a key).
+
+Peers are pinned (common/transport.py): the vehicle link answers the fc it first heard, and each UDP
+ground endpoint the station it heard, until that one has been silent for PEER_QUIET_S; a stranger's
+datagram meanwhile is dropped and counted and never redirects telemetry.
+
+Signing (with a key, common/signing.py): every message from a ground link must be signed with the
+key, newer than the last one of its stream (RADIO_STATUS may come unsigned); what is not is dropped
+and counted per link. What goes out to ground links is signed, with one link id per ground link.
+SETUP_SIGNING is never forwarded: signed with the current key it replaces the key (all zeros turn
+signing off, as the spec says); otherwise it is refused. The fc's link is loopback and pinned, and
+carries no signatures of its own.
 """
 
 from __future__ import annotations
@@ -16,32 +28,43 @@ import logging
 import select
 import socket
 import time
+from typing import Callable
 
+from common import signing as sig
 from common.capture import CaptureWriter
-from common.fastmav import FastParser, is_bad, is_unknown
+from common.fastmav import BadData, FastParser, is_bad, is_unknown
+from common.mav import mavlink
 from common.transport import Link, parse_url
 from gcs_bridge.router import Router
 
 log = logging.getLogger("quadsitl.bridge")
 
 VEHICLE = "vehicle"
+PEER_QUIET_S = 5.0  # a UDP peer silent this long may be replaced by the next sender (an fc or station restart)
+SETUP_SIGNING = mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
 
 
 class _TcpClient:
-    def __init__(self, sock: socket.socket, addr) -> None:
+    def __init__(self, sock: socket.socket, addr, link_id: int) -> None:
         self.sock = sock
         self.name = f"tcp:{addr[0]}:{addr[1]}"
         self.parser = FastParser(stream=True)
+        self.link_id = link_id
 
 
 class BridgeServer:
     def __init__(self, vehicle_url: str, udp_endpoints: list[str], tcp_listen: str | None,
-                 capture: CaptureWriter | None = None) -> None:
-        self.vehicle = Link(vehicle_url)
-        self.udp = {f"udp:{u}": Link(f"udpout:{u}") for u in udp_endpoints}
-        for link in self.udp.values():
-            link.answer_sender = True  # a ground station is answered on the address it is heard from
+                 capture: CaptureWriter | None = None, signing_key: bytes | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        """`clock` times the peers' silences (PEER_QUIET_S); tests pass their own."""
+        self.signing = sig.Signing(signing_key) if signing_key is not None else None
+        self.vehicle = Link(vehicle_url, quiet_s=PEER_QUIET_S, clock=clock)
+        # a ground station is answered on the address it is heard from, kept until it goes quiet
+        self.udp = {f"udp:{u}": Link(f"udpout:{u}", answer_sender=True, quiet_s=PEER_QUIET_S, claim=self._claims,
+                                     clock=clock) for u in udp_endpoints}
+        self.link_ids = {name: i + 1 for i, name in enumerate(self.udp)}  # our link id in what we sign
         self.parsers = {name: FastParser() for name in [VEHICLE, *self.udp]}
+        self._told: set[tuple[str, str]] = set()
         self.tcp_listener = None
         if tcp_listen:
             url = parse_url(f"tcpin:{tcp_listen}")
@@ -63,10 +86,28 @@ class BridgeServer:
     def links(self) -> list[str]:
         return [VEHICLE, *self.udp, *(c.name for c in self.tcp_clients.values())]
 
+    def _claims(self, data: bytes) -> bool:
+        """Whether a datagram from a new sender may make it a UDP endpoint's peer: with signing, only
+        if it holds a frame signed with our key (a stranger's datagram cannot take the endpoint)."""
+        if self.signing is None:
+            return True
+        return any(self.signing.verify(bytes(m.get_msgbuf())) for m in FastParser().parse(data)
+                   if hasattr(m, "get_msgbuf"))
+
+    def _free_link_id(self) -> int:
+        used = set(self.link_ids.values()) | {c.link_id for c in self.tcp_clients.values()}
+        return next((i for i in range(1, 256) if i not in used), len(self.tcp_clients) % 255 + 1)
+
     def _send(self, name: str, data: bytes) -> None:
         if name == VEHICLE:
             self.vehicle.send(data)
-        elif name in self.udp:
+            return
+        if self.signing is not None:
+            link_id = self.link_ids.get(name)
+            if link_id is None:
+                link_id = next((c.link_id for c in self.tcp_clients.values() if c.name == name), 0)
+            data = self.signing.sign(data, link_id)
+        if name in self.udp:
             self.udp[name].send(data)
         else:
             for c in list(self.tcp_clients.values()):
@@ -81,7 +122,7 @@ class BridgeServer:
                         self._drop_client(c)
 
     def _drop_client(self, c: _TcpClient) -> None:
-        log.info("%s disconnected", c.name)
+        log.info("%s disconnected (%s)", c.name, self.router.counters[c.name].summary())
         self.tcp_clients.pop(c.sock.fileno(), None)
         self.router.forget(c.name)
         c.sock.close()
@@ -94,16 +135,67 @@ class BridgeServer:
             cid = self._channels[name] = self.capture.channel(f"ground/{name.replace(':', '_')}")
         self.capture.raw(cid, int((time.monotonic() - self._t0) * 1e6), data)
 
+    def _tell(self, name: str, kind: str, text: str, *args) -> None:
+        """Log the first refusal of each kind on each link; later ones are only counted."""
+        if (name, kind) not in self._told:
+            self._told.add((name, kind))
+            log.warning("%s: " + text + " (further ones are only counted)", name, *args)
+
+    def _refused(self, name: str, verdict: str, msg) -> None:
+        c = self.router.counters[name]
+        if verdict == sig.UNSIGNED:
+            c.unsigned += 1
+        elif verdict == sig.BAD_SIGNATURE:
+            c.bad_signature += 1
+        else:
+            c.replayed += 1
+        self._tell(name, verdict, "refused %s %s from %d/%d", verdict.replace("_", " "), msg.get_type(),
+                   msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _setup_signing(self, name: str, msg, frame: bytes) -> None:
+        """SETUP_SIGNING from a ground link: a new key if signed with the current one. Never forwarded."""
+        self.router.counters[name].setup_signing += 1
+        if self.signing is None:
+            self._tell(name, "setup_signing", "SETUP_SIGNING ignored: signing is off (start with --signing-key)")
+            return
+        verdict = self.signing.check(frame)
+        if verdict != sig.OK:
+            self._refused(name, verdict, msg)
+            return
+        key = bytes(msg.secret_key)
+        if not any(key) and msg.initial_timestamp == 0:
+            log.warning("%s: signing turned off by a signed SETUP_SIGNING from %d/%d", name, msg.get_srcSystem(),
+                        msg.get_srcComponent())
+            self.signing = None
+            return
+        self.signing.set_key(key, msg.initial_timestamp)
+        log.info("%s: signing key changed by a signed SETUP_SIGNING from %d/%d", name, msg.get_srcSystem(),
+                 msg.get_srcComponent())
+
     def _handle(self, name: str, parser: FastParser, data: bytes) -> None:
-        self._record(name, data)
         links = self.links()
+        from_ground = name != VEHICLE
         for msg in parser.parse(data):
             if is_bad(msg) or is_unknown(msg) or not hasattr(msg, "get_msgbuf"):
                 self.router.counters[name].bad_packets += 1
+                if isinstance(msg, BadData):
+                    self._record(name, msg.data)
                 continue
+            frame = bytes(msg.get_msgbuf())
+            mid = msg.get_msgId()
+            if mid == SETUP_SIGNING:  # carries a key: never recorded, never forwarded
+                if from_ground:
+                    self._setup_signing(name, msg, frame)
+                continue
+            self._record(name, frame)
+            if from_ground and self.signing is not None:
+                verdict = self.signing.check(frame)
+                if verdict != sig.OK and not (verdict == sig.UNSIGNED and mid in sig.ALLOWED_UNSIGNED):
+                    self._refused(name, verdict, msg)
+                    continue
             target = getattr(msg, "target_system", 0) or 0
             for dest in self.router.route(name, msg.get_srcSystem(), target, links):
-                self._send(dest, bytes(msg.get_msgbuf()))
+                self._send(dest, frame)
 
     def poll(self, timeout_s: float = 0.2) -> None:
         """Serve every link once (blocking up to timeout_s for something to arrive)."""
@@ -124,7 +216,7 @@ class BridgeServer:
                 sock, addr = self.tcp_listener.accept()
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 sock.setblocking(False)  # a client that stops reading must not stall the others
-                c = _TcpClient(sock, addr)
+                c = _TcpClient(sock, addr, self._free_link_id())
                 self.tcp_clients[sock.fileno()] = c
                 log.info("%s connected", c.name)
             elif isinstance(what, _TcpClient):
@@ -150,9 +242,11 @@ class BridgeServer:
             self.poll()
 
     def close(self) -> None:
+        self.router.counters[VEHICLE].foreign = self.vehicle.foreign_datagrams
+        for name, link in self.udp.items():
+            self.router.counters[name].foreign = link.foreign_datagrams
         for name, c in self.router.counters.items():
-            log.info("link %s: rx %d, tx %d, bad %d, no route %d", name, c.rx_messages, c.tx_messages,
-                     c.bad_packets, c.dropped_no_route)
+            log.info("link %s: %s", name, c.summary())
         for c in list(self.tcp_clients.values()):
             c.sock.close()
         if self.tcp_listener is not None:

@@ -10,7 +10,7 @@ from common.capture import CaptureWriter
 from common.config import ConfigError
 from common.runtime import on_stop_signal, setup_logging
 from common.scenario import read_scenario
-from common.transport import Link, LinkError
+from common.transport import Link, LinkError, parse_url
 from plant.config import build_plant_config
 from plant.server import PlantServer
 from plant.sim import Simulator
@@ -24,6 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="VEHICLE.yaml", help="vehicle file or built-in name (paper-plus, px4-quad-x)")
     p.add_argument("--scenario", metavar="SCENARIO", help="scenario YAML or shipped name (its plant: section)")
     p.add_argument("--link", default=DEFAULT_LINK, help=f"link URL (default {DEFAULT_LINK}; tcpin: too)")
+    p.add_argument("--peer", default=None, metavar="HOST:PORT",
+                   help="udpin: talk only to the fc sending from this address (default: the first fc that speaks)")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="realtime", action="store_false", help="lockstep clock (default)")
     clock.add_argument("--realtime", dest="realtime", action="store_true", help="pace to the wall clock")
@@ -50,7 +52,14 @@ def main(args: argparse.Namespace) -> int:
     try:
         scenario = read_scenario(args.scenario, args.set)
         sim = build_simulator(args.config, scenario, args.seed)
-        link = Link(args.link)
+        peer = None
+        if args.peer:
+            try:
+                u = parse_url(f"udpout:{args.peer}")  # the same HOST:PORT checks as a link URL
+            except LinkError:
+                raise LinkError(f"--peer {args.peer!r}: expected HOST:PORT (e.g. 127.0.0.1:4561)") from None
+            peer = (u.host, u.port)
+        link = Link(args.link, peer=peer)
     except (ConfigError, LinkError) as exc:
         log.error("%s", exc)
         return 2

@@ -4,6 +4,8 @@ The vehicle waits on the ground for a ground station, as PX4 SITL does (`--plan`
 own plan instead, as `fly` does); its ground link goes through the bridge to QGroundControl (udp 14550),
 MAVSDK (udp 14540) and MAVProxy (tcp 5760). When it stops, every part's capture (the sim link, the
 fc's ground link, every ground link of the bridge) becomes one MCAP, `run.mcap` in the run folder.
+With `--signing-key FILE` the bridge signs and checks every ground link (gcs_bridge/server.py). When a
+part stops on its own, `up` names it and its exit code, and stops the others.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from pathlib import Path
 
 from common.config import ConfigError
 from common.scenario import read_scenario
+from common.signing import SigningError, read_key_file
 from tools.fly import FlightError, _first_line, _hold_interrupts, _raise_interrupt, _start, _stop, validate
 
 VEHICLE_PORT = 14580
@@ -32,6 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor of the plant")
     p.add_argument("--vehicle-port", type=int, default=VEHICLE_PORT, help="local UDP port between fc and bridge")
     p.add_argument("--plan", action="store_true", help="fly the scenario's plan at once instead of waiting for commands")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing on the ground links, enforced by the bridge: FILE holds a passphrase")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -42,7 +47,9 @@ def main(args: argparse.Namespace) -> int:
         overrides = list(args.set) if args.plan else ["flight.auto_start=false", *args.set]
         scenario = read_scenario(args.config or args.scenario, overrides)
         validate(scenario)
-    except ConfigError as exc:
+        if args.signing_key:
+            read_key_file(args.signing_key)  # refuse a missing or empty file before anything starts
+    except (ConfigError, SigningError) as exc:
         print(f"quadsitl up: {exc}", file=sys.stderr)
         return 2
     import yaml
@@ -54,15 +61,19 @@ def main(args: argparse.Namespace) -> int:
     scenario_file.write_text(yaml.safe_dump(scenario, sort_keys=False))
     udp = args.udp if args.udp is not None else ["127.0.0.1:14550", "127.0.0.1:14540"]
     parts = []
+    names: dict[int, str] = {}  # pid -> part, for saying which one stopped
+    signing = ["--signing-key", str(Path(args.signing_key).resolve())] if args.signing_key else []
     try:
         bridge = _start(["bridge", "--vehicle", f"udpin:127.0.0.1:{args.vehicle_port}", *sum((["--udp", u] for u in udp), []),
-                         "--tcp", args.tcp, "--capture", str(out / "bridge.cap")], out / "bridge.log")
+                         "--tcp", args.tcp, "--capture", str(out / "bridge.cap"), *signing], out / "bridge.log")
         parts.append(bridge)
+        names[bridge.pid] = "bridge"
         if not _first_line(bridge, 30.0):
             raise FlightError(f"the bridge did not start: {(out / 'bridge.log').read_text()}")
         plant = _start(["plant", "--scenario", str(scenario_file), "--link", "udpin:127.0.0.1:0", "--realtime",
                         "--speed", str(args.speed), "--capture", str(out / "plant.cap")], out / "plant.log")
         parts.append(plant)
+        names[plant.pid] = "plant"
         m = re.search(r"udpin:127\.0\.0\.1:(\d+)", _first_line(plant, 30.0))
         if not m:
             raise FlightError(f"the plant did not start: {(out / 'plant.log').read_text()}")
@@ -70,13 +81,16 @@ def main(args: argparse.Namespace) -> int:
                      "--gcs-link", f"udpout:127.0.0.1:{args.vehicle_port}", "--realtime", "--capture", str(out / "fc.cap"),
                      "--params-file", str(out / "params.json")], out / "fc.log")
         parts.append(fc)
-        print(f"quadsitl up: vehicle 1/1 (PX4 flavour) on udp {', '.join(udp)} and tcp {args.tcp}; "
-              f"logs in {out}; Ctrl-C stops", flush=True)
+        names[fc.pid] = "fc"
+        print(f"quadsitl up: vehicle 1/1 (PX4 flavour) on udp {', '.join(udp)} and tcp {args.tcp}"
+              f"{' (signed)' if signing else ''}; logs in {out}; Ctrl-C stops", flush=True)
         signal.signal(signal.SIGTERM, _raise_interrupt)
         signal.signal(signal.SIGINT, _raise_interrupt)
         while all(p.poll() is None for p in parts):
             time.sleep(0.2)
-        print("quadsitl up: a part stopped; stopping the others", file=sys.stderr)
+        dead = next(p for p in parts if p.returncode is not None)
+        print(f"quadsitl up: the {names[dead.pid]} stopped (exit code {dead.returncode}); stopping the others "
+              f"(see {out / (names[dead.pid] + '.log')})", file=sys.stderr, flush=True)
         return 1
     except KeyboardInterrupt:
         print("quadsitl up: stopping", flush=True)
