@@ -5,12 +5,14 @@ reading (their bits set); ODOMETRY a pose (frame LOCAL_NED, child BODY_FRD); HIL
 home; HIL_STATE_QUATERNION a ground-truth estimate (for EST_SOURCE = 1) and the lockstep frame time.
 
 Nothing from the plant is believed blindly (an autopilot's sensor drivers check what they read):
-- A frame time moves the fc's clock only forward, and by at most MAX_FRAME_STEP_US. A jump (back: a
-  restarted plant; far ahead: a stalled one, or a bad stamp) is believed only once EPOCH_CONFIRM_FRAMES
-  frames in a row continue from it; until then those frames are answered (so a lockstep plant is
-  never left waiting) but the clock does not move and no tick runs. One bad stamp moves nothing.
-- A sample stamped more than SAMPLE_LEAD_US after the fc's clock, or more than SAMPLE_AGE_US before
-  it, is refused; so is a message that is not what it claims (a pose that is not a rotation or not in
+- A frame time moves the fc's clock only forward, and by at most a few of the plant's frame steps
+  (the window: FRAME_WINDOW_STEPS times the running mean step, at least FRAME_WINDOW_MIN_US; up to
+  MAX_FRAME_STEP_US before a step is known). A jump (back: a restarted plant; ahead: a stalled one, or
+  a bad stamp) is believed only once EPOCH_CONFIRM_FRAMES frames in a row continue from it; until then
+  those frames are answered (so a lockstep plant is never left waiting) but the clock does not move
+  and no tick runs. One bad stamp moves nothing, not even one 0.1 s ahead.
+- A sample stamped more than the window after the fc's clock, or more than SAMPLE_AGE_US before it,
+  is refused; so is a message that is not what it claims (a pose that is not a rotation or not in
   NED/FRD, a fix off the globe). What the values are worth is fc/health.py's to judge (`admit`):
   every reading goes through it on its way into the estimator.
 Every refusal is counted by kind (`refusals`) and logged rate-limited.
@@ -34,9 +36,11 @@ ARMED_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_M
 POSE_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
 VELOCITY_FRAMES = (mavlink.MAV_FRAME_BODY_FRD,)
 
-MAX_FRAME_STEP_US = 1_000_000  # lockstep frames are 1-20 ms apart; a realtime plant may stall a little
+MAX_FRAME_STEP_US = 1_000_000  # before a step is known: lockstep frames are 1-20 ms apart
+FRAME_WINDOW_STEPS = 4  # frame jitter moves a step by up to half a period either way
+FRAME_WINDOW_MIN_US = 25_000
+STEP_MEAN_WEIGHT = 0.05  # of each new step in the running mean
 EPOCH_CONFIRM_FRAMES = 5
-SAMPLE_LEAD_US = 100_000  # a frame's samples carry its time, which is one frame ahead of the clock
 SAMPLE_AGE_US = 1_000_000  # older than the estimator's history (fc/estimator.py HISTORY_S) anyway
 TRUTH_RATE_MAX_RAD_S = 100.0
 
@@ -68,6 +72,8 @@ class SimDecoder:
         self.frame_us = -1  # the time of the frame just ended (answered with it even when refused)
         self.frame_ok = True  # whether that frame moved the clock (False: answer it, run no tick)
         self._epoch: tuple[int, int] | None = None  # (newest time, frames) of an unconfirmed jump
+        self.window_us = MAX_FRAME_STEP_US  # how far ahead of the clock a frame or a sample may be
+        self._step_us = 0.0  # running mean of the plant's frame steps
         self.refusals: dict[str, int] = {}
         self.throttle = Throttle(log)
 
@@ -100,13 +106,15 @@ class SimDecoder:
         """
         self.frame_us = t = time_usec
         c = self.clock_us
-        if c < 0 or c <= t <= c + MAX_FRAME_STEP_US:
+        if c < 0 or c <= t <= c + self.window_us:
+            if c >= 0 and t > c:
+                self._learn_step(t - c)
             self.clock_us = max(c, t)
             self._epoch = None
             self.frame_ok = True
             return True
         e = self._epoch
-        n = e[1] + 1 if e is not None and e[0] < t <= e[0] + MAX_FRAME_STEP_US else 1
+        n = e[1] + 1 if e is not None and e[0] < t <= e[0] + self.window_us else 1
         if n < EPOCH_CONFIRM_FRAMES:
             self._epoch = (t, n)
             self.frame_ok = False
@@ -125,10 +133,15 @@ class SimDecoder:
         self.frame_ok = True
         return True
 
+    def _learn_step(self, step_us: int) -> None:
+        """Follow the plant's frame step (a running mean), and the window of believable times with it."""
+        m = self._step_us = step_us if self._step_us == 0.0 else self._step_us + STEP_MEAN_WEIGHT * (step_us - self._step_us)
+        self.window_us = max(FRAME_WINDOW_MIN_US, int(FRAME_WINDOW_STEPS * m))
+
     def _sample_time_ok(self, t_us: int, kind: str) -> bool:
         """A sample stamped near the fc's clock (not from the future, not too old for the history)."""
         c = self.clock_us
-        if c >= 0 and not c - SAMPLE_AGE_US <= t_us <= c + SAMPLE_LEAD_US:
+        if c >= 0 and not c - SAMPLE_AGE_US <= t_us <= c + self.window_us:
             self._refuse(f"{kind}_time", f"t={t_us} us, clock {c} us")
             return False
         return True
@@ -141,7 +154,8 @@ class SimDecoder:
         """
         t = msg.get_type()
         if t == "HIL_SENSOR":
-            ends = msg.id == 0 and not self.saw_marker
+            # without markers, PX4's rule: an IMU sample (accel and gyro) of instance 0 is a frame
+            ends = msg.id == 0 and not self.saw_marker and msg.fields_updated & ACCEL_GYRO_BITS == ACCEL_GYRO_BITS
             if ends:
                 self._advance_clock(msg.time_usec)
                 if not self.frame_ok:

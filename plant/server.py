@@ -8,6 +8,11 @@ fc costs no CPU; a line is logged every few seconds while it stays silent.
 Realtime: frames are paced to the monotonic clock (times a speed factor); the latest controls are
 held; with no controls for `controls_timeout_s` the motors spin down.
 
+One fc at a time (both clocks): on udpin the plant pins the first sender of a HIL_ACTUATOR_CONTROLS
+or HEARTBEAT from the fc's system (`claims_fc`), or the `--peer` it was given; datagrams from anyone
+else are dropped and counted by the link (`foreign_datagrams`) and never change where frames go.
+On tcpin a second connection while the fc is connected is refused; after it closes, a new one may come.
+
 This module is the only place in plant/ that reads the wall clock.
 """
 
@@ -22,7 +27,7 @@ import numpy as np
 from common.runtime import spin_seconds
 from common.capture import CaptureWriter
 from common.fastmav import FastPacker, FastParser, is_bad, is_unknown
-from common.mav import PLANT_COMPONENT, PLANT_SYSTEM, mavlink
+from common.mav import FC_SYSTEM, PLANT_COMPONENT, PLANT_SYSTEM, mavlink
 from common.transport import Link
 from plant.impairments import LinkImpairments
 from plant.sim import Simulator, clamp_controls
@@ -39,6 +44,17 @@ TRUTH_FIELDS = (
 SPIN_S = spin_seconds()  # poll this long before blocking (DESIGN.md: poll briefly, then block)
 BLOCK_S = 0.2  # longest single block, so signals are noticed
 WARN_EVERY_S = 3.0
+_CLAIM_IDS = frozenset({mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HEARTBEAT})
+
+
+def claims_fc(data: bytes) -> bool:
+    """A datagram by which a sender becomes the plant's fc: a valid HIL_ACTUATOR_CONTROLS or HEARTBEAT
+    from the fc's system id. Only asked before a peer is pinned, so a full decode is affordable."""
+    for msg in FastParser().parse(data):
+        if (hasattr(msg, "get_srcSystem") and not is_bad(msg) and msg.get_msgId() in _CLAIM_IDS
+                and msg.get_srcSystem() == FC_SYSTEM):
+            return True
+    return False
 
 
 @dataclass
@@ -56,11 +72,13 @@ class PlantCounters:
     future_controls: int = 0
     fc_heartbeats: int = 0
     timeouts: int = 0
+    foreign_datagrams: int = 0  # from other senders than the fc (the link's count, copied at close)
+    refused_connections: int = 0  # tcpin: a second fc while one was connected
     extra: dict = field(default_factory=dict)
 
     def summary(self) -> str:
         keys = ("frames", "rx_messages", "controls", "bad_packets", "unknown_messages", "ignored_messages",
-                "clamped_controls", "stale_controls", "future_controls")
+                "clamped_controls", "stale_controls", "future_controls", "foreign_datagrams", "refused_connections")
         return ", ".join(f"{k}={getattr(self, k)}" for k in keys)
 
 
@@ -86,6 +104,7 @@ class PlantServer:
             self._ch_rx = capture.channel("sim/fc_to_plant")
             self._ch_truth = capture.channel("plant/truth", "floats", TRUTH_FIELDS)
         self.parser = FastParser(["HIL_ACTUATOR_CONTROLS"], stream=link.is_stream)
+        link.claim = claims_fc  # the first fc that speaks becomes the peer (unless one was configured)
         self._connections = 0
         self._new_peer = False
         self.encoder = WireEncoder(FastPacker(PLANT_SYSTEM, PLANT_COMPONENT), sim.cfg.home)
@@ -135,24 +154,23 @@ class PlantServer:
         c.rx_messages += 1
         mtype = msg.get_type()
         if mtype == "HIL_ACTUATOR_CONTROLS":
+            if self.lockstep and msg.time_usec != self.sim.time_us:  # not this frame's answer: thrown away
+                if msg.time_usec < self.sim.time_us:
+                    c.stale_controls += 1
+                else:
+                    c.future_controls += 1
+                return
             controls, bad = clamp_controls(list(msg.controls), self.sim.rotors.n)
             if bad:
                 c.clamped_controls += 1
                 if c.clamped_controls <= 5 or c.clamped_controls % 1000 == 0:
-                    log.warning("controls out of [0, 1] or not finite were clamped (%d so far): %s",
-                                c.clamped_controls, [round(u, 3) for u in msg.controls[: self.sim.rotors.n]])
+                    log.warning("controls out of [0, 1] or not finite were clamped (%d so far): %r",
+                                c.clamped_controls, list(msg.controls[: self.sim.rotors.n]))
             armed = bool(msg.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            c.controls += 1
             if self.lockstep:
-                t = self.sim.time_us
-                if msg.time_usec == t:
-                    self._pending_controls = (controls, armed)
-                    c.controls += 1
-                elif msg.time_usec < t:
-                    c.stale_controls += 1
-                else:
-                    c.future_controls += 1
+                self._pending_controls = (controls, armed)
             else:
-                c.controls += 1
                 self._latest_controls = (controls, armed)
                 self._last_controls_wall = time.monotonic()
         elif mtype == "HEARTBEAT":
@@ -210,10 +228,10 @@ class PlantServer:
     # ------------------------------------------------------------------ clocks
 
     def wait_for_peer(self) -> bool:
-        """Block until an fc has spoken (udpin/tcpin) or the link is connected; False if stopped."""
+        """Block until an fc has spoken (udpin, also a configured --peer) or connected (tcpin); False if stopped."""
         waited = 0.0
         next_warn = WARN_EVERY_S
-        while self.link.peer is None and not self.stop_requested:
+        while not self.link.heard and not self.stop_requested:
             if self.link.wait_readable(BLOCK_S):
                 self._handle_incoming()
             else:
@@ -221,7 +239,7 @@ class PlantServer:
                 if waited >= next_warn:
                     log.info("waiting for an fc to connect on %s (%.0f s so far)", self.link.local_url, waited)
                     next_warn += WARN_EVERY_S * 3
-        return self.link.peer is not None
+        return self.link.heard
 
     def _wait_controls(self) -> bool:
         """Lockstep: serve the link until the controls answering this frame arrive."""
@@ -317,6 +335,8 @@ class PlantServer:
 
     def close(self) -> None:
         imp = self.impair
+        self.counters.foreign_datagrams = getattr(self.link, "foreign_datagrams", 0)
+        self.counters.refused_connections = getattr(self.link, "refused_connections", 0)
         log.info(
             "plant stopped at t=%.3f s: %s, link lost=%d duplicated=%d reordered=%d",
             self.sim.time_s, self.counters.summary(), imp.lost, imp.duplicated, imp.reordered,

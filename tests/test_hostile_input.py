@@ -127,6 +127,11 @@ def test_one_future_stamp_moves_neither_the_clock_nor_the_estimator():
     assert abs(dec.clock_us - _now_us(st)) < 10_000  # the clock follows the plant, not the stamp
     assert dec.refusals["hil_sensor_time"] == 1 and dec.refusals["odometry_time"] == 1
     assert dec.refusals["frame_time"] == 1
+    # a marker only 0.1 s ahead is as wrong in lockstep (frames are 4 ms apart): it moves nothing either
+    _inject(st, PLANT.hil_state_quaternion_encode(_now_us(st) + 100_000, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, 0, 0, 0,
+                                                  0, 0, 0, 0, 0))
+    st.run(0.1)
+    assert abs(dec.clock_us - _now_us(st)) < 10_000 and dec.refusals["frame_time"] == 2 and dec.restarts == 0
     st.run(5.0)
     est = st.flight.fc.fc.state()
     assert math.dist(est.position_ned, st.truth[:3]) < 0.02
