@@ -10,9 +10,10 @@ import time
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=["plant", "fly", "loop", "sweep"], help="what to measure")
+    p.add_argument("what", choices=["plant", "fly", "loop", "sweep", "fuzz"], help="what to measure")
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement (plant)")
     p.add_argument("--runs", type=int, default=3, help="flights to fly (fly); the median is the figure")
+    p.add_argument("--count", type=int, default=1_000_000, help="fuzzed packets per target (fuzz; default 10^6)")
 
 
 def bench_scenario() -> dict:
@@ -142,6 +143,57 @@ def bench_sweep() -> None:
     print(f"sweep throughput, 2 workers / 1 worker: {rates[2] / rates[1]:.2f}x (floor 1.7x)")
 
 
+FUZZ_TARGETS = (
+    ("ground udp", ["ground", "--start", "--link", "udp"]),
+    ("ground tcp", ["ground", "--start", "--link", "tcp"]),
+    ("ground udp+tcp, only invalid", ["ground", "--start", "--link", "both", "--only-invalid"]),
+    ("sim link -> fc", ["sim-fc", "--start", "--per-frame", "32"]),
+    ("sim link -> plant", ["sim-plant", "--start", "--per-frame", "32"]),
+)
+
+
+def bench_fuzz(count: int) -> int:
+    """`count` fuzzed packets on each link, each target started by the fuzzer (tools/fuzz.py --start): the
+    ground link over UDP and over TCP (every kind of input), both with only invalid input (the hover must
+    hold), and the sim link toward the fc and toward the plant. One line per target."""
+    from tools import fuzz
+
+    parser = argparse.ArgumentParser()
+    fuzz.add_arguments(parser)
+    failed = 0
+    for name, argv in FUZZ_TARGETS:
+        args = parser.parse_args([*argv, "--count", str(count), "--seconds", "3600", "--seed", "1"])
+        try:
+            r = fuzz.fuzz(args)
+        except fuzz.FuzzError as exc:
+            print(f"fuzz {name}: could not run: {exc}")
+            failed += 1
+            continue
+        line = (f"fuzz {name}: {r.get('packets', 0)} packets in {r.get('seconds', 0.0):.1f} s = "
+                f"{r.get('rate_pps', 0.0):.0f} packets/s; exits {r.get('exits')}; tracebacks {r.get('tracebacks')}")
+        d = r.get("drift")
+        if d:
+            line += (f"; drift {d['max_horizontal_m']:.3f} m horizontal, {d['max_vertical_m']:.3f} m vertical; "
+                     f"mode changed {'yes' if d['mode_changed'] else 'no'}, armed changed "
+                     f"{'yes' if d['armed_changed'] else 'no'}, parameters changed {len(d['params_changed'])}")
+            if args.only_invalid:
+                held = (d["max_horizontal_m"] < 0.5 and d["max_vertical_m"] < 0.5 and not d["mode_changed"]
+                        and not d["armed_changed"] and not d["params_changed"])
+                line += f" (held within 0.5 m, nothing changed: {'yes' if held else 'NO'})"
+                failed += not held
+        if "flight_finished" in r:
+            line += f"; flight finished {'yes' if r['flight_finished'] else 'NO'} ({r.get('flight_done_line') or 'never done'})"
+        if r.get("error"):
+            line += f"; error: {r['error']}"
+        print(line, flush=True)
+        if r.get("interrupted"):
+            return 130
+        for t in r.get("traceback_texts", [])[:3]:
+            print("    " + t.replace("\n", "\n    "), flush=True)
+        failed += bool(r.get("exits") or r.get("tracebacks") or r.get("error"))
+    return 1 if failed else 0
+
+
 def main(args: argparse.Namespace) -> int:
     if args.what == "plant":
         bench_plant(args.seconds)
@@ -153,4 +205,6 @@ def main(args: argparse.Namespace) -> int:
         return bench_loop()
     elif args.what == "sweep":
         bench_sweep()
+    elif args.what == "fuzz":
+        return bench_fuzz(args.count)
     return 0

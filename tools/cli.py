@@ -10,7 +10,7 @@ def build_parser() -> argparse.ArgumentParser:
     from fc import app as fc_app
     from gcs_bridge import app as bridge_app
     from plant import app as plant_app
-    from tools import bench, fly, logcmd, send_trajectory, sweep, up
+    from tools import bench, fly, fuzz, logcmd, send_trajectory, sweep, up
 
     parser = argparse.ArgumentParser(prog="quadsitl", description="Quadrotor SITL: plant, fc, ground bridge and tools")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -23,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("send-trajectory", send_trajectory, "stream the paper's r(t) to a flying vehicle as offboard setpoints"),
         ("sweep", sweep, "fly a grid of lockstep runs on Dask: results.csv, heatmaps, summary.md"),
         ("mcap", logcmd, "rebuild a run's flight.mcap from its captures (after a crash)"),
+        ("fuzz", fuzz, "send hostile input to a ground or sim link (loopback only) and report what it did"),
         ("bench", bench, "print speed and memory figures"),
     ):
         p = sub.add_parser(name, help=text)
