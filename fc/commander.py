@@ -69,6 +69,7 @@ SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
 NEEDS_POSITION = ("hold", "position", "mission", "return", "takeoff", "offboard")  # PX4: local position
 FD_FAIL_TILT_DEG = 60.0  # PX4's FD_FAIL_R / FD_FAIL_P defaults
 FD_FAIL_TILT_S = 0.3  # PX4's FD_FAIL_R_TTRI / FD_FAIL_P_TTRI defaults
+COS_FD_FAIL_TILT = math.cos(math.radians(FD_FAIL_TILT_DEG))
 DESCEND_MIN_S = 1.0  # a blind descent is not taken for landed before it has run this long
 DESCEND_PRESS_M_S = 1.0  # landed after a blind descent: asked to sink this much faster than it seems to
 DESCEND_PAST_FLOOR_M = 1.0  # a blind descent has landed once its IMU-integrated height is this far below the
@@ -520,10 +521,11 @@ class Commander:
             self._fd_since = None
             return
         w, x, y, z = self.est.quat
-        tilt = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
-        if tilt < FD_FAIL_TILT_DEG:
+        cos_tilt = 1.0 - 2.0 * (x * x + y * y)  # the body z axis against the vertical
+        if cos_tilt > COS_FD_FAIL_TILT:
             self._fd_since = None
             return
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt))))
         if self._fd_since is None:
             self._fd_since = t
         elif t - self._fd_since >= FD_FAIL_TILT_S and not self._fd_said:

@@ -139,7 +139,9 @@ class FlightComputer:
         est = self.state()
         t = t_us * 1e-6
         sp = self.commander.update(t, est, nav)
-        nav = nav._replace(prearm_ok=self.commander.can_arm(t).ok)
+        prearm = self.commander.can_arm(t).ok
+        if prearm != nav.prearm_ok:
+            nav = nav._replace(prearm_ok=prearm)
         if not sp.armed:
             controls = [0.0] * self.mixer.n
             ctrl = None

@@ -96,6 +96,13 @@ class Gate:
         self.rejected = 0
         self.resets = 0
 
+    def inside(self, innovation: float) -> bool:
+        """The common case, cheaply: inside the gate (which ends any run of rejections)."""
+        if innovation <= self.limit:
+            self._since_us = self._last = None
+            return True
+        return False
+
     def test(self, innovation: float, t_us: int, measured: tuple[float, ...]) -> int:
         """FUSE when |innovation| is inside the gate, else REJECT, or RESET once the run is long enough."""
         if innovation <= self.limit:  # NaN fails here too, so it is rejected
@@ -418,11 +425,15 @@ class Estimator:
         ex, ey, ez = 2.0 * sgn * q_err[1], 2.0 * sgn * q_err[2], 2.0 * sgn * q_err[3]
         g = self.gates
         x_then = self._predicted(r.time_us)
+        att_err = math.sqrt(ex * ex + ey * ey + ez * ez)
         pos_err = math.dist(r.position_ned, (x_then[0], x_then[3], x_then[6]))
         vel_err = math.dist(v_ned, (x_then[1], x_then[4], x_then[7]))
-        att = g["pose_att"].test(math.sqrt(ex * ex + ey * ey + ez * ez), r.time_us, tuple(r.quat))
-        pos = g["pose_pos"].test(pos_err, r.time_us, tuple(r.position_ned))
-        vel = g["pose_vel"].test(vel_err, r.time_us, tuple(v_ned))
+        if g["pose_att"].inside(att_err) & g["pose_pos"].inside(pos_err) & g["pose_vel"].inside(vel_err):
+            att = pos = vel = Gate.FUSE
+        else:
+            att = g["pose_att"].test(att_err, r.time_us, tuple(r.quat))
+            pos = g["pose_pos"].test(pos_err, r.time_us, tuple(r.position_ned))
+            vel = g["pose_vel"].test(vel_err, r.time_us, tuple(v_ned))
         if Gate.RESET in (att, pos, vel):
             self.resets["pose"] += 1
             if att == Gate.RESET:

@@ -28,6 +28,7 @@ import math
 from typing import NamedTuple
 
 SOURCES = ("imu", "baro", "mag", "gps", "pose")
+AIDING = ("imu", "pose", "gps", "baro")  # what the attitude, altitude and position estimates rest on
 LABELS = {"imu": "IMU", "baro": "Barometer", "mag": "Compass", "gps": "GPS", "pose": "Vision position"}
 
 # No good reading for this long: the source is lost (sample time against the fc's clock).
@@ -54,13 +55,16 @@ SPEED_MAX = 100.0  # m/s per axis, for GPS and pose velocities
 
 def within(values, limit: float) -> bool:
     """Every value finite and at most `limit` in size (NaN fails the comparison, so it is refused)."""
-    return all(-limit <= v <= limit for v in values)
+    for v in values:
+        if not -limit <= v <= limit:
+            return False
+    return True
 
 
 class HealthReport(NamedTuple):
     """One tick's view of what the fc receives and what its estimate is worth."""
 
-    time_us: int
+    time_us: int  # when it was evaluated (a report stands until something can change)
     present: frozenset[str]  # sources seen at least once
     healthy: frozenset[str]  # sources with a good reading within their timeout
     attitude_valid: bool
@@ -103,6 +107,13 @@ class Health:
         self._since = {"attitude": 0, "altitude": 0, "position": 0}  # invalid since (-1: valid)
         self._prev_gps = None
         self._prev_baro = None
+        self._checks = {name: getattr(self, f"_check_{name}") for name in SOURCES}
+        # the report cannot change before _valid_until_us (the first expiry of a fresh source) unless a
+        # reading arrives for a source that is not fresh (_dirty): most ticks reuse it (fc/health.py runs
+        # on every tick, so it must cost a comparison, not a re-evaluation)
+        self._stale: set[str] = set(SOURCES)
+        self._dirty = True
+        self._valid_until_us = -1
         self.report = self._report()
 
     # ------------------------------------------------------------------ readings
@@ -111,10 +122,12 @@ class Health:
         """Note a reading of source `name` (a fc/estimator.py reading); True when it may be fused."""
         src = self.sources[name]
         t = reading.time_us
+        if name in self._stale or not src.present:
+            self._dirty = True
         src.present = True
         if t > src.seen_us:
             src.seen_us = t
-        why = getattr(self, f"_check_{name}")(reading)
+        why = self._checks[name](reading)
         if not why:
             values = reading[1:]
             if values != src.values:
@@ -137,6 +150,7 @@ class Health:
             s.seen_us = s.good_us = s.same_since_us = -1
             s.values = None
         self._prev_baro = None
+        self._dirty = True
 
     @staticmethod
     def _check_imu(r) -> str:
@@ -179,24 +193,32 @@ class Health:
         if silent == self.silent:
             return
         self.silent = silent
+        self._dirty = True
         if silent:
             self._say(2, "Simulator silent: no sensor data")
         else:
             self._say(6, "Simulator data back")
         self.update(max(t_us, self.now_us))
 
-    def _fresh(self, name: str, now: int, fused: bool) -> bool:
-        """A good reading within the timeout; with fused=True, the estimator's word when it gives one."""
+    def _expiry(self, name: str, fused: bool) -> int:
+        """Until when the source is fresh (-1: it never was): its newest good reading plus its timeout;
+        with fused=True the estimator's newest fused one, when it reports one."""
         t = self.sources[name].good_us
         if fused:
-            f = getattr(self.est, "last_fused_us", {}).get("pose" if name == "pose" else name, -1)
+            f = self.est.last_fused_us.get(name, -1)
             if f >= 0:
                 t = f
-        return t >= 0 and now - t <= TIMEOUT_US[name]
+        return t + TIMEOUT_US[name] if t >= 0 else -1
+
+    def _fresh(self, name: str, now: int, fused: bool) -> bool:
+        """A good reading within the timeout; with fused=True, the estimator's word when it gives one."""
+        return now <= self._expiry(name, fused)
 
     def update(self, t_us: int) -> HealthReport:
         """Evaluate freshness at the fc's time t_us; say what changed; the report for this tick."""
         self.now_us = t_us
+        if not self._dirty and t_us <= self._valid_until_us:
+            return self.report  # nothing can have changed (see __init__)
         silent = self.silent
         for name, s in self.sources.items():
             healthy = not silent and self._fresh(name, t_us, False)
@@ -213,13 +235,22 @@ class Health:
             s.healthy = healthy
             s.was_healthy = s.was_healthy or healthy
         self.report = self._report()
+        self._dirty = False
+        until, stale = 2**62, set()
+        for name in SOURCES:
+            kinds = (False, True) if name in AIDING else (False,)
+            fresh_until = [e for e in (self._expiry(name, fused) for fused in kinds) if e >= t_us]
+            if silent or len(fresh_until) < len(kinds):
+                stale.add(name)
+            until = min(until, *fresh_until) if fresh_until else until
+        self._stale, self._valid_until_us = stale, until
         return self.report
 
     def _report(self) -> HealthReport:
         now = self.now_us
         est = self.est
         ok = not self.silent
-        fresh = {n: ok and self._fresh(n, now, True) for n in ("imu", "pose", "gps", "baro")}
+        fresh = {n: ok and self._fresh(n, now, True) for n in AIDING}
         attitude = fresh["imu"] and est.have_attitude
         estimate = attitude and est.have_position
         altitude = estimate and (fresh["pose"] or fresh["baro"] or fresh["gps"])

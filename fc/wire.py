@@ -58,6 +58,7 @@ class SimDecoder:
         self.fc = fc
         self.est = fc.estimator
         self.health = fc.health
+        self._fuse = {name: getattr(self.est, f"on_{name}") for name in ("imu", "pose", "gps", "baro", "mag")}
         self.home = home
         self.refused = 0
         self.clock_us = -1
@@ -91,7 +92,7 @@ class SimDecoder:
     def _feed(self, source: str, reading) -> None:
         """One reading into the estimator, if fc/health.py admits it (plausible, not stuck)."""
         if self.health.admit(source, reading):
-            getattr(self.est, f"on_{source}")(reading)
+            self._fuse[source](reading)
 
     def _baro(self, r: BaroReading) -> None:
         self._feed("baro", r)
