@@ -157,7 +157,7 @@ class FcServer:
                     if kind is not Skipped and dec.handle(m):
                         ends.append((dec.frame_us, dec.frame_ok))
                 except Exception:  # the last line: a bug, never the way input is refused
-                    self._handler_error("sim", m)
+                    self._bug(f"sim_{m.get_type()}", f"sim message {m.get_type()} raised (dropped)")
         if dec.saw_marker and len(ends) > 1:
             ends = ends[-1:]  # a frame with a marker is answered once, on its marker
         c.refused_readings = dec.refused
@@ -217,13 +217,15 @@ class FcServer:
                     log.info("flight done at t=%.3f s (phase %s)", t_us * 1e-6, r.setpoint.phase)
         self._publish(t_us, t_us if lockstep else int(time.monotonic() * 1e6))
 
-    def _handler_error(self, link: str, m) -> None:
-        """A message whose handling raised: count it, log the first of each kind with its traceback, drop it."""
+    def _bug(self, kind: str, text: str) -> None:
+        """An exception where input should have been refused: counted, the first of each kind logged with
+        its traceback (the fuzzer looks for them), later ones rate-limited; the loop goes on."""
         self.counters.handler_errors += 1
-        kind = f"{link}_{m.get_type()}_error"
-        if self.throttle.counts.get(kind, 0) == 0:
-            log.exception("%s message %s raised (dropped; the loop goes on)", link, m.get_type())
-        self.throttle(kind, "%s message %s raised (dropped)", link, m.get_type())
+        if kind not in self.throttle.counts:
+            self.throttle.counts[kind] = 1
+            log.exception("%s; the loop goes on", text)
+        else:
+            self.throttle(kind, "%s", text)
 
     def _refuse(self, text: str) -> tuple[int, list[bytes]]:
         """DENIED with a STATUSTEXT and a rate-limited log line: a request that can never work as sent."""
@@ -294,7 +296,7 @@ class FcServer:
             try:
                 out = self._ground_message(m, t_us)
             except Exception:  # the last line: a bug, never the way input is refused
-                self._handler_error("ground", m)
+                self._bug(f"ground_{m.get_type()}", f"ground message {m.get_type()} raised (dropped)")
                 continue
             if out:
                 self._to_gcs(t_us, out)
@@ -362,9 +364,12 @@ class FcServer:
                         s["period_error_p99_us"], s["period_error_max_us"], s["compute_p50_us"],
                         s["compute_p99_us"], s["compute_max_us"]))
             else:
-                out.extend(self.telemetry.build(name, t_us, est, self.last, status,
-                                                gps=self.decoder.last_gps, unix_us=int(time.time() * 1e6),
-                                                thrust_fraction=thrust))
+                try:
+                    out.extend(self.telemetry.build(name, t_us, est, self.last, status,
+                                                    gps=self.decoder.last_gps, unix_us=int(time.time() * 1e6),
+                                                    thrust_fraction=thrust))
+                except Exception:  # the last line: a value that does not fit its field is a bug, not a crash
+                    self._bug(f"telemetry_{name}", f"telemetry {name} could not be built (skipped)")
         self._to_gcs(t_us, out)
 
     def _skipped(self) -> int:

@@ -3,14 +3,67 @@
 from __future__ import annotations
 
 import os
+import queue
 import re
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A loopback port free right now (UDP by default)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class MavProxy:
+    """MAVProxy driven through its stdin, as a user types; `expect` waits for a line of its output."""
+
+    def __init__(self, master: str, home, modules: str, cmd: str = "set param_ftp 0") -> None:
+        exe = shutil.which("mavproxy.py")
+        if exe is None:
+            pytest.skip("MAVProxy not installed (pip install -e '.[test]')")
+        env = dict(os.environ, HOME=str(home), PYTHONUNBUFFERED="1")
+        env.pop("DISPLAY", None)
+        self.proc = subprocess.Popen([exe, f"--master={master}", "--no-state", f"--default-modules={modules}",
+                                      f"--cmd={cmd}"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, cwd=home, env=env, text=True, bufsize=1)
+        self.lines: queue.Queue = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=lambda: [self.lines.put(x.rstrip("\n")) for x in self.proc.stdout], daemon=True).start()
+
+    def expect(self, text: str, timeout_s: float = 40.0) -> str:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            try:
+                line = self.lines.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self.seen.append(line)
+            if text in line:
+                return line
+        raise AssertionError(f"MAVProxy never printed {text!r}:\n" + "\n".join(self.seen[-40:]))
+
+    def say(self, command: str) -> None:
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
 
 
 class Part:

@@ -7,14 +7,10 @@ except the QGroundControl connect budget the issue names (5 s, normally done in 
 """
 
 import asyncio
-import os
-import queue
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
@@ -22,13 +18,7 @@ import pytest
 from common.mav import codec, mavlink
 from fc.commander import PX4_POSCTL
 from fc.params import PARAMS
-from tests.procs import ROOT
-
-
-def free_port(kind=socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.procs import ROOT, MavProxy, free_port
 
 
 class Up:
@@ -144,51 +134,20 @@ async def _not(coro_fn) -> bool:
 
 
 def test_mavproxy_detects_fetches_parameters_and_changes_mode(up, tmp_path):
-    exe = shutil.which("mavproxy.py")
-    if exe is None:
-        pytest.skip("MAVProxy not installed (pip install -e '.[test]')")
-    env = dict(os.environ, HOME=str(tmp_path), PYTHONUNBUFFERED="1")
-    env.pop("DISPLAY", None)
-    mp = subprocess.Popen([exe, f"--master=tcp:127.0.0.1:{up.tcp}", "--no-state",
-                           "--default-modules=param,mode,arm,cmdlong,misc", "--cmd=set param_ftp 0"],
-                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                          cwd=tmp_path, env=env, text=True, bufsize=1)
-    lines: queue.Queue = queue.Queue()
-    seen: list[str] = []
-    threading.Thread(target=lambda: [lines.put(x.rstrip("\n")) for x in mp.stdout], daemon=True).start()
-
-    def expect(text: str, timeout_s: float = 30.0) -> str:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            try:
-                line = lines.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            seen.append(line)
-            if text in line:
-                return line
-        raise AssertionError(f"MAVProxy never printed {text!r}:\n" + "\n".join(seen[-40:]))
-
+    mp = MavProxy(f"tcp:127.0.0.1:{up.tcp}", tmp_path, "param,mode,arm,cmdlong,misc")
     try:
-        expect("Detected vehicle 1:1")
-        assert f"Received {len(PARAMS)} parameters" in expect("Received ")
-        mp.stdin.write("param show MIS_TAKEOFF_ALT\n")
-        mp.stdin.flush()
-        expect("MIS_TAKEOFF_ALT")
+        mp.expect("Detected vehicle 1:1", 30.0)
+        assert f"Received {len(PARAMS)} parameters" in mp.expect("Received ", 30.0)
+        mp.say("param show MIS_TAKEOFF_ALT")
+        mp.expect("MIS_TAKEOFF_ALT", 30.0)
         # MAVProxy 1.8.75's `mode POSCTL` breaks on PX4 (it passes its mode tuple as a float); the
         # command it is meant to send, DO_SET_MODE with PX4's main mode 3, is what we send
-        mp.stdin.write("long DO_SET_MODE 1 3 0\n")
-        mp.stdin.flush()
-        expect("POSCTL>")
-        mp.stdin.write("long DO_SET_MODE 1 4 3\n")
-        mp.stdin.flush()
-        expect("LOITER>")
+        mp.say("long DO_SET_MODE 1 3 0")
+        mp.expect("POSCTL>", 30.0)
+        mp.say("long DO_SET_MODE 1 4 3")
+        mp.expect("LOITER>", 30.0)
     finally:
-        mp.stdin.close()
-        try:
-            mp.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            mp.kill()
+        mp.close()
 
 
 def test_qgroundcontrol_style_connect_in_under_5_s(up):

@@ -2,7 +2,6 @@
 
 from common.fastmav import FastPacker
 from common.mav import mavlink
-from common.scenario import read_scenario
 from fc.estimator import BaroReading, Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
 from fc.health import STUCK_US, TIMEOUT_US, Health, check_failure_command
 from fc.telemetry import Status, Telemetry, sys_status_bits

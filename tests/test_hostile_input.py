@@ -257,3 +257,32 @@ def test_a_dead_plant_in_realtime_is_said_and_position_telemetry_stops():
         fc.terminate()
         fc.wait(10)
         plant.stop()
+
+
+def test_a_bug_in_a_handler_is_counted_logged_once_with_its_traceback_and_the_loop_goes_on(caplog):
+    st = _hovering()
+    here = tuple(st.truth[:3])
+    fc = st.flight.fc
+    build, handle = fc.telemetry.build, fc.ground.handle
+
+    def broken_build(name, *args, **kwargs):
+        if name == "VFR_HUD":
+            raise ValueError("a stand-in bug")
+        return build(name, *args, **kwargs)
+
+    def broken_handle(m, t_us):
+        if m.get_type() == "PARAM_REQUEST_READ":
+            raise KeyError("a stand-in bug")
+        return handle(m, t_us)
+
+    fc.telemetry.build, fc.ground.handle = broken_build, broken_handle
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="quadsitl.fc"):
+        for _ in range(20):
+            st.send(st.mav.param_request_read_encode(1, 1, b"ALT_KP", -1))
+            st.run(0.05)
+    tracebacks = [r for r in caplog.records if r.exc_info]
+    assert len(tracebacks) == 2  # one per kind, not one per occurrence
+    assert fc.counters.handler_errors >= 20 + 4  # every PARAM_REQUEST_READ and every VFR_HUD due (4 Hz)
+    assert any(m.get_type() == "ATTITUDE" for m in st.heard[-50:])  # the other streams go on
+    assert math.dist(st.truth[:3], here) < 0.1

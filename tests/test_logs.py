@@ -25,8 +25,8 @@ import pytest
 
 from common.capture import MAGIC, MAGIC_V1, CaptureReader, CaptureWriter
 from common.mav import mavlink
-from tests.procs import ROOT
-from tools.recorder import McapRecorder, read_mcap
+from tests.procs import ROOT, free_port
+from tools.recorder import McapRecorder
 
 INF, NAN = math.inf, math.nan
 ENV = {**os.environ, "QUADSITL_SPIN_S": "0"}  # no busy polling: the machine is shared
@@ -406,16 +406,10 @@ def test_kill_9_of_fly_stops_its_parts_which_close_their_captures(tmp_path):
     _assert_mcap_matches_captures(out / "flight.mcap", out)
 
 
-def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _start_up(out: Path, gcs_port: int | None = None) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "up", "--out", str(out), "--udp", f"127.0.0.1:{gcs_port or _free_port()}",
-         "--tcp", "127.0.0.1:0", "--vehicle-port", str(_free_port())],
+        [sys.executable, "-m", "tools.cli", "up", "--out", str(out), "--udp", f"127.0.0.1:{gcs_port or free_port()}",
+         "--tcp", "127.0.0.1:0", "--vehicle-port", str(free_port())],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV, start_new_session=True)
 
 

@@ -16,7 +16,6 @@ import sys
 import threading
 import time
 
-import pytest
 
 from common.mav import FC_COMPONENT, FC_SYSTEM, codec, mavlink
 from common.transport import Link

@@ -7,11 +7,8 @@ Waits are bounded and ordered: a ground station's datagrams reach the bridge in 
 signed marker that arrives at the vehicle proves that everything sent before it was handled.
 """
 
-import os
-import queue
 import re
 import select
-import shutil
 import signal
 import socket
 import subprocess
@@ -20,25 +17,18 @@ import threading
 import time
 from collections import Counter
 
-import pytest
 
 from common.mav import codec, mavlink  # sets MAVLINK20 before pymavlink.mavutil is imported
 from common.signing import (BAD_SIGNATURE, OK, REPLAYED, UNSIGNED, Signing, key_from_passphrase,
                             read_key_file, unix_to_timestamp)
 from pymavlink import mavutil
-from tests.procs import ROOT, Part
+from tests.procs import ROOT, MavProxy, Part, free_port
 
 PASS = "quadsitl-test-passphrase"
 KEY = key_from_passphrase(PASS)
 OTHER = key_from_passphrase("not-the-passphrase")
 MARK = 31010  # a command the stand-in vehicle acknowledges; its param1 says which kind was sent
 UNSIGNED_KIND, WRONG_KIND, GENUINE_KIND, MARK_KIND, LATE_KIND = 1.0, 2.0, 4.0, 9.0, 5.0
-
-
-def free_port(kind=socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def signer(key: bytes, link_id: int, system: int = 255, component: int = 190, timestamp: int | None = None):
@@ -370,9 +360,6 @@ def test_up_with_a_signing_key_obeys_only_signed_ground_messages(tmp_path):
 
 
 def test_mavproxy_signing_module_talks_to_a_signed_vehicle_and_rotates_the_key(tmp_path):
-    exe = shutil.which("mavproxy.py")
-    if exe is None:
-        pytest.skip("MAVProxy not installed (pip install -e '.[test]')")
     from fc.params import PARAMS
 
     gcs_port = free_port()
@@ -385,51 +372,23 @@ def test_mavproxy_signing_module_talks_to_a_signed_vehicle_and_rotates_the_key(t
                            "--signing-key", str(bridge_keyfile)],
                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert "(signed)" in up.stdout.readline()
-    env = dict(os.environ, HOME=str(tmp_path), PYTHONUNBUFFERED="1")
-    env.pop("DISPLAY", None)
-    mp = subprocess.Popen([exe, f"--master=tcp:127.0.0.1:{tcp_port}", "--no-state",
-                           "--default-modules=param,signing,cmdlong,misc", f"--cmd=signing key {PASS}; set param_ftp 0"],
-                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                          cwd=tmp_path, env=env, text=True, bufsize=1)
-    lines: queue.Queue = queue.Queue()
-    seen: list[str] = []
-    threading.Thread(target=lambda: [lines.put(x.rstrip("\n")) for x in mp.stdout], daemon=True).start()
-
-    def expect(text: str, timeout_s: float = 40.0) -> str:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            try:
-                line = lines.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            seen.append(line)
-            if text in line:
-                return line
-        raise AssertionError(f"MAVProxy never printed {text!r}:\n" + "\n".join(seen[-40:]))
-
-    def say(cmd: str) -> None:
-        mp.stdin.write(cmd + "\n")
-        mp.stdin.flush()
-
+    mp = MavProxy(f"tcp:127.0.0.1:{tcp_port}", tmp_path, "param,signing,cmdlong,misc",
+                  f"signing key {PASS}; set param_ftp 0")
     try:
-        expect("Setup signing key")
-        expect("Detected vehicle 1:1")
-        assert f"Received {len(PARAMS)} parameters" in expect("Received ")  # its requests were signed and obeyed
-        say("signing setup rotated-by-mavproxy")  # SETUP_SIGNING signed with the current key, then the new key
-        expect("Setup signing key")
-        say("param set MIS_TAKEOFF_ALT 7.5")  # signed with the new key, answered with the new key
+        mp.expect("Setup signing key")
+        mp.expect("Detected vehicle 1:1")
+        assert f"Received {len(PARAMS)} parameters" in mp.expect("Received ")  # its requests were signed and obeyed
+        mp.say("signing setup rotated-by-mavproxy")  # SETUP_SIGNING signed with the current key, then the new key
+        mp.expect("Setup signing key")
+        mp.say("param set MIS_TAKEOFF_ALT 7.5")  # signed with the new key, answered with the new key
         for _ in range(20):  # MAVProxy may answer a fetch from before its set is acknowledged: ask again
-            say("param fetch MIS_TAKEOFF_ALT")
-            if "= 7.5" in expect("MIS_TAKEOFF_ALT = "):
+            mp.say("param fetch MIS_TAKEOFF_ALT")
+            if "= 7.5" in mp.expect("MIS_TAKEOFF_ALT = "):
                 break
         else:
-            raise AssertionError("MIS_TAKEOFF_ALT never became 7.5:\n" + "\n".join(seen[-20:]))
+            raise AssertionError("MIS_TAKEOFF_ALT never became 7.5:\n" + "\n".join(mp.seen[-20:]))
     finally:
-        mp.stdin.close()
-        try:
-            mp.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            mp.kill()
+        mp.close()
         up.send_signal(signal.SIGINT)
         up.wait(30)
     log = (out / "bridge.log").read_text()

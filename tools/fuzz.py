@@ -1489,13 +1489,11 @@ def run_sim_fc(args: argparse.Namespace, run_dir: Path | None, parts: list[Part]
         if args.start and fc_log is not None:  # clean frames until the flight is done
             end = time.monotonic() + args.finish_timeout
             next_check = 0.0
-            done = False
             while time.monotonic() < end and alive():
                 now = time.monotonic()
                 if now >= next_check:
                     next_check = now + 0.25
                     if _log_has(fc_log, "flight done at"):
-                        done = True
                         break
                 plant.send_frame()
                 if not plant.wait_answer(args.answer_timeout, alive):
