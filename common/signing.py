@@ -6,9 +6,12 @@ first 6 bytes of SHA-256(secret_key + header + payload + CRC + link id + timesta
 
 The 32-byte key is the SHA-256 of a passphrase, as MAVProxy's `signing setup` and QGroundControl
 derive it. A frame is accepted when its signature matches, and its timestamp is newer than the last
-one accepted from the same stream (link id, system, component) or, for a stream not heard yet, not
-more than one minute behind our own timestamp. Unlike pymavlink's check, the stream's timestamp is
-recorded only after the signature has matched: a forged frame with a high timestamp changes no state.
+one accepted from the same stream (the link it came in on, its link id, system and component) or, for
+a stream not heard yet, not more than one minute behind our own timestamp. Unlike pymavlink's check,
+the stream's timestamp is recorded only after the signature has matched: a forged frame with a high
+timestamp changes no state. Our own timestamp follows newer ones we accept, but never further than
+MAX_LEAD_TICKS past the wall clock, and never past the 48 bits the field has (a key holder's wild
+clock must not make our next signature unpackable).
 
 Pure: no sockets; the wall clock is a constructor argument (time.time unless given).
 """
@@ -29,6 +32,8 @@ SIGNATURE_LEN = 13  # link id + timestamp + signature
 EPOCH_OFFSET_S = 1420070400  # 2015-01-01 00:00:00 GMT in Unix seconds
 TICKS_PER_S = 100_000  # timestamps count 10 us
 NEW_STREAM_WINDOW = 60 * TICKS_PER_S  # a new stream may start at most one minute behind us
+MAX_LEAD_TICKS = 86_400 * TICKS_PER_S  # our timestamp runs at most a day ahead of the wall clock
+MAX_TIMESTAMP = (1 << 48) - 1
 ALLOWED_UNSIGNED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})  # radios cannot sign
 
 # what check() says of a frame
@@ -79,7 +84,7 @@ class Signing:
 
     def __init__(self, key: bytes, clock: Callable[[], float] = time.time) -> None:
         self._key = b""
-        self.streams: dict[tuple[int, int, int], int] = {}
+        self.streams: dict[tuple, int] = {}  # (link, link id, system, component) -> last timestamp
         self._clock = clock
         self.timestamp = unix_to_timestamp(clock())
         self.set_key(key)
@@ -93,7 +98,13 @@ class Signing:
         if len(key) != 32:
             raise SigningError(f"a signing key has 32 bytes, not {len(key)}")
         self._key = bytes(key)
-        self.timestamp = max(self.timestamp, initial_timestamp)
+        self._follow(initial_timestamp)
+
+    def _follow(self, stamp: int) -> None:
+        """Move our timestamp up to a newer one, within MAX_LEAD_TICKS of the wall clock."""
+        bound = min(MAX_TIMESTAMP - 1, unix_to_timestamp(self._clock()) + MAX_LEAD_TICKS)
+        if self.timestamp < stamp:
+            self.timestamp = max(self.timestamp, min(stamp, bound))
 
     def now(self) -> int:
         """Our timestamp: the wall clock's, or the newest we have sent or accepted if that is later."""
@@ -106,14 +117,17 @@ class Signing:
         """The signature matches our key (timestamps not looked at, no state changed)."""
         return is_signed(frame) and hmac.compare_digest(self._signature(frame[:-6]), frame[-6:])
 
-    def check(self, frame: bytes) -> str:
-        """OK, UNSIGNED, BAD_SIGNATURE or REPLAYED; an OK frame's timestamp is recorded for its stream."""
+    def check(self, frame: bytes, link: str = "") -> str:
+        """OK, UNSIGNED, BAD_SIGNATURE or REPLAYED; an OK frame's timestamp is recorded for its stream.
+
+        `link` names the link the frame came in on: two ground stations that both sign as 255/190 on
+        link id 0 are two streams, not each other's replays."""
         if not (len(frame) > 2 and frame[0] == STX_V2 and frame[2] & IFLAG_SIGNED):
             return UNSIGNED
         if not self.verify(frame):
             return BAD_SIGNATURE
         stamp = frame_timestamp(frame)
-        stream = (frame[-SIGNATURE_LEN], frame[5], frame[6])  # link id, system, component
+        stream = (link, frame[-SIGNATURE_LEN], frame[5], frame[6])  # link, link id, system, component
         last = self.streams.get(stream)
         if last is None:
             if stamp + NEW_STREAM_WINDOW < self.now():
@@ -121,8 +135,7 @@ class Signing:
         elif stamp <= last:
             return REPLAYED
         self.streams[stream] = stamp
-        if stamp > self.timestamp:
-            self.timestamp = stamp
+        self._follow(stamp)
         return OK
 
     def sign(self, frame: bytes, link_id: int) -> bytes:
@@ -142,7 +155,7 @@ class Signing:
         crc = mavlink.x25crc(body[1:])
         crc.accumulate(bytes((cls.crc_extra,)))
         body += crc.crc.to_bytes(2, "little")
-        self.timestamp = stamp = max(self.timestamp + 1, unix_to_timestamp(self._clock()))
+        self.timestamp = stamp = min(MAX_TIMESTAMP, max(self.timestamp + 1, unix_to_timestamp(self._clock())))
         body.append(link_id & 0xFF)
         body += stamp.to_bytes(6, "little")
         body += self._signature(bytes(body))

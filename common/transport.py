@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 RCVBUF_BYTES = 4 * 1024 * 1024
+MAX_DATAGRAMS_PER_CALL = 4096  # a stranger flooding faster than we read cannot keep one receive call spinning
 log = logging.getLogger("quadsitl.link")
 
 Address = tuple[str, int]
@@ -249,7 +250,7 @@ class Link:
             got = self.recv()
             return b"".join(got) if got else None
         now = self._clock() if self.quiet_s is not None else 0.0
-        while True:
+        for _ in range(MAX_DATAGRAMS_PER_CALL):
             try:
                 data, addr = sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
@@ -259,6 +260,7 @@ class Link:
             if self._admit(addr, data, now):
                 self.bytes_received += len(data)
                 return data
+        return None
 
     def recv(self) -> list[bytes]:
         """Everything pending now, without blocking: datagrams, or stream chunks."""
@@ -272,7 +274,7 @@ class Link:
             return []
         now = self._clock() if self.quiet_s is not None else 0.0
         out = []
-        while True:
+        for _ in range(MAX_DATAGRAMS_PER_CALL):
             try:
                 data, addr = sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
@@ -283,6 +285,7 @@ class Link:
             if self._admit(addr, data, now):
                 self.bytes_received += len(data)
                 out.append(data)
+        return out
 
     def _recv_stream(self) -> list[bytes]:
         sock = self._sock

@@ -484,14 +484,14 @@ class Commander:
         """PX4's fallbacks on what the estimate lost: Terminate, Descend or Land (see the module doc)."""
         nav = self.nav
         self._failure_detector(t)
-        if not self._in_air():
-            return
+        if nav.silent or (nav.attitude_valid and nav.altitude_valid and nav.position_valid) or not self._in_air():
+            return  # silent: the plant is not talking (realtime): no data, no clock, nothing to act on
         was_plan = self.plan is not None
         taken = None
         delay = self.params["COM_POS_FS_DELAY"]
 
-        def lost(since_us: int) -> bool:  # the realtime server's "plant silent" has waited already
-            return nav.silent or (since_us >= 0 and t - since_us * 1e-6 >= delay)
+        def lost(since_us: int) -> bool:
+            return since_us >= 0 and t - since_us * 1e-6 >= delay
 
         if not nav.attitude_valid:
             taken = "terminate"
@@ -500,20 +500,26 @@ class Commander:
             self.disarm(t, force=True, reason="Disarmed: flight termination")
         elif not nav.altitude_valid and lost(nav.altitude_invalid_since_us):
             if self.mode != "descend":
-                taken = "descend"
-                self._take_over()
-                self._say(SEVERITY_CRITICAL, "Altitude lost: Descend (blind)")
-                self.mode = "descend"
-                self.leg = None
-                self._descend_since = t
+                taken = self._descend(t, "Altitude lost: Descend (blind)")
         elif not nav.position_valid and lost(nav.position_invalid_since_us):
             if self.mode not in ("land", "descend"):
-                taken = "land"
-                self._say(SEVERITY_CRITICAL, "Position lost: switching to Land")
-                self.land(t)
+                if self.land(t).ok:
+                    taken = "land"
+                    self._say(SEVERITY_CRITICAL, "Position lost: switching to Land")
+                else:  # Land needs an altitude; without one (not lost for long yet), descend blind
+                    taken = self._descend(t, "Position lost, no altitude: Descend (blind)")
         if taken is not None:
             self.failsafe = taken
             self._plan_failsafe = self._plan_failsafe or was_plan
+
+    def _descend(self, t: float, text: str) -> str:
+        """Switch to the blind descent (PX4's Descend), say why."""
+        self._take_over()
+        self._say(SEVERITY_CRITICAL, text)
+        self.mode = "descend"
+        self.leg = None
+        self._descend_since = t
+        return "descend"
 
     def _failure_detector(self, t: float) -> None:
         """PX4's attitude failure detection: tilt beyond FD_FAIL_TILT_DEG for FD_FAIL_TILT_S, reported."""

@@ -217,11 +217,13 @@ class Estimator:
         self.last_fused_us: dict[str, int] = {k: -1 for k in SOURCES}
         self.rejected: dict[str, int] = {k: 0 for k in SOURCES}
         self.resets: dict[str, int] = {k: 0 for k in SOURCES}
+        self.fused: dict[str, int] = {k: 0 for k in SOURCES}  # readings fused, per source
         self.reset()
 
     def reset(self) -> None:
         """Forget the state (the plant restarted); counters and gains stay."""
         cfg = self.cfg
+        self.last_fused_us = {k: -1 for k in SOURCES}
         self.gates = {
             "pose_pos": Gate(cfg.pose_pos_gate_m, cfg.pose_reset_s), "pose_vel": Gate(cfg.pose_vel_gate_m_s, cfg.pose_reset_s),
             "pose_att": Gate(cfg.pose_att_gate_rad, cfg.pose_reset_s),
@@ -302,7 +304,7 @@ class Estimator:
         )
         self._propagate(self.x, a_ned, dt)
         self.time_us = r.time_us
-        self.last_fused_us["imu"] = r.time_us
+        self._took("imu", r.time_us)
         self.history.append((r.time_us, self.quat, tuple(self.x), a_ned, dt, r.accel_frd))
         if len(self.history) > self.max_history:
             self.history.popleft()
@@ -376,6 +378,12 @@ class Estimator:
             x[o + 1] += k[1][0] * e0 + k[1][1] * e1
             x[o + 2] += k[2][0] * e0 + k[2][1] * e1
 
+    def _took(self, source: str, t_us: int) -> None:
+        """A reading of `source` was fused: count it; its sample time is the newest fused unless older."""
+        self.fused[source] += 1
+        if t_us > self.last_fused_us[source]:
+            self.last_fused_us[source] = t_us
+
     def _too_new(self, t_us: int, source: str) -> bool:
         """A reading stamped after the newest IMU sample by more than max_lead_s: refused and counted."""
         if self.time_us >= 0 and t_us - self.time_us > self.cfg.max_lead_s * 1e6:
@@ -414,7 +422,8 @@ class Estimator:
             self.have_attitude = True
             self.quat = r.quat
             self._reset_position(r.time_us, r.position_ned, v_ned)
-            self.last_pose_us = self.last_fused_us["pose"] = r.time_us
+            self.last_pose_us = r.time_us
+            self._took("pose", r.time_us)
             return
         # attitude: error against the estimate stored at the sample time
         i = self._rewind(r.time_us)
@@ -439,12 +448,14 @@ class Estimator:
             if att == Gate.RESET:
                 self.quat = r.quat
             self._reset_position(r.time_us, r.position_ned, v_ned)
-            self.last_pose_us = self.last_fused_us["pose"] = max(self.last_pose_us, r.time_us)
+            self.last_pose_us = max(self.last_pose_us, r.time_us)
+            self._took("pose", r.time_us)
             return
         if Gate.REJECT in (att, pos, vel):
             self.rejected["pose"] += 1  # an outlier: neither attitude nor position learns from it
             return
-        self.last_pose_us = self.last_fused_us["pose"] = max(self.last_pose_us, r.time_us)
+        self.last_pose_us = max(self.last_pose_us, r.time_us)
+        self._took("pose", r.time_us)
         k = self.cfg.att_gain
         self._rotate_attitude(quat_from_rotation_vector(k * ex, k * ey, k * ez), i, body=True)
         kb = self.cfg.att_bias_gain
@@ -529,7 +540,7 @@ class Estimator:
         if not self.have_position:
             self._reset_position(r.time_us, r.position_ned, v, axes=2)
             self.x[7] = v[2]
-            self.last_fused_us["gps"] = r.time_us
+            self._took("gps", r.time_us)
             return
         x_then = self._predicted(r.time_us)
         g = self.gates
@@ -541,12 +552,12 @@ class Estimator:
             self._reset_position(r.time_us, r.position_ned, v, axes=2)
             self.x[7] = v[2]
             self._last_fix = None
-            self.last_fused_us["gps"] = r.time_us
+            self._took("gps", r.time_us)
             return
         if Gate.REJECT in (pos, vel):
             self.rejected["gps"] += 1
             return
-        self.last_fused_us["gps"] = r.time_us
+        self._took("gps", r.time_us)
         k, kvd = self.k_gps, self.k_gps_vd
         self._tilt_from_gps(r)
         def correct(xs):
@@ -562,14 +573,14 @@ class Estimator:
             return
         if self.pose_fresh or self.baro_offset_m is None:
             self.baro_offset_m = r.altitude_m + self.x[6]  # keep the offset current for a fallback
-            self.last_fused_us["baro"] = r.time_us
+            self._took("baro", r.time_us)
             return
         down = self.baro_offset_m - r.altitude_m
         verdict = self.gates["baro"].test(abs(down - self._predicted(r.time_us)[6]), r.time_us, (r.altitude_m,))
         if verdict == Gate.REJECT:
             self.rejected["baro"] += 1
             return
-        self.last_fused_us["baro"] = r.time_us
+        self._took("baro", r.time_us)
         if verdict == Gate.RESET:  # EKF2's height reset: the barometer is the altitude reference now
             self.resets["baro"] += 1
             self.x[6] = down
@@ -593,7 +604,7 @@ class Estimator:
         if verdict == Gate.REJECT:
             self.rejected["mag"] += 1
             return
-        self.last_fused_us["mag"] = r.time_us
+        self._took("mag", r.time_us)
         k = 1.0 if verdict == Gate.RESET else self.cfg.mag_yaw_gain
         self.resets["mag"] += verdict == Gate.RESET
         # a rotation about NED down expressed in body: R^T (0, 0, -k err)

@@ -18,9 +18,10 @@ from __future__ import annotations
 import logging
 import math
 
+from common.failure_injection import InjectionRefused, read_injection
 from common.fastmav import FastPacker
 from common.geodesy import Home
-from common.mav import mavlink
+from common.mav import PLANT_COMPONENT, PLANT_SYSTEM, mavlink
 from common.ratelog import Throttle
 from common.rotation import euler_from_quat
 from fc.commander import MODE_OF_CUSTOM, Answer
@@ -202,17 +203,19 @@ class GroundServices:
         An accepted one goes to the plant as the same COMMAND_LONG (sim_outbox, sent by the server); the
         plant applies it at its next frame, in simulation time.
         """
-        from common.mav import PLANT_COMPONENT, PLANT_SYSTEM
-        from fc.health import check_failure_command
-
-        verdict, text = check_failure_command(m.param1, m.param2, m.param3, self.fc.params["SYS_FAILURE_EN"] == 1,
-                                              self.fc.mixer.n)
-        if verdict != "accepted":
-            log.warning("%s", text)
-            result = mavlink.MAV_RESULT_DENIED if verdict == "denied" else mavlink.MAV_RESULT_UNSUPPORTED
-            severity = mavlink.MAV_SEVERITY_CRITICAL if verdict == "denied" else mavlink.MAV_SEVERITY_WARNING
-            return result, [self.packer.pack("STATUSTEXT", severity, text.encode()[:50])]
+        if self.fc.params["SYS_FAILURE_EN"] != 1:
+            return self._result(Answer(False, "Failure injection disabled"))
+        try:
+            failure = read_injection(m.param1, m.param2, m.param3, self.fc.mixer.n)
+        except InjectionRefused as exc:
+            if exc.unsupported:
+                self.throttle("injection_unsupported", "Failure injection: %s", exc)
+                return mavlink.MAV_RESULT_UNSUPPORTED, [self.text(mavlink.MAV_SEVERITY_WARNING,
+                                                                  f"Failure injection: {exc}")]
+            return self._result(Answer(False, f"Failure injection: {exc}"))
+        text = f"Failure injected: {failure.describe()}"
         log.warning("%s", text)
-        self.sim_outbox.append(self.packer.pack("COMMAND_LONG", PLANT_SYSTEM, PLANT_COMPONENT, mavlink.MAV_CMD_INJECT_FAILURE,
-                                                0, m.param1, m.param2, m.param3, 0.0, 0.0, 0.0, 0.0))
-        return mavlink.MAV_RESULT_ACCEPTED, [self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_WARNING, text.encode()[:50])]
+        self.sim_outbox.append(self.packer.pack("COMMAND_LONG", PLANT_SYSTEM, PLANT_COMPONENT,
+                                                mavlink.MAV_CMD_INJECT_FAILURE, 0, m.param1, m.param2, m.param3,
+                                                0.0, 0.0, 0.0, 0.0))
+        return mavlink.MAV_RESULT_ACCEPTED, [self.text(mavlink.MAV_SEVERITY_WARNING, text)]

@@ -1,11 +1,15 @@
 """Sensor health and the validity of the estimate, PX4's way. Pure: no I/O, no clock (time comes in).
 
 `Health` sees every reading on its way from the wire (fc/wire.py) into the estimator: the wire layer
-asks `admit(source, reading)` and fuses only what it admits. Per source it keeps when a reading was
-last seen and when a good one was last passed on. A reading is refused, counted and not fused when it
+asks `admit(source, reading)`, fuses only what it admits, and says `fused(source)` when the estimator
+took it (its gates may refuse what looks plausible here). Per source it keeps when a good reading last
+arrived and when one was last fused, on the fc's clock: arrival, not sample time, so a sensor with a
+long configured delay (a GPS 0.5 s late) is late, not lost. A reading is refused, counted and not fused when it
 fails a plausibility check (values no such sensor can read, NaN and infinity included: PX4's sensors
 module does the same before EKF2) or repeats the previous values exactly for STUCK_US (PX4's
-DataValidator: a live sensor has noise). Time stamps are the wire layer's to check (against the fc's
+DataValidator: a live sensor has noise). The IMU is exempt from the stuck check: a simulated IMU may be
+noise-free, and one at rest then repeats itself exactly; a noise-free baro, mag, GPS or pose that
+repeats itself for STUCK_US is taken as stuck, as PX4 would. Time stamps are the wire layer's to check (against the fc's
 clock), gates the estimator's (against its prediction); this module checks values.
 
 Once per tick `update(t_us)` gives a `HealthReport`:
@@ -17,8 +21,8 @@ Once per tick `update(t_us)` gives a `HealthReport`:
 - `silent`: the plant is not talking (set by the realtime server, `plant_silent`), which clears
   everything at once, since a frozen clock would keep every sample looking fresh.
 
-"Aiding" uses the estimator's own `last_fused_us` for a source once it reports one (its innovation
-gates may refuse what looks plausible here), and this module's good-reading times otherwise.
+"Aiding" uses the time a source was last fused once it has been fused, and the time a good reading
+last arrived otherwise.
 Transitions are said as STATUSTEXT through `events` (the commander's queue): lost, refused, regained.
 """
 
@@ -78,14 +82,16 @@ class HealthReport(NamedTuple):
 
 
 class _Source:
-    __slots__ = ("name", "present", "seen_us", "good_us", "refused", "values", "same_since_us", "why", "healthy",
+    __slots__ = ("name", "present", "seen_us", "good_us", "fused_us", "refused", "values", "same_since_us", "why",
+                 "healthy",
                  "was_healthy", "quiet_until_us")
 
     def __init__(self, name: str) -> None:
         self.name = name
         self.present = False  # seen at least once (a plant restart keeps it)
         self.seen_us = -1  # sample time of the newest reading seen (-1: never)
-        self.good_us = -1  # of the newest reading passed on to the estimator
+        self.good_us = -1  # fc time when a good reading last arrived (was passed on to the estimator)
+        self.fused_us = -1  # fc time when the estimator last fused one
         self.refused = 0
         self.values = None  # the previous reading's values, for the stuck check
         self.same_since_us = -1
@@ -128,7 +134,7 @@ class Health:
         if t > src.seen_us:
             src.seen_us = t
         why = self._checks[name](reading)
-        if not why:
+        if not why and name != "imu":
             values = reading[1:]
             if values != src.values:
                 src.values = values
@@ -140,14 +146,19 @@ class Health:
             src.why = why
             return False
         src.why = ""
-        if t > src.good_us:
-            src.good_us = t
+        src.good_us = self.now_us
         return True
+
+    def fused(self, name: str) -> None:
+        """The estimator fused the reading just admitted (the wire layer's word, from its counters)."""
+        self.sources[name].fused_us = self.now_us
+        if name in self._stale:
+            self._dirty = True
 
     def restart(self) -> None:
         """The plant restarted (the wire layer saw its clock go back): old sample times mean nothing now."""
         for s in self.sources.values():
-            s.seen_us = s.good_us = s.same_since_us = -1
+            s.seen_us = s.good_us = s.fused_us = s.same_since_us = -1
             s.values = None
         self._prev_baro = None
         self._dirty = True
@@ -203,11 +214,8 @@ class Health:
     def _expiry(self, name: str, fused: bool) -> int:
         """Until when the source is fresh (-1: it never was): its newest good reading plus its timeout;
         with fused=True the estimator's newest fused one, when it reports one."""
-        t = self.sources[name].good_us
-        if fused:
-            f = self.est.last_fused_us.get(name, -1)
-            if f >= 0:
-                t = f
+        src = self.sources[name]
+        t = src.fused_us if fused and src.fused_us >= 0 else src.good_us
         return t + TIMEOUT_US[name] if t >= 0 else -1
 
     def _fresh(self, name: str, now: int, fused: bool) -> bool:
@@ -275,29 +283,3 @@ class Health:
     def _say(self, severity: int, text: str) -> None:
         self.events.append((severity, text))
 
-
-# MAV_CMD_INJECT_FAILURE: the units and types the simulator can apply (MAVLink FAILURE_UNIT / FAILURE_TYPE)
-FAILURE_UNITS = {2: "mag", 3: "baro", 4: "gps", 6: "vision", 101: "motor"}
-FAILURE_TYPES = {0: "ok", 1: "off", 2: "stuck", 3: "garbage", 7: "intermittent"}
-
-
-def check_failure_command(unit: float, kind: float, instance: float, enabled: bool, n_motors: int) -> tuple[str, str]:
-    """MAV_CMD_INJECT_FAILURE before it goes to the plant: ("accepted" | "denied" | "unsupported", why).
-
-    PX4's order: refused while SYS_FAILURE_EN is 0; then what the simulator cannot do is unsupported.
-    """
-    if not enabled:
-        return "denied", "Failure injection disabled"
-    if not all(math.isfinite(v) and v == int(v) for v in (unit, kind, instance)):
-        return "denied", "Failure injection: parameters not whole numbers"
-    u, k, i = int(unit), int(kind), int(instance)
-    name = FAILURE_UNITS.get(u)
-    if name is None:
-        return "unsupported", f"Failure injection: unit {u} not supported"
-    mode = FAILURE_TYPES.get(k)
-    if mode is None or (name == "motor" and mode not in ("ok", "off")):
-        return "unsupported", f"Failure injection: type {k} not supported for {name}"
-    if not 0 <= i <= (n_motors if name == "motor" else 1):
-        return "denied", f"Failure injection: no {name} instance {i}"
-    what = f"motor {i}" if name == "motor" and i else "all motors" if name == "motor" else name
-    return "accepted", f"Failure injected: {what} {mode}"

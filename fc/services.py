@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import struct
 from pathlib import Path
 from typing import Callable
@@ -95,16 +94,14 @@ class ParamService:
                 log.error("parameter file %s: %s: ignored", self.store_path, exc)
 
     def save(self, name: str) -> None:
-        """Store an accepted change (with what the file held): written whole, synced, then renamed."""
+        """Store an accepted change (with what the file held): written whole, then renamed, so a crash
+        never leaves half a file. Not fsynced: this runs in the control loop, and a sync can take tens of ms."""
         self.stored[name] = self.fc.params[name]
         if self.store_path is None:
             return
         tmp = self.store_path.with_suffix(".tmp")
-        with open(tmp, "w") as f:
-            json.dump(self.stored, f, indent=1, sort_keys=True)
-            f.flush()
-            os.fsync(f.fileno())
-        tmp.replace(self.store_path)  # atomic: a crash never leaves half a file
+        tmp.write_text(json.dumps(self.stored, indent=1, sort_keys=True))
+        tmp.replace(self.store_path)
 
     def value_packet(self, index: int) -> bytes:
         p = PARAMS[index]

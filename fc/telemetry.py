@@ -25,6 +25,7 @@ from fc.core import INTERNAL_FIELDS, TickResult
 from fc.estimator import Estimate
 from fc.health import HealthReport
 
+INT32 = (-(2**31) + 1, 2**31 - 1)  # an int32 field's range, for wire_int: an estimate gone wild still packs
 POS_VEL_ACC_MASK = 0  # POSITION_TARGET_LOCAL_NED: position, velocity and acceleration all valid
 
 
@@ -180,13 +181,13 @@ class Telemetry:
         if name == "GLOBAL_POSITION_INT":
             lat, lon, alt = self.home.to_geodetic(*p)
             hdg = self._heading_deg(est)
-            return [pack("GLOBAL_POSITION_INT", ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
-                         round(-p[2] * 1000), wire_int(v[0] * 100), wire_int(v[1] * 100), wire_int(v[2] * 100),
-                         round(hdg * 100) % 36000)]
+            return [pack("GLOBAL_POSITION_INT", ms, wire_int(lat * 1e7, *INT32), wire_int(lon * 1e7, *INT32),
+                         wire_int(alt * 1000, *INT32), wire_int(-p[2] * 1000, *INT32), wire_int(v[0] * 100),
+                         wire_int(v[1] * 100), wire_int(v[2] * 100), wire_int(hdg * 100, 0, 36000) % 36000)]
         if name == "VFR_HUD":
             speed = math.hypot(v[0], v[1])
-            return [pack("VFR_HUD", speed, speed, round(self._heading_deg(est)) % 360,
-                         max(0, min(100, round(thrust_fraction * 100))), self.home.alt_m - p[2], -v[2])]
+            return [pack("VFR_HUD", speed, speed, wire_int(self._heading_deg(est), 0, 360) % 360,
+                         wire_int(thrust_fraction * 100, 0, 100), self.home.alt_m - p[2], -v[2])]
         if name == "ALTITUDE":
             amsl = self.home.alt_m - p[2]
             return [pack("ALTITUDE", t_us, amsl, amsl, -p[2], -p[2], math.nan, -p[2])]

@@ -76,6 +76,7 @@ class SimDecoder:
         self.window_us = MAX_FRAME_STEP_US  # how far ahead of the clock a frame or a sample may be
         self._step_us = 0.0  # running mean of the plant's frame steps
         self.refusals: dict[str, int] = {}
+        self.early = 0  # samples before the first frame (no clock yet to judge their stamps by)
         self.throttle = Throttle(log)
 
     def _refuse(self, kind: str, value=None) -> None:
@@ -90,9 +91,14 @@ class SimDecoder:
         self.deferred.clear()
 
     def _feed(self, source: str, reading) -> None:
-        """One reading into the estimator, if fc/health.py admits it (plausible, not stuck)."""
-        if self.health.admit(source, reading):
+        """One reading into the estimator, if fc/health.py admits it (plausible, not stuck); health hears
+        whether the estimator took it (its gates and stamp checks may not)."""
+        health = self.health
+        if health.admit(source, reading):
+            before = self.est.fused[source]
             self._fuse[source](reading)
+            if self.est.fused[source] != before:
+                health.fused(source)
 
     def _baro(self, r: BaroReading) -> None:
         self._feed("baro", r)
@@ -140,9 +146,16 @@ class SimDecoder:
         self.window_us = max(FRAME_WINDOW_MIN_US, int(FRAME_WINDOW_STEPS * m))
 
     def _sample_time_ok(self, t_us: int, kind: str) -> bool:
-        """A sample stamped near the fc's clock (not from the future, not too old for the history)."""
+        """A sample stamped near the fc's clock (not from the future, not too old for the history).
+
+        Before the first frame there is no clock to judge a stamp by: samples wait for it (ignored and
+        counted in `early`), or one stamped in the future would make its source look fresh for good.
+        """
         c = self.clock_us
-        if c >= 0 and not c - SAMPLE_AGE_US <= t_us <= c + self.window_us:
+        if c < 0:
+            self.early += 1
+            return False
+        if not c - SAMPLE_AGE_US <= t_us <= c + self.window_us:
             self._refuse(f"{kind}_time", f"t={t_us} us, clock {c} us")
             return False
         return True
@@ -193,9 +206,7 @@ class SimDecoder:
         bits = msg.fields_updated
         t = msg.time_usec
         if bits & ACCEL_GYRO_BITS == ACCEL_GYRO_BITS:
-            imu = ImuReading(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro))
-            if self.health.admit("imu", imu):  # on the critical path: fused at once
-                self.est.on_imu(imu)
+            self._feed("imu", ImuReading(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
         if bits & BARO_ALT_BIT:
             self.deferred.append((self._baro, BaroReading(t, msg.pressure_alt)))
         if bits & MAG_BITS == MAG_BITS:
@@ -204,16 +215,15 @@ class SimDecoder:
 
     def _pose(self, msg) -> None:
         msg = msg.decode() if isinstance(msg, Lazy) else msg
-        if (msg.frame_id not in POSE_FRAMES or msg.child_frame_id not in VELOCITY_FRAMES or not within(msg.q, 1.01)
-                or abs(sum(c * c for c in msg.q) - 1.0) > 0.01):
+        if msg.frame_id not in POSE_FRAMES or msg.child_frame_id not in VELOCITY_FRAMES or not is_rotation(msg.q):
             self._refuse("odometry_frame", (msg.frame_id, msg.child_frame_id))  # not NED/FRD, or not a rotation
             return
         self._feed("pose", PoseReading(msg.time_usec, (msg.x, msg.y, msg.z), tuple(msg.q), (msg.vx, msg.vy, msg.vz)))
 
     def _gps(self, msg) -> None:
         msg = msg.decode() if isinstance(msg, Lazy) else msg
-        if not (-900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon <= 1_800_000_000):
-            self._refuse("hil_gps_position", (msg.lat, msg.lon))  # off the globe
+        if not on_earth(msg.lat, msg.lon):
+            self._refuse("hil_gps_position", (msg.lat, msg.lon))
             return
         self.last_gps = msg
         if msg.fix_type >= 3:
@@ -221,13 +231,21 @@ class SimDecoder:
             self._feed("gps", GpsReading(msg.time_usec, (n, e, d), (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01)))
 
 
+def is_rotation(q) -> bool:
+    """A unit quaternion, give or take the wire's float32 rounding (NaN and infinity fail)."""
+    return within(q, 1.01) and abs(sum(c * c for c in q) - 1.0) <= 0.01
+
+
+def on_earth(lat_e7: int, lon_e7: int) -> bool:
+    """A latitude and longitude in degE7 that exist."""
+    return -900_000_000 <= lat_e7 <= 900_000_000 and -1_800_000_000 <= lon_e7 <= 1_800_000_000
+
+
 def _truth_ok(msg) -> bool:
     """A HIL_STATE_QUATERNION worth keeping as ground truth: a rotation, rates and a place on Earth."""
     msg = msg.decode() if isinstance(msg, Lazy) else msg
-    q = msg.attitude_quaternion
-    return (within(q, 1.01) and abs(sum(c * c for c in q) - 1.0) <= 0.01
-            and within((msg.rollspeed, msg.pitchspeed, msg.yawspeed), TRUTH_RATE_MAX_RAD_S)
-            and abs(msg.lat) <= 900_000_000 and abs(msg.lon) <= 1_800_000_000)
+    return (is_rotation(msg.attitude_quaternion) and on_earth(msg.lat, msg.lon)
+            and within((msg.rollspeed, msg.pitchspeed, msg.yawspeed), TRUTH_RATE_MAX_RAD_S))
 
 
 def truth_estimate(msg, home: Home) -> Estimate:

@@ -10,9 +10,12 @@ Messages are routed by `router.Router` and forwarded as the bytes they came as; 
 dropped and counted per link. With a capture file, every frame heard on every link is recorded
 (SETUP_SIGNING never: it carries a key).
 
-Peers are pinned (common/transport.py): the vehicle link answers the fc it first heard, and each UDP
-ground endpoint the station it heard, until that one has been silent for PEER_QUIET_S; a stranger's
-datagram meanwhile is dropped and counted and never redirects telemetry.
+Peers are pinned (common/transport.py): the vehicle link answers the first fc whose HEARTBEAT (system
+1, component 1, an autopilot) it hears, and each UDP ground endpoint the station it heard, until that
+one has been silent for PEER_QUIET_S; a stranger's datagram meanwhile is dropped and counted and never
+redirects telemetry. At most MAX_TCP_CLIENTS ground stations are connected at once; more are refused
+and counted. A message whose handling raises is a bug: counted, logged once with its traceback, and
+the bridge goes on.
 
 Signing (with a key, common/signing.py): every message from a ground link must be signed with the
 key, newer than the last one of its stream (RADIO_STATUS may come unsigned); what is not is dropped
@@ -33,7 +36,8 @@ from typing import Callable
 from common import signing as sig
 from common.capture import CaptureWriter
 from common.fastmav import BadData, FastParser, is_bad, is_unknown
-from common.mav import mavlink
+from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
+from common.ratelog import Throttle
 from common.transport import Link, parse_url
 from gcs_bridge.router import Router
 
@@ -42,6 +46,17 @@ log = logging.getLogger("quadsitl.bridge")
 VEHICLE = "vehicle"
 PEER_QUIET_S = 5.0  # a UDP peer silent this long may be replaced by the next sender (an fc or station restart)
 SETUP_SIGNING = mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
+MAX_TCP_CLIENTS = 64
+
+
+def claims_vehicle(data: bytes) -> bool:
+    """A datagram by which a sender becomes the bridge's vehicle: a HEARTBEAT from 1/1 with an autopilot."""
+    for msg in FastParser().parse(data):
+        if (not is_bad(msg) and not is_unknown(msg) and msg.get_type() == "HEARTBEAT"
+                and (msg.get_srcSystem(), msg.get_srcComponent()) == (FC_SYSTEM, FC_COMPONENT)
+                and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID):
+            return True
+    return False
 
 
 class _TcpClient:
@@ -58,13 +73,15 @@ class BridgeServer:
                  clock: Callable[[], float] = time.monotonic) -> None:
         """`clock` times the peers' silences (PEER_QUIET_S); tests pass their own."""
         self.signing = sig.Signing(signing_key) if signing_key is not None else None
-        self.vehicle = Link(vehicle_url, quiet_s=PEER_QUIET_S, clock=clock)
+        self.vehicle = Link(vehicle_url, quiet_s=PEER_QUIET_S, claim=claims_vehicle, clock=clock)
         # a ground station is answered on the address it is heard from, kept until it goes quiet
         self.udp = {f"udp:{u}": Link(f"udpout:{u}", answer_sender=True, quiet_s=PEER_QUIET_S, claim=self._claims,
                                      clock=clock) for u in udp_endpoints}
         self.link_ids = {name: i + 1 for i, name in enumerate(self.udp)}  # our link id in what we sign
         self.parsers = {name: FastParser() for name in [VEHICLE, *self.udp]}
-        self._told: set[tuple[str, str]] = set()
+        self.throttle = Throttle(log)
+        self.refused_clients = 0
+        self.errors = 0
         self.tcp_listener = None
         if tcp_listen:
             url = parse_url(f"tcpin:{tcp_listen}")
@@ -136,10 +153,8 @@ class BridgeServer:
         self.capture.raw(cid, int((time.monotonic() - self._t0) * 1e6), data)
 
     def _tell(self, name: str, kind: str, text: str, *args) -> None:
-        """Log the first refusal of each kind on each link; later ones are only counted."""
-        if (name, kind) not in self._told:
-            self._told.add((name, kind))
-            log.warning("%s: " + text + " (further ones are only counted)", name, *args)
+        """A refusal on a link, logged rate-limited per link and kind (common/ratelog.py)."""
+        self.throttle(f"{name}_{kind}", "%s: " + text, name, *args)
 
     def _refused(self, name: str, verdict: str, msg) -> None:
         c = self.router.counters[name]
@@ -158,9 +173,12 @@ class BridgeServer:
         if self.signing is None:
             self._tell(name, "setup_signing", "SETUP_SIGNING ignored: signing is off (start with --signing-key)")
             return
-        verdict = self.signing.check(frame)
+        verdict = self.signing.check(frame, name)
         if verdict != sig.OK:
             self._refused(name, verdict, msg)
+            return
+        if msg.target_system not in (0, FC_SYSTEM):  # signing is set up for the vehicle
+            self._tell(name, "setup_signing_target", "SETUP_SIGNING for system %d ignored", msg.target_system)
             return
         key = bytes(msg.secret_key)
         if not any(key) and msg.initial_timestamp == 0:
@@ -174,28 +192,38 @@ class BridgeServer:
 
     def _handle(self, name: str, parser: FastParser, data: bytes) -> None:
         links = self.links()
-        from_ground = name != VEHICLE
         for msg in parser.parse(data):
-            if is_bad(msg) or is_unknown(msg) or not hasattr(msg, "get_msgbuf"):
-                self.router.counters[name].bad_packets += 1
-                if isinstance(msg, BadData):
-                    self._record(name, msg.data)
-                continue
-            frame = bytes(msg.get_msgbuf())
-            mid = msg.get_msgId()
-            if mid == SETUP_SIGNING:  # carries a key: never recorded, never forwarded
-                if from_ground:
-                    self._setup_signing(name, msg, frame)
-                continue
-            self._record(name, frame)
-            if from_ground and self.signing is not None:
-                verdict = self.signing.check(frame)
-                if verdict != sig.OK and not (verdict == sig.UNSIGNED and mid in sig.ALLOWED_UNSIGNED):
-                    self._refused(name, verdict, msg)
-                    continue
-            target = getattr(msg, "target_system", 0) or 0
-            for dest in self.router.route(name, msg.get_srcSystem(), target, links):
-                self._send(dest, frame)
+            try:
+                self._route(name, msg, links)
+            except Exception:  # the last line: a bug, never the way input is refused
+                self.errors += 1
+                if self.errors == 1:
+                    log.exception("%s: a %s raised (dropped; the bridge goes on)", name, msg.get_type())
+                self.throttle("handler_error", "%s: a %s raised (dropped)", name, msg.get_type())
+
+    def _route(self, name: str, msg, links: list[str]) -> None:
+        """One message heard on link `name`: checked (signing), recorded and forwarded where it goes."""
+        from_ground = name != VEHICLE
+        if is_bad(msg) or is_unknown(msg) or not hasattr(msg, "get_msgbuf"):
+            self.router.counters[name].bad_packets += 1
+            if isinstance(msg, BadData):
+                self._record(name, msg.data)
+            return
+        frame = bytes(msg.get_msgbuf())
+        mid = msg.get_msgId()
+        if mid == SETUP_SIGNING:  # carries a key: never recorded, never forwarded
+            if from_ground:
+                self._setup_signing(name, msg, frame)
+            return
+        self._record(name, frame)
+        if from_ground and self.signing is not None:
+            verdict = self.signing.check(frame, name)
+            if verdict != sig.OK and not (verdict == sig.UNSIGNED and mid in sig.ALLOWED_UNSIGNED):
+                self._refused(name, verdict, msg)
+                return
+        target = getattr(msg, "target_system", 0) or 0
+        for dest in self.router.route(name, msg.get_srcSystem(), target, links):
+            self._send(dest, frame)
 
     def poll(self, timeout_s: float = 0.2) -> None:
         """Serve every link once (blocking up to timeout_s for something to arrive)."""
@@ -213,12 +241,7 @@ class BridgeServer:
         for fd in ready:
             what = fds[fd]
             if what == "listener":
-                sock, addr = self.tcp_listener.accept()
-                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                sock.setblocking(False)  # a client that stops reading must not stall the others
-                c = _TcpClient(sock, addr, self._free_link_id())
-                self.tcp_clients[sock.fileno()] = c
-                log.info("%s connected", c.name)
+                self._accept()
             elif isinstance(what, _TcpClient):
                 if what.sock.fileno() not in self.tcp_clients:
                     continue  # dropped earlier in this poll
@@ -237,6 +260,24 @@ class BridgeServer:
                 for data in link.recv():
                     self._handle(what, self.parsers[what], data)
 
+    def _accept(self) -> None:
+        """A new TCP ground station, unless MAX_TCP_CLIENTS are connected (then refused and counted)."""
+        try:
+            sock, addr = self.tcp_listener.accept()
+        except OSError as exc:  # out of file descriptors, or the client gave up already
+            self._tell("tcp", "accept", "could not accept a client: %s", exc)
+            return
+        if len(self.tcp_clients) >= MAX_TCP_CLIENTS:
+            sock.close()
+            self.refused_clients += 1
+            self._tell("tcp", "too_many", "refused a client from %s: %d connected already", addr, MAX_TCP_CLIENTS)
+            return
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setblocking(False)  # a client that stops reading must not stall the others
+        c = _TcpClient(sock, addr, self._free_link_id())
+        self.tcp_clients[sock.fileno()] = c
+        log.info("%s connected", c.name)
+
     def run(self) -> None:
         while not self.stop_requested:
             self.poll()
@@ -247,6 +288,8 @@ class BridgeServer:
             self.router.counters[name].foreign = link.foreign_datagrams
         for name, c in self.router.counters.items():
             log.info("link %s: %s", name, c.summary())
+        if self.refused_clients or self.errors:
+            log.info("tcp clients refused: %d; messages that raised: %d", self.refused_clients, self.errors)
         for c in list(self.tcp_clients.values()):
             c.sock.close()
         if self.tcp_listener is not None:

@@ -20,27 +20,21 @@ time constant and then makes no thrust.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
 from common.config import ConfigError, build, spec
+from common.failure_injection import MOTOR_MODES, InjectionRefused, read_injection
 
 log = logging.getLogger("quadsitl.plant")
 
 SENSORS = ("imu", "baro", "mag", "gps", "odometry")  # the keys of plant.sensors
 SENSOR_MODES = ("ok", "off", "stuck", "garbage", "intermittent")
-MOTOR_MODES = ("ok", "off")
 INTERMITTENT_MIN_S = 0.1  # a burst of an intermittent sensor (on or off) lasts at least this long
 INTERMITTENT_MAX_S = 1.0  # and at most this: shorter than the fc's position-loss delay on average
 
-# MAV_FAILURE_UNIT / MAV_FAILURE_TYPE values (MAVLink common.xml), so the plant needs no dialect here
-UNIT_GYRO, UNIT_ACCEL, UNIT_MAG, UNIT_BARO, UNIT_GPS, UNIT_OPTICAL_FLOW, UNIT_VIO = 0, 1, 2, 3, 4, 5, 6
-UNIT_MOTOR = 101
-UNIT_SENSOR = {UNIT_MAG: "mag", UNIT_BARO: "baro", UNIT_GPS: "gps", UNIT_VIO: "odometry"}
-TYPE_MODE = {0: "ok", 1: "off", 2: "stuck", 3: "garbage", 7: "intermittent"}  # 4 WRONG, 5 SLOW, 6 DELAYED: no
 
 
 @dataclass(frozen=True)
@@ -121,25 +115,11 @@ class Failures:
 
     def request_mavlink(self, unit: float, kind: float, instance: float) -> str:
         """MAV_CMD_INJECT_FAILURE's param1..3 as the fc forwards them; '' if queued, else why not."""
-        if not all(math.isfinite(v) for v in (unit, kind, instance)):
-            return "parameters not finite"
-        u, k, inst = int(unit), int(kind), int(instance)
-        mode = TYPE_MODE.get(k)
-        if mode is None:
-            return f"failure type {k} not supported"
-        if u == UNIT_MOTOR:
-            if mode not in MOTOR_MODES:
-                return f"a motor can only be ok or off, not {mode}"
-            if not 0 <= inst <= len(self.motor_off):
-                return f"no motor {inst}"
-            self.request(inst, mode)
-            return ""
-        name = UNIT_SENSOR.get(u)
-        if name is None:
-            return f"failure unit {u} not supported"
-        if inst not in (0, 1):
-            return f"no {name} instance {inst}"
-        self.request(name, mode)
+        try:
+            failure = read_injection(unit, kind, instance, len(self.motor_off))
+        except InjectionRefused as exc:
+            return str(exc)
+        self.request(failure.target, failure.mode)
         return ""
 
     def apply_due(self, time_us: int) -> bool:

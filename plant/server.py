@@ -10,7 +10,9 @@ held; with no controls for `controls_timeout_s` the motors spin down.
 
 One fc at a time (both clocks): on udpin the plant pins the first sender of a HIL_ACTUATOR_CONTROLS
 or HEARTBEAT from the fc's system (`claims_fc`), or the `--peer` it was given; datagrams from anyone
-else are dropped and counted by the link (`foreign_datagrams`) and never change where frames go.
+else are dropped and counted by the link (`foreign_datagrams`) and never change where frames go. An fc
+silent for FC_QUIET_S may be replaced by the next one that claims the link (a restarted fc speaks from
+a new port); in lockstep the plant then shows it the waiting frame again.
 On tcpin a second connection while the fc is connected is refused; after it closes, a new one may come.
 
 This module is the only place in plant/ that reads the wall clock.
@@ -44,6 +46,7 @@ TRUTH_FIELDS = (
 SPIN_S = spin_seconds()  # poll this long before blocking (DESIGN.md: poll briefly, then block)
 BLOCK_S = 0.2  # longest single block, so signals are noticed
 WARN_EVERY_S = 3.0
+FC_QUIET_S = 3.0
 _CLAIM_IDS = frozenset({mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HEARTBEAT})
 
 
@@ -105,6 +108,9 @@ class PlantServer:
             self._ch_truth = capture.channel("plant/truth", "floats", TRUTH_FIELDS)
         self.parser = FastParser(["HIL_ACTUATOR_CONTROLS"], stream=link.is_stream)
         link.claim = claims_fc  # the first fc that speaks becomes the peer (unless one was configured)
+        if getattr(link, "quiet_s", 0.0) is None:
+            link.quiet_s = FC_QUIET_S  # ... and a silent one may be replaced (a configured peer never is)
+        self._peers_learned = 0
         self._connections = 0
         self._new_peer = False
         self.encoder = WireEncoder(FastPacker(PLANT_SYSTEM, PLANT_COMPONENT), sim.cfg.home)
@@ -136,6 +142,12 @@ class PlantServer:
             self.parser.reset()  # a new client: nothing of the old one's bytes carries over
             log.info("fc connected from %s", self.link.peer)
             self._new_peer = True
+        learned = getattr(self.link, "peers_learned", 0)
+        if learned != self._peers_learned:
+            if self._peers_learned:
+                log.info("a new fc took the link: %s", self.link.peer)
+                self._new_peer = True
+            self._peers_learned = learned
         for data in got:
             self.counters.rx_datagrams += 1
             if self.capture is not None:

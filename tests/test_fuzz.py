@@ -181,6 +181,7 @@ def test_ground_only_invalid_input_leaves_the_hover_alone(tmp_path):
     d = r["drift"]
     assert d["samples"] >= 10, r["stdout"]
     assert d["max_horizontal_m"] < 0.5 and d["max_vertical_m"] < 0.5, r["stdout"]
+    assert d["truth_max_horizontal_m"] < 0.5 and d["truth_max_vertical_m"] < 0.5, r["stdout"]  # the plant's truth
     assert not d["mode_changed"] and not d["armed_changed"], r["stdout"]
     assert d["params_changed"] == {} and d["params_missing_after"] == [], r["stdout"]
 

@@ -2,8 +2,9 @@
 
 from common.fastmav import FastPacker
 from common.mav import mavlink
+from common.scenario import read_scenario
 from fc.estimator import BaroReading, Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
-from fc.health import STUCK_US, TIMEOUT_US, Health, check_failure_command
+from fc.health import STUCK_US, TIMEOUT_US, Health
 from fc.telemetry import Status, Telemetry, sys_status_bits
 from tests.station import Station
 
@@ -17,9 +18,12 @@ def imu(t: int) -> ImuReading:
 
 
 def feed(est: Estimator, h: Health, source: str, reading) -> None:
-    """What fc/wire.py does with a reading: into the estimator if health admits it."""
+    """What fc/wire.py does with a reading: into the estimator if health admits it; health hears if fused."""
     if h.admit(source, reading):
+        before = est.fused[source]
         getattr(est, f"on_{source}")(reading)
+        if est.fused[source] != before:
+            h.fused(source)
 
 
 def watched() -> tuple[Estimator, Health, list]:
@@ -52,7 +56,8 @@ def test_sources_are_present_once_seen_and_healthy_while_fresh():
         r = h.update(t)
     assert "pose" in r.present and "pose" not in r.healthy
     assert not r.position_valid and r.altitude_valid
-    assert r.position_invalid_since_us == 992_000 + TIMEOUT_US["pose"] + 4000  # the first tick past it
+    # the last pose arrived while the fc's clock read 988 ms (its tick before): invalid on the first tick past that
+    assert r.position_invalid_since_us == 988_000 + TIMEOUT_US["pose"] + 4000
     assert (4, "Vision position lost: no data for 300 ms") in events
     assert not any("regained" in text for _, text in events)  # starting up is not a recovery
 
@@ -128,13 +133,50 @@ def test_prearm_bit_follows_what_arming_needs():
     assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
 
 
-def test_failure_command_checks():
-    assert check_failure_command(4, 1, 0, False, 4) == ("denied", "Failure injection disabled")
-    assert check_failure_command(4, 1, 0, True, 4) == ("accepted", "Failure injected: gps off")
-    assert check_failure_command(101, 1, 3, True, 4) == ("accepted", "Failure injected: motor 3 off")
-    assert check_failure_command(101, 1, 0, True, 4)[0] == "accepted"
-    assert check_failure_command(0, 1, 0, True, 4)[0] == "unsupported"  # gyro: not over MAVLink here
-    assert check_failure_command(6, 5, 0, True, 4)[0] == "unsupported"  # SLOW
-    assert check_failure_command(101, 3, 1, True, 4)[0] == "unsupported"
-    assert check_failure_command(101, 1, 5, True, 4)[0] == "denied"
-    assert check_failure_command(float("inf"), 1, 0, True, 4)[0] == "denied"
+def test_failure_injection_parameters_are_read_as_the_dialect_defines_them():
+    import pytest
+
+    from common.failure_injection import UNIT_MOTOR, UNIT_SENSOR, InjectionRefused, read_injection
+
+    assert UNIT_SENSOR == {M.FAILURE_UNIT_SENSOR_MAG: "mag", M.FAILURE_UNIT_SENSOR_BARO: "baro",
+                           M.FAILURE_UNIT_SENSOR_GPS: "gps", M.FAILURE_UNIT_SENSOR_VIO: "odometry"}
+    assert UNIT_MOTOR == M.FAILURE_UNIT_SYSTEM_MOTOR
+    assert read_injection(M.FAILURE_UNIT_SENSOR_GPS, M.FAILURE_TYPE_OFF, 0, 4) == ("gps", "off")
+    assert read_injection(M.FAILURE_UNIT_SYSTEM_MOTOR, M.FAILURE_TYPE_OFF, 3, 4).describe() == "motor 3 off"
+    assert read_injection(M.FAILURE_UNIT_SENSOR_VIO, M.FAILURE_TYPE_INTERMITTENT, 1, 4) == ("odometry", "intermittent")
+    for args, unsupported in (((M.FAILURE_UNIT_SENSOR_GYRO, 1, 0), True), ((6, M.FAILURE_TYPE_SLOW, 0), True),
+                              ((101, M.FAILURE_TYPE_GARBAGE, 1), True), ((101, 1, 5), False),
+                              ((float("inf"), 1, 0), False), ((4, 1.5, 0), False), ((4, 1, float("nan")), False)):
+        with pytest.raises(InjectionRefused) as refused:
+            read_injection(*args, 4)
+        assert refused.value.unsupported == unsupported, args
+
+
+def test_the_cached_report_is_the_one_evaluating_every_tick_would_give():
+    """Health re-evaluates only when something can change; the reports must be those of a per-tick evaluation."""
+    from tools.inprocess import InProcessFlight
+
+    failures = ("plant.failures=[{at_s: 6, sensor: gps, mode: intermittent}, {at_s: 8, sensor: odometry, mode: off},"
+                " {at_s: 11, sensor: odometry, mode: ok}, {at_s: 13, sensor: baro, mode: stuck},"
+                " {at_s: 15, sensor: odometry, mode: garbage}]")
+
+    def fly(every_tick: bool) -> list:
+        flight = InProcessFlight.from_scenario(read_scenario("paper-case1", [failures]), seed=5)
+        h = flight.fc.fc.health
+        update, seen = h.update, []
+
+        def watched(t_us):
+            if every_tick:
+                h._dirty = True
+            seen.append(update(t_us)._replace(time_us=0))
+            return seen[-1]
+
+        h.update = watched
+        while flight.plant.sim.time_s < 20.0:
+            flight.exchange()
+        return seen
+
+    cached, every = fly(False), fly(True)
+    assert len(cached) == len(every) > 4000
+    assert cached == every
+    assert len(set(every)) >= 4  # the failures did change what was reported

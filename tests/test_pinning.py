@@ -217,6 +217,32 @@ def test_a_stranger_next_to_a_lockstep_plant_gets_no_frame_and_moves_nothing():
     assert c["controls"] == frames
 
 
+def test_a_restarted_fc_takes_a_lockstep_plant_over_once_the_old_one_is_silent():
+    """A restarted `quadsitl fc` speaks from a new port: after FC_QUIET_S of silence it is the fc."""
+    part = Part("plant", "--link", "udpin:127.0.0.1:0", "--seed", "1")
+    old, new = StandInFc(part.port()), StandInFc(part.port())
+    try:
+        old.hello()
+        m = old.next_frame()
+        for _ in range(5):
+            old.answer(m.time_usec, [0.0] * 4, armed=False)
+            m = old.next_frame()
+        waiting = m.time_usec
+        old.close()  # it died with frame `waiting` unanswered
+        new.hello()
+        assert new.next_frame(1.0) is None  # the old one is not silent for long enough yet
+        got, deadline = None, time.monotonic() + 20.0
+        while got is None and time.monotonic() < deadline:
+            new.hello()  # as the fc says hello while it waits for a plant
+            got = new.next_frame(0.5)
+        assert got is not None and got.time_usec == waiting  # the waiting frame, shown to the new fc
+        new.answer(waiting, [0.0] * 4, armed=False)
+        assert new.next_frame().time_usec == waiting + 4000  # and the flight goes on with it
+    finally:
+        new.close()
+        part.stop()
+
+
 def test_a_plant_given_its_peer_talks_only_to_that_fc():
     fc = StandInFc(0)  # its socket first: its address is the plant's --peer
     part = Part("plant", "--link", "udpin:127.0.0.1:0", "--peer", f"127.0.0.1:{fc.sock.getsockname()[1]}")

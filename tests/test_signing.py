@@ -56,6 +56,28 @@ def test_the_key_is_the_passphrase_sha256_as_mavproxy_derives_it(tmp_path):
     assert read_key_file(f) == KEY == SigningModule.passphrase_to_key(None, PASS)
 
 
+def test_a_key_holders_wild_timestamps_never_make_our_signature_unpackable():
+    from common.signing import MAX_TIMESTAMP, frame_timestamp
+
+    hb = codec(1, 1).heartbeat_encode(2, 12, 0, 0, 3).pack(codec(1, 1))
+    s = Signing(KEY)
+    s.set_key(KEY, initial_timestamp=2**60)  # SETUP_SIGNING's field is 64 bits; the frame's is 48
+    assert frame_timestamp(s.sign(hb, 1)) <= MAX_TIMESTAMP
+    s = Signing(KEY)
+    assert s.check(command(signer(KEY, 0, timestamp=MAX_TIMESTAMP), 400, 1.0)) == OK
+    wall = unix_to_timestamp(time.time())
+    stamps = [frame_timestamp(s.sign(hb, 1)) for _ in range(3)]
+    assert stamps == sorted(set(stamps)) and all(t <= wall + 2 * 86_400 * 100_000 for t in stamps)
+
+
+def test_two_stations_alike_on_two_links_are_two_streams():
+    s = Signing(KEY)
+    frame = command(signer(KEY, link_id=0), 400, 1.0)  # both are 255/190 on link id 0, as QGroundControl
+    assert s.check(frame, "udp:127.0.0.1:14550") == OK
+    assert s.check(frame, "tcp:127.0.0.1:40000") == OK  # another link: not a replay of the first
+    assert s.check(frame, "udp:127.0.0.1:14550") == REPLAYED
+
+
 def test_signatures_agree_with_pymavlink_both_ways():
     s = Signing(KEY)
     gcs = signer(KEY, link_id=3)

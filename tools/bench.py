@@ -173,11 +173,13 @@ def bench_fuzz(count: int) -> int:
                 f"{r.get('rate_pps', 0.0):.0f} packets/s; exits {r.get('exits')}; tracebacks {r.get('tracebacks')}")
         d = r.get("drift")
         if d:
-            line += (f"; drift {d['max_horizontal_m']:.3f} m horizontal, {d['max_vertical_m']:.3f} m vertical; "
+            h, v = d.get("truth_max_horizontal_m", d["max_horizontal_m"]), d.get("truth_max_vertical_m", d["max_vertical_m"])
+            source = "true (plant)" if "truth_max_horizontal_m" in d else "estimated"
+            line += (f"; {source} drift {h:.3f} m horizontal, {v:.3f} m vertical; "
                      f"mode changed {'yes' if d['mode_changed'] else 'no'}, armed changed "
                      f"{'yes' if d['armed_changed'] else 'no'}, parameters changed {len(d['params_changed'])}")
             if args.only_invalid:
-                held = (d["max_horizontal_m"] < 0.5 and d["max_vertical_m"] < 0.5 and not d["mode_changed"]
+                held = (h < 0.5 and v < 0.5 and not d["mode_changed"]
                         and not d["armed_changed"] and not d["params_changed"])
                 line += f" (held within 0.5 m, nothing changed: {'yes' if held else 'NO'})"
                 failed += not held

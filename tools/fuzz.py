@@ -969,6 +969,8 @@ class Monitor:
         self.errors = 0
         self.samples = 0
         self.origin: tuple[float, float, float] | None = None
+        self.origin_ms: int | None = None  # the fc's clock (simulation time) at the origin and at the last sample
+        self.last_ms: int | None = None
         self.max_h = self.max_v = 0.0
         self.last_pos: tuple[float, float, float] | None = None
         self.mode0: tuple[int, bool] | None = None
@@ -994,6 +996,7 @@ class Monitor:
         p = self.client.latest.get("LOCAL_POSITION_NED")
         hb = self.client.latest.get("HEARTBEAT")
         self.origin = (p.x, p.y, p.z) if p is not None else None
+        self.origin_ms = self.last_ms = p.time_boot_ms if p is not None else None
         self.last_pos = self.origin
         if hb is not None:
             self.mode0 = self.last_mode = (hb.custom_mode, bool(hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED))
@@ -1047,8 +1050,9 @@ class Monitor:
     def _position(self, p) -> None:
         self.samples += 1
         self.last_pos = (p.x, p.y, p.z)
+        self.last_ms = p.time_boot_ms
         if self.origin is None:
-            self.origin = self.last_pos
+            self.origin, self.origin_ms = self.last_pos, p.time_boot_ms
         h = math.hypot(p.x - self.origin[0], p.y - self.origin[1])
         v = abs(p.z - self.origin[2])
         self.max_h = h if h > self.max_h or not math.isfinite(h) else self.max_h
@@ -1091,6 +1095,28 @@ class Monitor:
 
     def close(self) -> None:
         self.client.close()
+
+
+def truth_drift(plant_capture: Path, start_ms: int, end_ms: int) -> dict | None:
+    """How far the vehicle really moved (the plant's ground truth, not the fc's estimate) between two
+    times of the fc's clock, which is the plant's simulation time; None without truth in that span."""
+    from common.capture import CaptureReader
+
+    if not plant_capture.exists():
+        return None
+    reader = CaptureReader(plant_capture)
+    origin = None
+    max_h = max_v = 0.0
+    for ch, t_us, payload in reader.read():
+        if ch.name != "plant/truth" or not start_ms * 1000 <= t_us <= end_ms * 1000:
+            continue
+        n, e, d = reader.floats(ch, payload)[:3]
+        if origin is None:
+            origin = (n, e, d)
+        max_h = max(max_h, math.hypot(n - origin[0], e - origin[1]))
+        max_v = max(max_v, abs(d - origin[2]))
+    reader.close()
+    return None if origin is None else {"truth_max_horizontal_m": max_h, "truth_max_vertical_m": max_v}
 
 
 def _param_diff(before: dict[str, float], after: dict[str, float]) -> dict[str, list]:
@@ -1226,7 +1252,6 @@ def run_ground(args: argparse.Namespace, run_dir: Path | None, parts: list[Part]
             monitor.connect(30.0)
             if args.start:
                 monitor.client.take_off(args.altitude)
-                monitor.client.set_param("COM_DL_LOSS_T", 300.0)  # the monitor's heartbeats may be late in the flood
                 monitor.pump(args.settle)
             before = monitor.params()
             if not before:
@@ -1278,8 +1303,12 @@ def run_ground(args: argparse.Namespace, run_dir: Path | None, parts: list[Part]
             mode_now = monitor.last_mode
             if monitor.mode0 is None:
                 raise FuzzError("the monitor heard no heartbeat from the vehicle")
+            truth = None
+            if run_dir is not None and monitor.origin_ms is not None and monitor.last_ms is not None:
+                time.sleep(1.5)  # the plant's capture is flushed at least once a second
+                truth = truth_drift(run_dir / "plant.cap", monitor.origin_ms, monitor.last_ms)
             report["drift"] = {
-                **monitor.drift(),
+                **monitor.drift(), **(truth or {}),
                 "mode_changed": monitor.mode_changed, "armed_changed": monitor.armed_changed,
                 "mode_at_end": f"0x{mode_now[0]:08x} armed {mode_now[1]}" if mode_now else None,
                 "mode_changes": monitor.mode_changes,
@@ -1800,6 +1829,9 @@ def format_report(r: dict) -> str:
         lines.append(f"  run.mcap: {r['run_mcap_bytes']} bytes" + ("" if r["run_mcap_bytes"] else " (NOT written)"))
     d = r.get("drift")
     if d:
+        if "truth_max_horizontal_m" in d:
+            lines.append(f"  true drift (plant): max horizontal {d['truth_max_horizontal_m']:.3f} m, "
+                         f"max vertical {d['truth_max_vertical_m']:.3f} m")
         lines.append(f"  drift: max horizontal {d['max_horizontal_m']:.3f} m, max vertical {d['max_vertical_m']:.3f} m "
                      f"({d['samples']} LOCAL_POSITION_NED); mode changed: {'yes' if d['mode_changed'] else 'no'}, "
                      f"armed changed: {'yes' if d['armed_changed'] else 'no'}; parameters changed: "
