@@ -49,7 +49,7 @@ PARAMS: tuple[Param, ...] = (
     Param("ALT_ACC_MIN", "float", -5.0, -9.0, 0.0, "m/s^2", "lowest commanded vertical acceleration c1"),
     Param("ALT_ACC_MAX", "float", 8.0, 0.0, 30.0, "m/s^2", "highest commanded vertical acceleration c1"),
     Param("LOOP_RATE", "int", 250, 50, 1000, "Hz", "fixed control-loop rate"),
-    Param("EST_SOURCE", "int", 0, 0, 1, "", "state the controller uses: 0 estimator, 1 ground truth (HIL_STATE_QUATERNION)"),
+    Param("EST_SOURCE", "int", 0, 0, 1, "", "state the controller uses: 0 estimator, 1 ground truth (HIL_STATE_QUATERNION; rates still from the gyro)"),
     Param("EST_ATT_GAIN", "float", 0.05, 0.0, 1.0, "", "pose attitude correction per sample"),
     Param("EST_MAG_DECL", "float", 2.71, -180.0, 180.0, "deg", "magnetic declination (PX4 SITL home: 2.71)"),
     # PX4's names for what ground stations read and set (fc/commander.py gives each its effect)

@@ -1,10 +1,11 @@
 """The fc process loop: sim link in, controls out, telemetry to the ground link; the owner of time.
 
-Lockstep: each received frame (a datagram ending in HIL_STATE_QUATERNION, or a HIL_SENSOR from a
-plant that sends no marker) advances the fc's clock to its time_usec; the control tick runs when the
-clock reaches the next tick time; every frame is answered with HIL_ACTUATOR_CONTROLS carrying that
-time_usec. Waiting polls briefly, then blocks. Realtime: a deadline scheduler on the monotonic clock
-(fc/scheduler.py) runs the tick at a fixed rate on the newest data and sends controls each tick.
+Lockstep: each received frame (a HIL_SENSOR of instance 0 that moves the clock forward: PX4's rule,
+fc/wire.py) advances the fc's clock to its time_usec; the control tick runs when the clock reaches
+the next tick time; every frame is answered, once the datagram (or stream chunk) it came in has been
+read, with HIL_ACTUATOR_CONTROLS carrying that time_usec. Waiting polls briefly, then blocks.
+Realtime: a deadline scheduler on the monotonic clock (fc/scheduler.py) runs the tick at a fixed rate
+on the newest data and sends controls each tick.
 
 This module and fc/app.py are the only places in fc/ that read the wall clock.
 """
@@ -127,6 +128,7 @@ class FcServer:
         self.missed_ticks = 0
         self.first_frame_wall: float | None = None  # monotonic seconds of the first frame answered
         self._last_frame_wall: float | None = None  # realtime: when a frame last moved the clock
+        self._restarts_seen = 0
         self.done_wall: float | None = None
         if capture is not None:
             self._ch_internals = capture.channel("fc/internals", "floats", INTERNAL_FIELDS)
@@ -136,12 +138,15 @@ class FcServer:
 
     # ------------------------------------------------------------------ shared
 
-    def _dispatch(self, data: bytes) -> list[tuple[int, bool]]:
-        """Parse one datagram or chunk; the frames it ended (normally one, or none) as (time, believed)."""
-        return self._dispatch_messages(self.parser.parse(data))
+    def _dispatch(self, data: bytes, on_frame=None) -> int:
+        """Parse one datagram or chunk, in order; each frame it holds goes to `on_frame(time, believed)` as
+        soon as it is read (PX4's order: what follows it belongs to the next tick, however the bytes were
+        cut into chunks, so a run is the same over TCP as over UDP). Returns the frames believed."""
+        return self._dispatch_messages(self.parser.parse(data), on_frame)
 
-    def _dispatch_messages(self, msgs: list) -> list[tuple[int, bool]]:
-        ends = []
+    def _dispatch_messages(self, msgs: list, on_frame=None) -> int:
+        last = None
+        believed = 0
         c = self.counters
         dec = self.decoder
         restarts = dec.restarts
@@ -154,28 +159,32 @@ class FcServer:
             else:
                 c.rx_messages += 1
                 try:
-                    if kind is not Skipped and dec.handle(m):
-                        ends.append((dec.frame_us, dec.frame_ok))
+                    if kind is not Skipped and dec.handle(m) and last != (dec.frame_us, dec.frame_ok):
+                        last = (dec.frame_us, dec.frame_ok)  # a frame shown twice in one read is answered once
+                        believed += dec.frame_ok
+                        if on_frame is not None:
+                            on_frame(*last)
                 except Exception:  # the last line: a bug, never the way input is refused
                     self._bug(f"sim_{m.get_type()}", f"sim message {m.get_type()} raised (dropped)")
-        if dec.saw_marker and len(ends) > 1:
-            ends = ends[-1:]  # a frame with a marker is answered once, on its marker
         c.refused_readings = dec.refused
         if dec.restarts != restarts:
             log.warning("the plant's clock went back to t=%.3f s: plant restarted; following it", dec.clock_us * 1e-6)
-            if isinstance(self.ticker, LockstepTicker):
-                self.ticker.next_tick_us = None
-        return ends
+        return believed
 
-    def answer_frames(self, frames: list[tuple[int, bool]], due) -> None:
-        """Answer each frame: a believed one runs the tick when `due(t)` says so; any other is answered
-        with the standing controls (a lockstep plant is never left waiting) and moves nothing."""
-        for t, believed in frames:
+    def answerer(self, due):
+        """Lockstep: what answers each frame as it is read. A believed one runs the tick when `due(t)` says
+        so; any other is answered with the standing controls (a lockstep plant is never left waiting)."""
+        def answer_frame(t: int, believed: bool) -> None:
             if believed:
+                if self.decoder.restarts != self._restarts_seen:  # the ticker follows a restarted plant
+                    self._restarts_seen = self.decoder.restarts
+                    if isinstance(self.ticker, LockstepTicker):
+                        self.ticker.next_tick_us = None
                 self.counters.frames += 1
                 self.answer(t, due(t), 0.0, True)
             else:
                 self.sim_link.send(actuator_controls(self.packer_sim, t, self.controls, self.armed, True))
+        return answer_frame
 
     def answer(self, t_us: int, tick: bool, period_error_s: float, lockstep: bool) -> None:
         """Run the tick (if due), send the controls, then do what can wait until they are sent."""
@@ -402,6 +411,7 @@ class FcServer:
     def _run_lockstep(self) -> None:
         link = self.sim_link
         self.ticker = ticker = LockstepTicker(self.rate_hz)
+        answer = self.answerer(ticker.due)
         last_rx = time.monotonic()
         next_hello = last_rx + 1.0
         while not self.stop_requested and not self._finished():
@@ -422,7 +432,7 @@ class FcServer:
                     continue
                 if not link.wait_readable(BLOCK_S):
                     if link.is_stream and self.parser.pending:  # a partial frame that never completes
-                        self.answer_frames(self._dispatch_messages(self.parser.resync()), ticker.due)
+                        self._dispatch_messages(self.parser.resync(), answer)
                         continue
                     if self.gcs_link is not None:  # the plant is quiet: ground stations still get answers
                         self._serve_gcs(max(self.decoder.clock_us, 0))
@@ -436,7 +446,7 @@ class FcServer:
                         last_rx = now
                 continue
             for data in got:
-                self.answer_frames(self._dispatch(data), ticker.due)
+                self._dispatch(data, answer)
             last_rx = time.monotonic()  # the spin budget starts once we have answered
 
     def _run_realtime(self) -> None:
@@ -470,9 +480,8 @@ class FcServer:
                     self._idle_heartbeat()
             ticker.after_tick(time.monotonic())
 
-    def _count_frames(self, frames: list[tuple[int, bool]]) -> None:
+    def _count_frames(self, n: int) -> None:
         """Realtime: frames only move the clock (the tick answers on its own deadline)."""
-        n = sum(1 for _, believed in frames if believed)
         if n:
             self.counters.frames += n
             self._last_frame_wall = time.monotonic()

@@ -2,7 +2,14 @@
 
 HIL_SENSOR becomes an IMU reading (accel and gyro bits set), a barometric altitude and a magnetometer
 reading (their bits set); ODOMETRY a pose (frame LOCAL_NED, child BODY_FRD); HIL_GPS a NED fix about
-home; HIL_STATE_QUATERNION a ground-truth estimate (for EST_SOURCE = 1) and the lockstep frame time.
+home; HIL_STATE_QUATERNION a ground-truth estimate (for EST_SOURCE = 1, never flown on otherwise).
+
+The clock and the frame are PX4's (SimulatorMavlink's handle_message_hil_sensor): a frame is a
+HIL_SENSOR of instance 0 that moves the clock forward (one stamped at the clock again is the same
+frame shown again, and is answered again); its time_usec is the lockstep clock, and the answer,
+HIL_ACTUATOR_CONTROLS, carries it. Every other message, HIL_STATE_QUATERNION included, may come
+before or after it in any order and counts by its own stamp; a HIL_SENSOR stamped a little before the
+clock (a delayed baro or mag sample, less than SAMPLE_AGE_US) is a reading, not a frame.
 
 Nothing from the plant is believed blindly (an autopilot's sensor drivers check what they read):
 - A frame time moves the fc's clock only forward, and by at most a few of the plant's frame steps
@@ -67,7 +74,6 @@ class SimDecoder:
         # means the tick that answers this frame has not seen them yet
         self.deferred: list = []
         self.last_gps = None  # the newest HIL_GPS, for GPS_RAW_INT
-        self.saw_marker = False  # our plant ends each frame with HIL_STATE_QUATERNION; others may not
         self.restarts = 0
         self.skips = 0  # confirmed jumps forward (a plant that stalled)
         self.frame_us = -1  # the time of the frame just ended (answered with it even when refused)
@@ -168,16 +174,23 @@ class SimDecoder:
         """
         t = msg.get_type()
         if t == "HIL_SENSOR":
-            # without markers, PX4's rule: an IMU sample (accel and gyro) of instance 0 is a frame
-            ends = msg.id == 0 and not self.saw_marker and msg.fields_updated & ACCEL_GYRO_BITS == ACCEL_GYRO_BITS
-            if ends:
+            if msg.id != 0:
+                return False  # another instance than the one fused (PX4 fuses per instance)
+            # a frame moves the clock (before the first one it is -1: any stamp does); one stamped less than
+            # SAMPLE_AGE_US before the clock is a delayed reading; one older still is a frame of a plant
+            # that restarted (believed once confirmed, see _advance_clock)
+            if msg.time_usec >= self.clock_us or msg.time_usec < self.clock_us - SAMPLE_AGE_US:
                 self._advance_clock(msg.time_usec)
-                if not self.frame_ok:
-                    return True  # answered, but nothing in it is believed
-            if msg.id != 0 or not self._sample_time_ok(msg.time_usec, "hil_sensor"):
-                return ends  # another instance than the one fused (PX4 fuses per instance), or a bad stamp
-            self._sensor(msg)
-            return ends
+                if self.frame_ok:
+                    self._sensor(msg)
+                return True  # a frame (if not frame_ok: answered, but nothing in it is believed)
+            self._sensor(msg)  # a delayed reading
+            if msg.fields_updated & ACCEL_GYRO_BITS == ACCEL_GYRO_BITS:
+                # an IMU sample behind the clock: answered with its time, as PX4 answers every HIL_SENSOR (a
+                # lockstep plant may wait on it: one whose clock a stray frame ran ahead of), moving nothing
+                self.frame_us, self.frame_ok = msg.time_usec, False
+                return True
+            return False
         if t == "ODOMETRY":
             if not self._sample_time_ok(msg.time_usec, "odometry"):
                 return False
@@ -190,15 +203,13 @@ class SimDecoder:
             if self._sample_time_ok(msg.time_usec, "hil_gps"):
                 self.deferred.append((self._gps, msg))
             return False
-        if t == "HIL_STATE_QUATERNION":
-            self.saw_marker = True
-            self._advance_clock(msg.time_usec)
-            if self.frame_ok:  # kept undecoded unless flown on (EST_SOURCE = 1): then it is checked first
+        if t == "HIL_STATE_QUATERNION":  # ground truth: kept undecoded unless flown on (EST_SOURCE = 1)
+            if self._sample_time_ok(msg.time_usec, "hil_state_quaternion"):
                 if not self.fc.use_truth or _truth_ok(msg):
                     self.fc.truth_msg = msg
                 else:
                     self._refuse("hil_state_quaternion_value")
-            return True
+            return False
         return False
 
     def _sensor(self, msg) -> None:

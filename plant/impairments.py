@@ -2,7 +2,7 @@
 
 Pure: `LinkImpairments.apply(packets, protected)` returns the packets to send now, in order. A
 reordered packet is held back and released after up to `reorder_max_messages` later packets.
-`protected` packets (the lockstep frame marker) are never lost or held, so lockstep cannot stall on
+`protected` packets (the frame's clock and its marker) are never lost or held, so lockstep cannot stall on
 a lost frame; they still release held packets behind them, so reordering crosses frames as it would.
 """
 

@@ -1,8 +1,9 @@
 """The plant process: the simulator behind a PX4-simulator MAVLink link, and the owner of time.
 
-Lockstep (default): send frame k (sensor samples due, then HIL_STATE_QUATERNION with time_usec = t_k
-as the frame marker), wait for the HIL_ACTUATOR_CONTROLS whose time_usec is t_k, then integrate to
-t_k+1. No controls, no time. Waiting polls the socket briefly and then blocks in select, so a silent
+Lockstep (default): send frame k (its HIL_SENSOR stamped t_k, the other samples due, then
+HIL_STATE_QUATERNION with time_usec = t_k, a marker for fcs that wait for one), wait for the
+HIL_ACTUATOR_CONTROLS whose time_usec is t_k (PX4's rule: the answer carries the HIL_SENSOR's time),
+then integrate to t_k+1. No controls, no time. Waiting polls the socket briefly and then blocks in select, so a silent
 fc costs no CPU; a line is logged every few seconds while it stays silent.
 
 Realtime: frames are paced to the monotonic clock (times a speed factor); the latest controls are
@@ -127,6 +128,7 @@ class PlantServer:
         self._send_torque = bool(types & {"torque_step", "torque_sine"})
         self._send_wind = "wind" in types
         self._reported = None
+        self._frame_sensor = b""
 
     # ------------------------------------------------------------------ incoming
 
@@ -200,8 +202,11 @@ class PlantServer:
     def _send_frame(self) -> None:
         sim, enc = self.sim, self.encoder
         t = sim.time_us
-        tagged = enc.sensor_messages(sim.deliveries())
-        packets = [p for _, p in tagged]
+        tagged = enc.frame_messages(sim.deliveries(), t)
+        self._frame_sensor = frame = tagged[0][1]  # the frame's HIL_SENSOR: its time_usec is what the fc answers
+        self._new_peer = False  # whoever is connected now sees this frame
+        delayed = [p for kind, p in tagged[1:] if kind == "HIL_SENSOR"]  # older samples: readings, after the frame
+        packets = [p for kind, p in tagged[1:] if kind != "HIL_SENSOR"]
         d = sim.last_disturbance
         refresh = self.counters.frames % self._heartbeat_every == 0
         if d is not self._reported or refresh:  # held values: sent when they change, and once a second
@@ -216,9 +221,15 @@ class PlantServer:
                 packets.append(enc.debug_vect(DEBUG_WIND, t, d.wind_ned_m_s))
         if refresh:
             packets.append(enc.heartbeat())
+        # the frame's HIL_SENSOR after everything of this frame (a PX4-style fc answers it as it reads it:
+        # what came before is in that tick), before the delayed samples (which would otherwise read as frames)
         packets.append(enc.ground_truth(t, sim.state, sim.specific_force_frd()))
-        if self.impair.active:
-            packets = self.impair.apply(packets, frozenset((len(packets) - 1,)))
+        marker = len(packets) - 1
+        packets.append(frame)
+        packets.extend(delayed)
+        if self.impair.active:  # sensor data may be lost, the frame may not: its clock goes again, protected,
+            packets.append(enc.frame_clock(t))  # as a HIL_SENSOR with no bits (the same frame, to the fc)
+            packets = self.impair.apply(packets, frozenset((marker, len(packets) - 1)))
         data = b"".join(packets)  # one datagram per frame: one syscall, parsed message by message
         if self.link.send(data):
             self.counters.tx_packets += len(packets)
@@ -265,9 +276,9 @@ class PlantServer:
             self._handle_incoming(one=True)
             if self._pending_controls is not None:
                 break
-            if self._new_peer:  # a reconnected fc has not seen this frame: show it the marker again
+            if self._new_peer:  # a reconnected fc has not seen this frame: show it again
                 self._new_peer = False
-                self._resend_marker()
+                self._resend_frame()
             now = time.monotonic()
             if now < spin_until:
                 continue
@@ -285,12 +296,13 @@ class PlantServer:
                     )
                     next_warn = now + WARN_EVERY_S
                     # the frame may have been lost before the fc saw it: send the marker again
-                    self._resend_marker()
+                    self._resend_frame()
         return True
 
-    def _resend_marker(self) -> None:
+    def _resend_frame(self) -> None:
+        """Show the waiting frame again: the HIL_STATE_QUATERNION marker and its HIL_SENSOR (PX4's frame)."""
         sim = self.sim
-        self.link.send(self.encoder.ground_truth(sim.time_us, sim.state, sim.specific_force_frd()))
+        self.link.send(self.encoder.ground_truth(sim.time_us, sim.state, sim.specific_force_frd()) + self._frame_sensor)
 
     def run(self, duration_s: float | None = None) -> None:
         """Serve until stopped (or until `duration_s` of simulation time)."""

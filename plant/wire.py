@@ -1,7 +1,11 @@
 """Plant samples -> PX4 simulator MAVLink messages (the plant's one boundary to the wire).
 
 IMU, barometer and magnetometer samples with the same sample time share one HIL_SENSOR (its
-`fields_updated` bits say which parts are new); GPS becomes HIL_GPS (degE7, mm, cm/s: the wire's
+`fields_updated` bits say which parts are new). Every frame carries exactly one HIL_SENSOR (id 0)
+stamped at the frame's time (`frame_messages` puts it first; plant/server.py sends it after the
+frame's other messages and before its delayed samples): in PX4's protocol that message is the frame,
+its time_usec the lockstep clock, and the fc's answer carries it; when no sample falls on the frame
+time (an IMU slower than the frames, or delayed) it goes with no bits set. GPS becomes HIL_GPS (degE7, mm, cm/s: the wire's
 quantization); motion capture becomes ODOMETRY (frame LOCAL_NED, child BODY_FRD); ground truth goes
 out as HIL_STATE_QUATERNION and the applied disturbance as DEBUG_VECT.
 """
@@ -34,30 +38,47 @@ class WireEncoder:
         self.packer = packer
         self.home = home
 
+    def frame_messages(self, samples: list, frame_time_us: int) -> list[tuple[str, bytes]]:
+        """A frame's sensor messages: its HIL_SENSOR at frame_time_us first, then the rest in time order."""
+        if len(samples) == 1 and type(samples[0]) is ImuSample and samples[0].time_us == frame_time_us:
+            return self.sensor_messages(samples)  # the usual frame: one IMU sample, at the frame time
+        timed = self._timed(samples)
+        at = next((i for i, (kind, _, t) in enumerate(timed) if kind == "HIL_SENSOR" and t == frame_time_us), None)
+        frame = timed.pop(at)[:2] if at is not None else ("HIL_SENSOR", self.frame_clock(frame_time_us))
+        return [frame, *((kind, data) for kind, data, _ in timed)]
+
+    def frame_clock(self, frame_time_us: int) -> bytes:
+        """A HIL_SENSOR with no bits at the frame time: the frame's clock without any sample."""
+        return self._hil_sensor({"time_us": frame_time_us})
+
     def sensor_messages(self, samples: list) -> list[tuple[str, bytes]]:
         """(message type, packed bytes) for time-ordered samples."""
         if len(samples) == 1 and type(samples[0]) is ImuSample:  # the usual frame: one IMU sample
             return [("HIL_SENSOR", self._hil_sensor({"time_us": samples[0].time_us, "ImuSample": samples[0]}))]
-        out: list[tuple[str, bytes]] = []
+        return [(kind, data) for kind, data, _ in self._timed(samples)]
+
+    def _timed(self, samples: list) -> list[tuple[str, bytes, int]]:
+        """(message type, packed bytes, sample time) for time-ordered samples."""
+        out: list[tuple[str, bytes, int]] = []
         pending: dict | None = None
         for s in samples:
             if isinstance(s, (ImuSample, BaroSample, MagSample)):
                 if pending is not None and pending["time_us"] != s.time_us:
-                    out.append(("HIL_SENSOR", self._hil_sensor(pending)))
+                    out.append(("HIL_SENSOR", self._hil_sensor(pending), pending["time_us"]))
                     pending = None
                 if pending is None:
                     pending = {"time_us": s.time_us}
                 pending[type(s).__name__] = s
                 continue
             if pending is not None:
-                out.append(("HIL_SENSOR", self._hil_sensor(pending)))
+                out.append(("HIL_SENSOR", self._hil_sensor(pending), pending["time_us"]))
                 pending = None
             if isinstance(s, GpsSample):
-                out.append(("HIL_GPS", self._hil_gps(s)))
+                out.append(("HIL_GPS", self._hil_gps(s), s.time_us))
             elif isinstance(s, OdometrySample):
-                out.append(("ODOMETRY", self._odometry(s)))
+                out.append(("ODOMETRY", self._odometry(s), s.time_us))
         if pending is not None:
-            out.append(("HIL_SENSOR", self._hil_sensor(pending)))
+            out.append(("HIL_SENSOR", self._hil_sensor(pending), pending["time_us"]))
         return out
 
     def _hil_sensor(self, parts: dict) -> bytes:

@@ -125,11 +125,10 @@ def test_one_future_stamp_moves_neither_the_clock_nor_the_estimator():
             PLANT.hil_state_quaternion_encode(13 * 10**12, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
     st.run(0.1)
     assert abs(dec.clock_us - _now_us(st)) < 10_000  # the clock follows the plant, not the stamp
-    assert dec.refusals["hil_sensor_time"] == 1 and dec.refusals["odometry_time"] == 1
-    assert dec.refusals["frame_time"] == 1
-    # a marker only 0.1 s ahead is as wrong in lockstep (frames are 4 ms apart): it moves nothing either
-    _inject(st, PLANT.hil_state_quaternion_encode(_now_us(st) + 100_000, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, 0, 0, 0,
-                                                  0, 0, 0, 0, 0))
+    assert dec.refusals["frame_time"] == 1  # the HIL_SENSOR: a frame from the future, answered, not believed
+    assert dec.refusals["odometry_time"] == 1 and dec.refusals["hil_state_quaternion_time"] == 1
+    # a frame only 0.1 s ahead is as wrong in lockstep (frames are 4 ms apart): it moves nothing either
+    _inject(st, PLANT.hil_sensor_encode(_now_us(st) + 100_000, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 0, 0, 0, 20, 0b111111, 0))
     st.run(0.1)
     assert abs(dec.clock_us - _now_us(st)) < 10_000 and dec.refusals["frame_time"] == 2 and dec.restarts == 0
     st.run(5.0)
@@ -178,8 +177,8 @@ def test_a_plant_restart_is_followed_once_frames_confirm_it():
     fc, dec = st.flight.fc, st.flight.fc.decoder
 
     def frame(t_us: int) -> None:  # the restarted plant's frames, and nothing else, as after a restart
-        _inject(st, PLANT.hil_state_quaternion_encode(t_us, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
-        fc.answer_frames(fc._dispatch(fc.sim_link.recv_one()), lambda t: True)
+        _inject(st, PLANT.hil_sensor_encode(t_us, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 0, 0, 0, 20, 0b111111, 0))
+        fc._dispatch(fc.sim_link.recv_one(), fc.answerer(lambda t: True))
 
     before = dec.clock_us
     for i in range(4):  # answered (the plant must not wait), not believed

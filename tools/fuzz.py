@@ -1364,7 +1364,8 @@ class SimFcPlant:
 
     def send_frame(self) -> None:
         sim = self.sim
-        packets = [p for _, p in self.enc.sensor_messages(sim.deliveries())]
+        packets = [p for _, p in self.enc.frame_messages(sim.deliveries(), sim.time_us)]
+        self._frame_sensor = packets[0]  # the frame's HIL_SENSOR (PX4's frame), shown again when unanswered
         if self.c["frames"] % self._hb_every == 0:
             packets.append(self.enc.heartbeat())
         packets.append(self.enc.ground_truth(sim.time_us, sim.state, sim.specific_force_frd()))
@@ -1445,7 +1446,7 @@ class SimFcPlant:
             if now >= next_resend:
                 next_resend = now + 0.5
                 self.c["marker_resends"] += 1
-                self._send(self.enc.ground_truth(t, sim.state, sim.specific_force_frd()))
+                self._send(self._frame_sensor + self.enc.ground_truth(t, sim.state, sim.specific_force_frd()))
             select.select([self.sock], [], [], 0.05)
 
     def close(self) -> None:

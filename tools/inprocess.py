@@ -37,7 +37,7 @@ class InProcessFlight:
         p, f = self.plant, self.fc
         p._send_frame()
         for data in f.sim_link.recv():
-            f.answer_frames(f._dispatch(data), lambda t: True)
+            f._dispatch(data, f.answerer(lambda t: True))
         p._handle_incoming()
         if p._pending_controls is None:
             raise RuntimeError(f"no controls answered frame t={p.sim.time_us} us")
