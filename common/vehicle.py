@@ -1,7 +1,9 @@
 """Vehicle physical parameters as validated data (`common/vehicles/*.yaml`).
 
 Shared by the parts as data: the plant simulates this vehicle; the fc uses one as its model (mixer
-geometry, mass, inertia), as PX4 takes its CA_ROTOR parameters. Only physics lives here; controller
+geometry, mass, inertia), as PX4 takes its CA_ROTOR parameters: the scenario's top-level `vehicle`
+for both, unless `fc.vehicle` (or `quadsitl fc --vehicle`) gives the fc another, to match a plant
+that is not ours. Only physics lives here; controller
 gains belong to the fc. Every constant carries its unit in the field name and its source in the
 YAML file's comments.
 """
@@ -104,21 +106,44 @@ class Vehicle:
         return np.array(cols).T
 
 
-BUILTIN_VEHICLES = ("paper-plus", "px4-quad-x")
+def shipped_vehicles() -> tuple[str, ...]:
+    """Names of the vehicle files that ship with quadsitl (`common/vehicles/*.yaml`)."""
+    folder = resources.files("common") / "vehicles"
+    return tuple(sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml")))
 
 
-def load_vehicle(name_or_path: str | Path) -> Vehicle:
-    """Load a built-in vehicle by name or a vehicle YAML file by path."""
+BUILTIN_VEHICLES = shipped_vehicles()
+
+
+def load_vehicle(name_or_path: str | Path, key: str = "vehicle") -> Vehicle:
+    """Load a shipped vehicle by name or a vehicle YAML file by path.
+
+    `key` is where the name came from (the scenario's `vehicle`, `fc.vehicle`, a command-line flag):
+    every refusal starts with it, then names the file and the reason.
+    """
+    if not isinstance(name_or_path, (str, Path)) or not str(name_or_path):
+        raise ConfigError(f"{key}: must be a shipped vehicle name or a vehicle YAML path, got {name_or_path!r}")
     text_name = str(name_or_path)
     if text_name in BUILTIN_VEHICLES:
         source = resources.files("common") / "vehicles" / f"{text_name}.yaml"
         with resources.as_file(source) as p:
-            data = load_yaml(p)
-        where = text_name
+            data = _read(p, key)
     else:
-        data = load_yaml(name_or_path)
-        where = text_name
+        p = Path(name_or_path)
+        if not p.is_file():
+            raise ConfigError(
+                f"{key}: {text_name!r}: no such file and not a shipped vehicle "
+                f"(shipped: {', '.join(BUILTIN_VEHICLES)})"
+            )
+        data = _read(p, key)
     try:
         return build(Vehicle, data)
     except ConfigError as exc:
-        raise ConfigError(f"vehicle {where}: {exc}") from None
+        raise ConfigError(f"{key}: vehicle {text_name}: {exc}") from None
+
+
+def _read(path: Path, key: str):
+    try:
+        return load_yaml(path)
+    except ConfigError as exc:  # it names the file
+        raise ConfigError(f"{key}: {exc}") from None

@@ -10,6 +10,7 @@ from common.config import ConfigError
 from common.runtime import on_stop_signal, setup_logging
 from common.scenario import read_scenario
 from common.transport import Link, LinkError
+from common.vehicle import BUILTIN_VEHICLES
 from fc.core import make_flight_computer
 from fc.server import FcServer
 
@@ -20,6 +21,10 @@ log = logging.getLogger("quadsitl.fc")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FC.yaml", help="scenario-style YAML whose fc/flight sections configure the fc")
     p.add_argument("--scenario", metavar="SCENARIO", help="alias of --config: a shipped scenario name or a YAML file")
+    p.add_argument("--vehicle", metavar="VEHICLE", default=None,
+                   help="the fc's vehicle model (mass, inertia, rotor geometry): a shipped name "
+                        f"({', '.join(BUILTIN_VEHICLES)}) or a vehicle YAML file; overrides the scenario's fc.vehicle "
+                        "(default: the scenario's vehicle, which configures our plant)")
     p.add_argument("--sim-link", default=DEFAULT_SIM_LINK, help=f"plant link URL (default {DEFAULT_SIM_LINK}; tcp: too)")
     p.add_argument("--gcs-link", default=None, help="ground link URL for telemetry (e.g. udpout:127.0.0.1:14580)")
     p.add_argument("--realtime", action="store_true", help="deadline-scheduled loop on the wall clock (default lockstep)")
@@ -35,7 +40,7 @@ def main(args: argparse.Namespace) -> int:
     setup_logging("fc", args.log_file)
     try:
         scenario = read_scenario(args.scenario or args.config, args.set)
-        fc = make_flight_computer(scenario)
+        fc = make_flight_computer(scenario, args.vehicle)
         sim_link = Link(args.sim_link)
         gcs_link = Link(args.gcs_link) if args.gcs_link else None
     except (ConfigError, LinkError) as exc:
@@ -43,6 +48,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     check = fc.gain_check
     print(f"fc: {check.describe()}", flush=True)
+    log.info("vehicle model %s (mass %.3g kg, %d rotors)", fc.vehicle.name, fc.vehicle.mass_kg, len(fc.vehicle.rotors))
     capture = CaptureWriter(args.capture) if args.capture else None
     server = FcServer(fc, sim_link, gcs_link, lockstep=not args.realtime, capture=capture,
                       exit_when_done=args.exit_when_done, params_file=args.params_file, seed=args.seed)

@@ -30,7 +30,8 @@ from typing import NamedTuple
 
 from fc.estimator import Estimate
 from fc.health import HealthReport
-from fc.flight import LAND_SINK_M, LANDED_HEIGHT_M, LANDED_SPEED_M_S, LANDED_TIME_S, FlightConfig, ScenarioFlight, Setpoint
+from fc.flight import (LAND_SINK_M, LANDED_HEIGHT_M, LANDED_SPEED_M_S, LANDED_TIME_S, FlightConfig, ScenarioFlight, Setpoint,
+                       heading_of)
 from fc.params import ParameterStore
 from fc.trajectory import Limits, Move, Reference, brake, hold, move_to
 
@@ -134,7 +135,11 @@ class Commander:
         self.origin: tuple[float, float, float] | None = None  # home, where the estimate first became valid
         self.ground_ned = (0.0, 0.0, 0.0)  # where the vehicle stood when armed (or last landed)
         self.ref = hold((0.0, 0.0, 0.0))
-        self.yaw = math.radians(flight.yaw_deg)
+        # the heading to hold [rad]: the scenario's flight.yaw_deg when given; else (PX4's way) the heading the
+        # vehicle has, taken when it arms and when it takes off from the ground, then kept by every mode
+        # until a command gives one (NAV_TAKEOFF or DO_REPOSITION param4, an offboard yaw, a mission item)
+        self.yaw_given = flight.yaw_deg is not None
+        self.yaw = math.radians(flight.yaw_deg) if self.yaw_given else 0.0
         self.leg: _Leg | None = None
         self.mission = _Mission()
         self.events: list[tuple[int, str]] = []
@@ -268,6 +273,7 @@ class Commander:
         self.disarm_at = self._preflight_disarm_at(t)
         if self.est is not None and self.est.valid:
             self.ground_ned = self.est.position_ned
+            self._keep_heading()
         self.ref = hold(self.ground_ned)
         self.leg = None
         if self.mode == "mission":
@@ -341,6 +347,8 @@ class Commander:
         target = (here[0], here[1], min(self._home()[2] - alt, here[2]))  # in the air: climb, never descend
         if yaw_rad is not None and math.isfinite(yaw_rad):
             self.yaw = yaw_rad
+        elif self.landed:
+            self._keep_heading()  # no yaw asked: climb on the heading it has (in the air: the one it holds)
         self.mode = "takeoff"
         self._fly([target], "hold", t)
         return OK
@@ -438,6 +446,7 @@ class Commander:
             self._phase = "landed" if self.mode == "land" else "ready"
             if est.valid and self.landed:
                 self.ref = hold(est.position_ned)
+                self._keep_heading()
             return Setpoint(self._phase, False, self.ref, self.yaw, -1.0)
         self._failsafes(t)
         if self.mode == "descend":
@@ -651,6 +660,11 @@ class Commander:
                 self._disarm_reason = "Disarmed: landed"
         else:
             self.landed_since = None
+
+    def _keep_heading(self) -> None:
+        """On the ground with no scenario yaw: the heading to hold is the one the vehicle has."""
+        if not self.yaw_given and self.est is not None and self.est.valid:
+            self.yaw = heading_of(self.est)
 
     def _lift_off(self) -> None:
         self.landed = False

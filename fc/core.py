@@ -51,7 +51,8 @@ class FcTimingConfig:
 class FcConfig:
     """A scenario's `fc:` section (controller gains and limits live in `params`)."""
 
-    vehicle: str = spec("", doc="the fc's vehicle model (mixer geometry, mass, inertia); default: the scenario's")
+    vehicle: str = spec("", doc="the fc's vehicle model (mixer geometry, mass, inertia): a shipped vehicle name or "
+                                "a vehicle YAML path; default: the scenario's top-level vehicle (the plant's)")
     params: dict | None = spec(None, doc="parameter overrides, e.g. {SMC_RHO: 0.4}")
     timing: FcTimingConfig = spec(default_factory=FcTimingConfig)
 
@@ -128,7 +129,9 @@ class FlightComputer:
 
             if self.truth_msg is None:
                 return Estimate(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False)
-            return truth_estimate(self.truth_msg, self.home)
+            # truth means attitude, position and velocity; rates come from the gyro, as PX4 takes them (a
+            # plant may send HIL_STATE_QUATERNION's rates in another frame than its FRD gyro)
+            return truth_estimate(self.truth_msg, self.home)._replace(rates_frd=self.estimator.rates)
         return self.estimator.estimate()
 
     def step(self, t_us: int) -> TickResult:
@@ -172,11 +175,25 @@ def internals_of(tick: TickResult) -> tuple[float, ...]:
     return (*head, *body, *uu, 1.0 if (c is not None and c.tilt_limited) else 0.0)
 
 
-def make_flight_computer(scenario: dict) -> FlightComputer:
-    """The FlightComputer a scenario describes (validating its fc and flight sections)."""
+def fc_vehicle(scenario: dict, vehicle_arg: str | None = None) -> Vehicle:
+    """The fc's vehicle model: `--vehicle`, else the scenario's `fc.vehicle`, else its top-level `vehicle`
+    (the plant's), else paper-plus. A refusal names the key it came from."""
+    fc_cfg = build_fc_config(scenario.get("fc"))
+    if vehicle_arg:
+        return load_vehicle(vehicle_arg, "--vehicle")
+    if fc_cfg.vehicle:
+        return load_vehicle(fc_cfg.vehicle, "fc.vehicle")
+    return load_vehicle(scenario.get("vehicle") or "paper-plus", "vehicle")
+
+
+def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> FlightComputer:
+    """The FlightComputer a scenario describes (validating its fc and flight sections).
+
+    `vehicle_arg` (`quadsitl fc --vehicle`) overrides the scenario's `fc.vehicle`.
+    """
     fc_cfg = build_fc_config(scenario.get("fc"))
     flight = build(FlightConfig, scenario.get("flight") or {}, "flight")
-    vehicle = load_vehicle(fc_cfg.vehicle or scenario.get("vehicle") or "paper-plus")
+    vehicle = fc_vehicle(scenario, vehicle_arg)
     params = ParameterStore(fc_cfg.params)
     home = build(Home, (scenario.get("plant") or {}).get("home") or {}, "plant.home")
     return FlightComputer(vehicle, params, flight, home, fc_cfg.timing)

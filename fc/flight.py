@@ -1,7 +1,8 @@
 """Scenario flight logic: arm, take off, hold, fly the trajectory, hold, land, disarm. Pure.
 
 `ScenarioFlight.update(t_s, estimate)` returns the setpoint for this tick: the phase, whether the
-motors are armed, the reference (position, velocity, acceleration, jerk in NED) and the yaw target.
+motors are armed, the reference (position, velocity, acceleration, jerk in NED) and the yaw target:
+`yaw_deg` when the scenario gives it, else the heading the vehicle has when take-off starts (PX4's way).
 Every leg is a rest-to-rest cubic of the paper's form, so the sliding-mode tracker always sees a
 smooth reference with bounded derivatives.
 """
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
 from common.config import ConfigError, spec
+from common.rotation import euler_from_quat
 from fc.estimator import Estimate
 from fc.trajectory import Cubic, Reference, Segment, hold, rest_to_rest
 
@@ -37,7 +39,9 @@ class FlightConfig:
     trajectory: TrajectoryConfig = spec(default_factory=TrajectoryConfig)
     hold_after_s: float = spec(3.0, unit="s", ge=0.0)
     land_duration_s: float = spec(5.0, unit="s", gt=0.0)
-    yaw_deg: float = spec(0.0, unit="deg", ge=-180.0, le=180.0)
+    yaw_deg: float | None = spec(
+        None, unit="deg", ge=-180.0, le=180.0,
+        doc="heading to hold (NED, 0 = north); none (the default): the heading the vehicle has at take-off, as PX4")
     max_duration_s: float = spec(300.0, unit="s", gt=0.0, doc="give up (and land) after this long")
     auto_start: bool = spec(True, doc="fly this plan at once (quadsitl fly); false: wait on the ground for a ground station")
 
@@ -59,6 +63,11 @@ LAND_SINK_M = 0.5  # the landing reference ends this far below the floor, so the
 GIVE_UP_AFTER_S = 30.0  # a landing not detected this long after its reference ended: the run is over
 
 
+def heading_of(est: Estimate) -> float:
+    """The estimate's heading (yaw about NED down) [rad]."""
+    return euler_from_quat(est.quat)[2]
+
+
 class Setpoint(NamedTuple):
     phase: Phase
     armed: bool
@@ -76,7 +85,8 @@ class ScenarioFlight:
         self.leg: Segment | None = None
         self.trajectory_start_s = math.inf
         self.landed_since: float | None = None
-        self.yaw = math.radians(cfg.yaw_deg)
+        self.yaw_given = cfg.yaw_deg is not None  # else the heading is the vehicle's, taken at take-off
+        self.yaw = math.radians(cfg.yaw_deg) if self.yaw_given else 0.0
         self.done = False
         self.gave_up = False  # done without a detected landing
         self._last_ref = hold((0.0, 0.0, 0.0))
@@ -102,6 +112,8 @@ class ScenarioFlight:
     def update(self, t: float, est: Estimate) -> Setpoint:
         c = self.cfg
         elapsed = t - self.phase_start_s
+        if not self.yaw_given and self.phase in ("preflight", "spinup") and est.valid:
+            self.yaw = heading_of(est)  # on the ground: the heading it has (kept from the start of take-off on)
         if self.phase == "preflight":
             if est.valid:
                 self.origin = est.position_ned

@@ -14,14 +14,14 @@ from common.transport import Link, LinkError, parse_url
 from plant.config import build_plant_config
 from plant.server import PlantServer
 from plant.sim import Simulator
-from common.vehicle import load_vehicle
+from common.vehicle import BUILTIN_VEHICLES, load_vehicle
 
 DEFAULT_LINK = "udpin:127.0.0.1:4560"
 log = logging.getLogger("quadsitl.plant")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", metavar="VEHICLE.yaml", help="vehicle file or built-in name (paper-plus, px4-quad-x)")
+    p.add_argument("--config", metavar="VEHICLE.yaml", help=f"vehicle file or shipped name ({', '.join(BUILTIN_VEHICLES)})")
     p.add_argument("--scenario", metavar="SCENARIO", help="scenario YAML or shipped name (its plant: section)")
     p.add_argument("--link", default=DEFAULT_LINK, help=f"link URL (default {DEFAULT_LINK}; tcpin: too)")
     p.add_argument("--peer", default=None, metavar="HOST:PORT",
@@ -40,7 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def build_simulator(vehicle_arg: str | None, scenario: dict, seed: int) -> Simulator:
     """The Simulator a scenario describes (vehicle from --config, else the scenario's, else paper-plus)."""
-    vehicle = load_vehicle(vehicle_arg or scenario.get("vehicle") or "paper-plus")
+    vehicle = (load_vehicle(vehicle_arg, "--config") if vehicle_arg
+               else load_vehicle(scenario.get("vehicle") or "paper-plus", "vehicle"))
     return Simulator(vehicle, build_plant_config(scenario.get("plant")), seed)
 
 

@@ -15,4 +15,5 @@ fc:
     SMC_RHO: 1.2   # Table I; the sliding gains k1..k3 are the Hurwitz defaults (poles -1, -1.5, -2)
 flight:
   altitude_m: 5.0
+  yaw_deg: 0.0   # the paper drives the yaw displacement to zero (Section IV-A)
   trajectory: {type: paper}   # r(t) = 0.208 t^2 - 0.00231 t^3 on x, y held (Fig. 4)

@@ -10,3 +10,5 @@ plant:
 fc:
   params:
     SMC_RHO: 0.4
+flight:
+  yaw_deg: 0.0   # the paper drives the yaw displacement to zero (Section IV-A)

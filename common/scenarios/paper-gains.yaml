@@ -15,3 +15,5 @@ fc:
     SMC_K2: 0.8
     SMC_K3: 0.8
     SMC_RHO: 1.2
+flight:
+  yaw_deg: 0.0   # the paper drives the yaw displacement to zero (Section IV-A)
