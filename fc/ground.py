@@ -100,7 +100,7 @@ class GroundServices:
         c = self.commander
         out = self.missions.poll(t_us)
         for severity, text in c.events:
-            log.info("%s", text)
+            log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO, "%s", text)
             out.append(self.text(severity, text))
         c.events.clear()
         for seq in c.reached:

@@ -209,9 +209,11 @@ class FcServer:
             if self.ground.sim_outbox:  # commands for the plant (injected failures)
                 self.sim_link.send(b"".join(self.ground.sim_outbox))
                 self.ground.sim_outbox.clear()
-            if tick and (self.fc.commander.events or self.fc.commander.reached or self.ground.missions.uploading
-                         or self.fc.commander.mission.items):
-                self._to_gcs(t_us, self.ground.drain(t_us))
+        if tick and (self.fc.commander.events or self.fc.commander.reached or self.ground.missions.uploading
+                     or self.fc.commander.mission.items):
+            out = self.ground.drain(t_us)  # logged here too: without a ground link the log is the only reader
+            if self.gcs_link is not None:
+                self._to_gcs(t_us, out)
         if tick:
             if self.capture is not None:
                 self.capture.floats(self._ch_internals, t_us, r.internals)

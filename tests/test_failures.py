@@ -303,3 +303,21 @@ def test_plant_failure_keys_are_validated():
     ):
         with pytest.raises(ConfigError, match=words.replace("[", r"\[").replace("]", r"\]")):
             build_simulator(None, read_scenario("paper-case1", [f"plant.failures={bad}"]), 0)
+
+
+def test_without_a_ground_link_failsafe_texts_go_to_the_log(caplog):
+    """`quadsitl fly` has no ground link: what a ground station would read must be in the fc's log."""
+    import logging
+
+    from common.scenario import read_scenario
+    from tools.inprocess import InProcessFlight
+
+    sc = read_scenario("paper-case1", ["plant.sensors.gps.enabled=false",
+                                       "plant.failures=[{at_s: 12, sensor: odometry, mode: off}]"])
+    flight = InProcessFlight.from_scenario(sc, seed=2)
+    with caplog.at_level(logging.INFO, logger="quadsitl.fc"):
+        while flight.plant.sim.time_s < 16.0:
+            flight.exchange()
+    lines = [(r.levelno, r.getMessage()) for r in caplog.records]
+    assert (logging.WARNING, "Position lost: switching to Land") in lines
+    assert flight.fc.fc.commander.events == []  # drained, not piling up
