@@ -71,6 +71,7 @@ NEEDS_POSITION = ("hold", "position", "mission", "return", "takeoff", "offboard"
 FD_FAIL_TILT_DEG = 60.0  # PX4's FD_FAIL_R / FD_FAIL_P defaults
 FD_FAIL_TILT_S = 0.3  # PX4's FD_FAIL_R_TTRI / FD_FAIL_P_TTRI defaults
 COS_FD_FAIL_TILT = math.cos(math.radians(FD_FAIL_TILT_DEG))
+PREARM_REPORT_AFTER_S = 0.5  # a pre-arm problem standing this long is said (well within the second asked)
 DESCEND_MIN_S = 1.0  # a blind descent is not taken for landed before it has run this long
 DESCEND_PRESS_M_S = 1.0  # landed after a blind descent: asked to sink this much faster than it seems to
 DESCEND_PAST_FLOOR_M = 1.0  # a blind descent has landed once its IMU-integrated height is this far below the
@@ -164,6 +165,9 @@ class Commander:
         self._descend_since = 0.0
         self._fd_since: float | None = None
         self._fd_said = False
+        self._prearm_problems: tuple[str, ...] = ()
+        self._prearm_since = 0.0
+        self._prearm_said = True
 
     # ------------------------------------------------------------------ what the ground sees
 
@@ -436,6 +440,8 @@ class Commander:
         self.nav = nav
         if nav is not None:
             self._sensor_failsafes(t)
+            if not self.armed:
+                self._prearm_report(t, nav)
         if self.plan is not None:
             return self.plan.update(t, est)
         if self.origin is None and est.valid:
@@ -520,6 +526,21 @@ class Commander:
         if taken is not None:
             self.failsafe = taken
             self._plan_failsafe = self._plan_failsafe or was_plan
+
+    def _prearm_report(self, t: float, nav: HealthReport) -> None:
+        """Say what keeps the vehicle from arming (PX4's "Preflight Fail: ..."), once a set of problems has
+        stood for PREARM_REPORT_AFTER_S (start-up takes a few frames), and again whenever it changes."""
+        problems = tuple(text for ok, text in (
+            ("imu" in nav.healthy, "no IMU data"),
+            (nav.attitude_valid, "no attitude estimate"),
+            (nav.position_valid, "no position source (GPS or vision)"),
+        ) if not ok)
+        if problems != self._prearm_problems:
+            self._prearm_problems, self._prearm_since, self._prearm_said = problems, t, not problems
+        elif not self._prearm_said and t - self._prearm_since >= PREARM_REPORT_AFTER_S:
+            self._prearm_said = True
+            for text in problems:
+                self._say(SEVERITY_CRITICAL, f"Preflight Fail: {text}")
 
     def _descend(self, t: float, text: str) -> str:
         """Switch to the blind descent (PX4's Descend), say why."""

@@ -197,7 +197,7 @@ def test_a_mocap_hil_sensor_last_tcp_heading_0_default_home():
     judge(*fly(plant, extra))
 
 
-B_NOT_YET = pytest.mark.xfail(strict=True, reason="issue 10 item 5 not built yet: the fc takes its home from plant.home, not from the vehicle, so the fixes of a plant at another home are refused and it never arms (it does not say why: item 4); at the default home the GPS-only estimate still hovers ~17 cm off (tilt 0.6-0.9 deg off at arming)")
+B_NOT_YET = pytest.mark.xfail(strict=True, reason="issue 10 item 5 not built yet: the fc takes its home from plant.home, not from the vehicle, so the fixes of a plant at another home are refused and it never arms; at the default home the GPS-only estimate still hovers ~17 cm off (tilt 0.6-0.9 deg off at arming)")
 
 
 @B_NOT_YET
@@ -207,8 +207,7 @@ def test_b_full_sensors_hil_sensor_first_udp_heading_90_another_home():
 
 
 @pytest.mark.xfail(strict=True, reason="issue 10 item 3 not built yet: the fc does not synthesise GPS, baro and mag "
-                                        "from HIL_STATE_QUATERNION, so it never arms on accel + gyro + ground truth (and, "
-                                        "item 4, does not say why)")
+                                        "from HIL_STATE_QUATERNION, so it never arms on accel + gyro + ground truth")
 def test_c_imu_only_with_ground_truth_tcp_heading_45():
     """The fc's own estimator on accel + gyro + HIL_STATE_QUATERNION only: it must synthesise GPS, baro and
     mag from the ground truth (item 3)."""

@@ -180,3 +180,16 @@ def test_the_cached_report_is_the_one_evaluating_every_tick_would_give():
     assert len(cached) == len(every) > 4000
     assert cached == every
     assert len(set(every)) >= 4  # the failures did change what was reported
+
+
+def test_what_keeps_the_vehicle_from_arming_is_said_within_a_second_once():
+    st = Station("plant.sensors.odometry.enabled=false", "plant.sensors.gps.enabled=false")
+    st.run(1.0)
+    texts = st.texts()
+    assert texts.count("Preflight Fail: no position source (GPS or vision)") == 1, texts
+    assert not any("IMU" in t for t in texts)  # the IMU is there: only what is missing is named
+    st.run(3.0)
+    assert st.texts().count("Preflight Fail: no position source (GPS or vision)") == 1  # said once, not every tick
+    healthy = Station()
+    healthy.run(2.0)
+    assert not any(t.startswith("Preflight Fail") for t in healthy.texts())
