@@ -12,7 +12,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-# Identities on the links (DESIGN.md): the fc is system 1 component 1 (MAV_COMP_ID_AUTOPILOT1).
+# Identities on the links (docs/design.md): the fc is system 1 component 1 (MAV_COMP_ID_AUTOPILOT1).
 FC_SYSTEM, FC_COMPONENT = 1, mavlink.MAV_COMP_ID_AUTOPILOT1
 PLANT_SYSTEM, PLANT_COMPONENT = 1, 51  # the simulator, as a separate component of system 1
 BRIDGE_SYSTEM, BRIDGE_COMPONENT = 1, 191  # MAV_COMP_ID_ONBOARD_COMPUTER-style router slot

@@ -1,6 +1,6 @@
 """Quaternion and Euler-angle helpers shared by the plant and the fc (pure math, scalar floats).
 
-Conventions (DESIGN.md): quaternions are [w, x, y, z] in MAVLink order and rotate body FRD
+Conventions (docs/design.md): quaternions are [w, x, y, z] in MAVLink order and rotate body FRD
 vectors into world NED; Euler angles are ZYX (yaw psi, pitch theta, roll phi), in radians.
 Scalar Python floats on purpose: for 3- and 4-vectors they are several times faster than numpy.
 """

@@ -35,7 +35,7 @@ from fc.flight import (LAND_SINK_M, LANDED_HEIGHT_M, LANDED_SPEED_M_S, LANDED_TI
 from fc.params import ParameterStore
 from fc.trajectory import Limits, Move, Reference, brake, hold, move_to
 
-# PX4 custom_mode = main << 16 | sub << 24 (GCS-CONFORMANCE.md)
+# PX4 custom_mode = main << 16 | sub << 24 (docs/design.md)
 PX4_POSCTL = 0x00030000
 PX4_OFFBOARD = 0x00060000
 PX4_AUTO_READY = 0x01040000

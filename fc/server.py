@@ -34,7 +34,7 @@ from fc.wire import SimDecoder, actuator_controls
 log = logging.getLogger("quadsitl.fc")
 FAST_TYPES = frozenset([*(fast_type(n) for n in SimDecoder.FAST), Lazy])
 
-SPIN_S = spin_seconds()  # poll this long before blocking (DESIGN.md: poll briefly, then block)
+SPIN_S = spin_seconds()  # poll this long before blocking (docs/design.md: poll briefly, then block)
 BLOCK_S = 0.2
 WARN_EVERY_S = 5.0
 LINGER_S = 0.5  # keep answering this long (sim time) after the flight is done

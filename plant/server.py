@@ -44,7 +44,7 @@ TRUTH_FIELDS = (
     "f_n", "f_e", "f_d", "m_x", "m_y", "m_z", "wind_n", "wind_e", "wind_d", "armed", "gamma_max",
 )
 
-SPIN_S = spin_seconds()  # poll this long before blocking (DESIGN.md: poll briefly, then block)
+SPIN_S = spin_seconds()  # poll this long before blocking (docs/design.md: poll briefly, then block)
 BLOCK_S = 0.2  # longest single block, so signals are noticed
 WARN_EVERY_S = 3.0
 FC_QUIET_S = 3.0
