@@ -49,3 +49,55 @@ class Home:
             math.radians(lon_deg - self.lon_deg) * r_e,
             self.alt_m - alt_m,
         )
+
+    def at(self, north_m: float, east_m: float, down_m: float) -> "Home":
+        """The Home at a local NED point of this one (same tangent-plane approximation)."""
+        return Home(*self.to_geodetic(north_m, east_m, down_m))
+
+
+def plausible_home(lat_deg: float, lon_deg: float, alt_m: float) -> bool:
+    """A place the tangent plane works (not at a pole, on Earth, an altitude a quadrotor flies at)."""
+    return -89.0 <= lat_deg <= 89.0 and -180.0 <= lon_deg <= 180.0 and -500.0 <= alt_m <= 9000.0
+
+
+class Origin:
+    """The geodetic origin of the fc's local NED, shared by reference by everything that converts.
+
+    Fixed when configured (`fc.home`); otherwise learnt once, from the first good position fix, as PX4's
+    EKF2 sets its origin: the fix maps to where the estimate already is (zero when it has no position yet),
+    so a local frame that another source (motion capture) started keeps its coordinates. Until then the
+    default Home stands in, so telemetry has somewhere to put the vehicle.
+    """
+
+    def __init__(self, home: Home | None = None, fixed: bool = False) -> None:
+        self.home = home or Home()
+        self.known = fixed
+        self.source = "fc.home" if fixed else ""
+
+    def learn(self, lat_deg: float, lon_deg: float, alt_m: float, at_ned: tuple[float, float, float],
+              source: str) -> bool:
+        """Take a fix at local NED `at_ned` as the origin's reference, once; True if it was taken."""
+        if self.known or not plausible_home(lat_deg, lon_deg, alt_m):
+            return False
+        fix = Home(lat_deg, lon_deg, alt_m)
+        self.home = fix.at(-at_ned[0], -at_ned[1], -at_ned[2])
+        self.known, self.source = True, source
+        return True
+
+    @property
+    def lat_deg(self) -> float:
+        return self.home.lat_deg
+
+    @property
+    def lon_deg(self) -> float:
+        return self.home.lon_deg
+
+    @property
+    def alt_m(self) -> float:
+        return self.home.alt_m
+
+    def to_geodetic(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+        return self.home.to_geodetic(north_m, east_m, down_m)
+
+    def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        return self.home.to_ned(lat_deg, lon_deg, alt_m)

@@ -215,6 +215,13 @@ class Commander:
     def _home(self) -> tuple[float, float, float]:
         return self.origin if self.origin is not None else (0.0, 0.0, 0.0)
 
+    @property
+    def home_ned(self) -> tuple[float, float, float]:
+        """PX4's home: where the vehicle armed (the scenario plan's origin while it flies), local NED m."""
+        if self.origin is None and self.plan is not None and self.plan.origin is not None:
+            return tuple(self.plan.origin)
+        return tuple(self._home())
+
     # ------------------------------------------------------------------ requests
 
     def _take_over(self) -> None:

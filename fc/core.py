@@ -15,10 +15,10 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from common.config import ConfigError, build, spec
-from common.geodesy import Home
+from common.geodesy import Home, Origin
 from fc.controller import ControlOutput, PaperController
 from fc.estimator import Estimate, Estimator, EstimatorConfig
-from fc.commander import Commander
+from fc.commander import LANDED_ON_GROUND, Commander
 from fc.flight import PHASES, FlightConfig, Setpoint
 from fc.gains import GainCheck, check_sliding_gains
 from fc.health import Health, HealthReport
@@ -54,6 +54,8 @@ class FcConfig:
     vehicle: str = spec("", doc="the fc's vehicle model (mixer geometry, mass, inertia): a shipped vehicle name or "
                                 "a vehicle YAML path; default: the scenario's top-level vehicle (the plant's)")
     params: dict | None = spec(None, doc="parameter overrides, e.g. {SMC_RHO: 0.4}")
+    home: Home | None = spec(None, doc="the geodetic origin of the fc's local NED, fixed; default: learnt from the "
+                                       "first good fix the plant sends (GPS or HIL_STATE_QUATERNION), as PX4 does")
     timing: FcTimingConfig = spec(default_factory=FcTimingConfig)
 
 
@@ -63,7 +65,7 @@ def build_fc_config(section) -> FcConfig:
     if params is not None and not isinstance(params, dict):
         raise ConfigError("fc.params: must be a mapping of NAME: value")
     cfg = build(FcConfig, data, "fc")
-    return FcConfig(cfg.vehicle, params, cfg.timing)
+    return FcConfig(cfg.vehicle, params, cfg.home, cfg.timing)
 
 
 class TickResult(NamedTuple):
@@ -81,14 +83,15 @@ class TickResult(NamedTuple):
 
 
 class FlightComputer:
-    def __init__(self, vehicle: Vehicle, params: ParameterStore, flight: FlightConfig, home: Home,
+    def __init__(self, vehicle: Vehicle, params: ParameterStore, flight: FlightConfig, home: Origin,
                  timing: FcTimingConfig | None = None) -> None:
         self.vehicle = vehicle
         self.params = params
         self.home = home
         self.estimator = Estimator(EstimatorConfig(
             imu_rate_hz=250.0, att_gain=params["EST_ATT_GAIN"], mag_declination_rad=math.radians(params["EST_MAG_DECL"]),
-        ), home.alt_m)
+            gps_pos_noise_m=params["EST_GPS_P_NOISE"], gps_vel_noise_m_s=params["EST_GPS_V_NOISE"],
+        ))
         self.mixer = Mixer(vehicle)
         inertia = [float(v) for v in vehicle.inertia_matrix.ravel()]
         self.controller = PaperController(vehicle.mass_kg, inertia, params.controller_gains())
@@ -142,6 +145,7 @@ class FlightComputer:
         est = self.state()
         t = t_us * 1e-6
         sp = self.commander.update(t, est, nav)
+        self.estimator.at_rest = self.commander.landed_state == LANDED_ON_GROUND
         prearm = self.commander.can_arm(t).ok
         if prearm != nav.prearm_ok:
             nav = nav._replace(prearm_ok=prearm)
@@ -195,5 +199,5 @@ def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> Flig
     flight = build(FlightConfig, scenario.get("flight") or {}, "flight")
     vehicle = fc_vehicle(scenario, vehicle_arg)
     params = ParameterStore(fc_cfg.params)
-    home = build(Home, (scenario.get("plant") or {}).get("home") or {}, "plant.home")
+    home = Origin(fc_cfg.home, fixed=True) if fc_cfg.home is not None else Origin()
     return FlightComputer(vehicle, params, flight, home, fc_cfg.timing)

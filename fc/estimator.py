@@ -32,6 +32,7 @@ nothing here knows about sockets or clocks.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -41,6 +42,7 @@ import numpy as np
 
 from common.rotation import (
     euler_from_quat,
+    quat_from_euler,
     quat_from_rotation_vector,
     quat_multiply,
     quat_normalize,
@@ -49,6 +51,9 @@ from common.rotation import (
 
 GRAVITY_M_S2 = 9.81
 HISTORY_S = 0.5
+GPS_NOISE_GRID_M = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)  # the GPS noise levels gains are computed for
+BARO_ALIGN_READINGS = 25  # the baro offset is the mean of this many readings (0.5 s at 50 Hz) before it is fused
+ALIGN_SAMPLES = 25  # the first levelling averages this many accelerometer samples (0.1 s at 250 Hz)
 SOURCES = ("imu", "pose", "gps", "baro", "mag")
 
 
@@ -71,6 +76,7 @@ class GpsReading(NamedTuple):
     time_us: int
     position_ned: tuple[float, float, float]
     velocity_ned: tuple[float, float, float]
+    eph_m: float = math.nan  # the receiver's horizontal accuracy (NaN: it did not say)
 
 
 class BaroReading(NamedTuple):
@@ -140,7 +146,8 @@ class EstimatorConfig:
     pose_pos_noise_m: float = 0.002
     pose_vel_noise_m_s: float = 0.02
     gps_rate_hz: float = 10.0
-    gps_pos_noise_m: float = 0.5
+    gps_pos_noise_m: float = 0.01  # at least this; the fix's own eph when larger (PX4's EKF2_GPS_P_NOISE rule)
+    gps_pos_noise_unknown_m: float = 0.5  # a fix that does not say its accuracy
     gps_vel_noise_m_s: float = 0.1
     baro_rate_hz: float = 50.0
     baro_noise_m: float = 0.1
@@ -149,6 +156,7 @@ class EstimatorConfig:
     accel_tilt_gain: float = 0.002  # per IMU sample, before any position source (on the ground)
     gps_tilt_gain: float = 0.02  # fraction of the GPS-seen tilt error removed per fix (GPS accelerations are noisy)
     gps_bias_gain: float = 0.002
+    gps_bias_tilt_gain: float = 0.1  # fraction of the horizontal accel bias moved into the tilt per fix, airborne
     mag_yaw_gain: float = 0.005
     mag_declination_rad: float = 0.0473  # east of true north (PX4 SITL's home, Zurich: 2.71 deg)
     pose_timeout_s: float = 0.3  # no pose for this long: fall back to GPS, barometer and magnetometer
@@ -168,9 +176,10 @@ class EstimatorConfig:
     max_lead_s: float = 0.1  # a reading may be stamped at most this far after the newest IMU sample
 
 
+@functools.lru_cache(maxsize=256)
 def steady_state_gain(
     dt: float, steps_between: int, accel_noise: float, bias_walk: float, noises: tuple[float, ...], observe: tuple[int, ...]
-) -> list[list[float]]:
+) -> tuple[tuple[float, ...], ...]:
     """Kalman gain (3 x m) at the fixed point of predict^steps_between -> update, state (p, v, b).
 
     `observe` lists the measured state components (0 position, 1 velocity) with their noise std.
@@ -194,13 +203,13 @@ def steady_state_gain(
             k = k_new
             break
         k = k_new
-    return k.tolist()
+    return tuple(tuple(row) for row in k.tolist())  # immutable: the cache hands the same one to every caller
 
 
 class Estimator:
     """Attitude filter plus three per-axis position/velocity filters with delayed fusion."""
 
-    def __init__(self, cfg: EstimatorConfig, home_alt_m: float = 488.0) -> None:
+    def __init__(self, cfg: EstimatorConfig) -> None:
         self.cfg = cfg
         self.dt = 1.0 / cfg.imu_rate_hz
         steps_pose = max(1, int(round(cfg.imu_rate_hz / cfg.pose_rate_hz)))
@@ -208,10 +217,9 @@ class Estimator:
         steps_baro = max(1, int(round(cfg.imu_rate_hz / cfg.baro_rate_hz)))
         an, bw = cfg.accel_noise_m_s2, cfg.accel_bias_walk
         self.k_pose = steady_state_gain(self.dt, steps_pose, an, bw, (cfg.pose_pos_noise_m, cfg.pose_vel_noise_m_s), (0, 1))
-        self.k_gps = steady_state_gain(self.dt, steps_gps, an, bw, (cfg.gps_pos_noise_m, cfg.gps_vel_noise_m_s), (0, 1))
+        self._steps_gps = steps_gps
         self.k_gps_vd = steady_state_gain(self.dt, steps_gps, an, bw, (cfg.gps_vel_noise_m_s,), (1,))
         self.k_baro = steady_state_gain(self.dt, steps_baro, an, bw, (cfg.baro_noise_m,), (0,))
-        self.home_alt_m = home_alt_m
         # health: the sample time of the newest reading fused per source (-1: never), how many were
         # refused (time stamp or gate), how often a gate reset the state; fc/health and SYS_STATUS read them
         self.last_fused_us: dict[str, int] = {k: -1 for k in SOURCES}
@@ -241,7 +249,10 @@ class Estimator:
         self.have_pose = False
         self.have_position = False
         self.have_attitude = False
+        self._align = [0.0, 0.0, 0.0, 0]  # accel sum and count for the first levelling
+        self.at_rest = False  # set by the fc: on the ground (gravity then shows the tilt)
         self.baro_offset_m: float | None = None
+        self._baro_n = 0  # baro readings that went into the offset
         self.pose_count = 0
         self.last_pose_us = -(10**12)
         self._last_fix: GpsReading | None = None
@@ -292,8 +303,11 @@ class Estimator:
             n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             qw, qx, qy, qz = qw * n, qx * n, qy * n, qz * n
             self.quat = (qw, qx, qy, qz)
-        if not self.have_pose and not self.have_position:
-            self._tilt_from_accel(r.accel_frd)  # only until a position source aids the attitude
+        if not self.have_attitude or (self.at_rest and not self.pose_fresh) or (not self.have_pose and not self.have_position):
+            # gravity shows the tilt only at rest: before any position source aids the attitude, and on the
+            # ground (the fc says so, `at_rest`: a hovering multirotor's accelerometer reads level whatever
+            # its tilt); motion capture's attitude beats it when fresh
+            self._tilt_from_accel(r.accel_frd)
             qw, qx, qy, qz = self.quat
         ax, ay, az = r.accel_frd
         a_ned = (  # R(q) f + g
@@ -313,12 +327,17 @@ class Estimator:
         n = math.sqrt(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2)
         if abs(n - GRAVITY_M_S2) > 0.5:
             return  # accelerating: the accelerometer does not show gravity's direction
-        if not self.have_attitude:  # first sample: level from gravity at once
-            roll = math.atan2(-accel[1], -accel[2])
-            pitch = math.atan2(accel[0], math.hypot(accel[1], accel[2]))
-            from common.rotation import quat_from_euler
-
-            self.quat = quat_from_euler(roll, pitch, 0.0)
+        if not self.have_attitude:  # level from the mean gravity of the first ALIGN_SAMPLES, at once
+            a = self._align
+            a[0] += accel[0]
+            a[1] += accel[1]
+            a[2] += accel[2]
+            a[3] += 1
+            if a[3] < ALIGN_SAMPLES:
+                return
+            roll = math.atan2(-a[1], -a[2])
+            pitch = math.atan2(a[0], math.hypot(a[1], a[2]))
+            self.quat = quat_from_euler(roll, pitch, euler_from_quat(self.quat)[2])  # a heading learnt stays
             self.have_attitude = True
             return
         # Mahony: measured gravity direction v (down, in body) against the predicted one R^T e3;
@@ -558,7 +577,7 @@ class Estimator:
             self.rejected["gps"] += 1
             return
         self._took("gps", r.time_us)
-        k, kvd = self.k_gps, self.k_gps_vd
+        k, kvd = self.gps_gain(r.eph_m), self.k_gps_vd
         self._tilt_from_gps(r)
         def correct(xs):
             for a in range(2):
@@ -566,13 +585,56 @@ class Estimator:
             self._correct(xs, 2, kvd, r.velocity_ned[2] - xs[7])
 
         self._fuse(r.time_us, correct)
+        if not self.at_rest:
+            self._bias_to_tilt(self.cfg.gps_bias_tilt_gain)
+
+    def gps_gain(self, eph_m: float) -> tuple[tuple[float, ...], ...]:
+        """The GPS fix's Kalman gain for the noise it is worth: its eph, at least gps_pos_noise_m, rounded up
+        to GPS_NOISE_GRID_M (so a few gains serve every fix; each is computed once per process)."""
+        cfg = self.cfg
+        noise = cfg.gps_pos_noise_unknown_m if not math.isfinite(eph_m) or eph_m <= 0.0 else eph_m
+        noise = max(noise, cfg.gps_pos_noise_m)
+        level = next((g for g in GPS_NOISE_GRID_M if g >= noise - 1e-9), GPS_NOISE_GRID_M[-1])
+        return steady_state_gain(self.dt, self._steps_gps, cfg.accel_noise_m_s2, cfg.accel_bias_walk,
+                                 (level, cfg.gps_vel_noise_m_s), (0, 1))
+
+    def _bias_to_tilt(self, k: float) -> None:
+        """Move a fraction k of the horizontal accel-bias estimate into the attitude, as a tilt.
+
+        Airborne, the accelerometer cannot show tilt (it reads the thrust axis whatever the tilt), so an
+        attitude tilted by phi shows up in the position filters as a horizontal NED accel bias b = g (phi_e,
+        -phi_n). The controller computes acceleration from the attitude and the thrust, so it needs the tilt
+        that explains what GPS sees: each fix rotates the attitude by k b / g and takes k b out of the bias
+        states, the stored history included, so the replays of later delayed fixes stay consistent.
+        """
+        x = self.x
+        dbn, dbe = k * x[2], k * x[5]
+        if dbn == 0.0 and dbe == 0.0:
+            return
+        self._rotate_attitude(quat_from_rotation_vector(-dbe / GRAVITY_M_S2, dbn / GRAVITY_M_S2, 0.0),
+                              0 if self.history else None, body=False)
+        x[2] -= dbn
+        x[5] -= dbe
+        h = self.history
+        for j in range(len(h)):
+            tj, qj, xj, aj, dtj, fj = h[j]
+            xs = list(xj)
+            xs[2] -= dbn
+            xs[5] -= dbe
+            h[j] = (tj, qj, tuple(xs), (aj[0] - dbn, aj[1] - dbe, aj[2]), dtj, fj)
 
     def on_baro(self, r: BaroReading) -> None:
         """Fuse barometric altitude (down = offset - altitude) when there is no pose source."""
         if self._too_new(r.time_us, "baro"):
             return
-        if self.pose_fresh or self.baro_offset_m is None:
-            self.baro_offset_m = r.altitude_m + self.x[6]  # keep the offset current for a fallback
+        if self.pose_fresh or self._baro_n < BARO_ALIGN_READINGS:
+            # the offset of baro altitude from local down: the mean of the first BARO_ALIGN_READINGS (one
+            # reading carries its noise into the height for good), then kept current, smoothed as much, as a
+            # fallback while motion capture gives the height
+            self._baro_n += 1
+            sample = r.altitude_m + self.x[6]
+            off = self.baro_offset_m
+            self.baro_offset_m = sample if off is None else off + (sample - off) / min(self._baro_n, BARO_ALIGN_READINGS)
             self._took("baro", r.time_us)
             return
         down = self.baro_offset_m - r.altitude_m
@@ -591,8 +653,8 @@ class Estimator:
 
     def on_mag(self, r: MagReading) -> None:
         """Correct heading from the magnetometer when there is no pose source."""
-        if self.pose_fresh or self._too_new(r.time_us, "mag"):
-            return
+        if self.pose_fresh or not self.have_attitude or self._too_new(r.time_us, "mag"):
+            return  # (before the levelling the field's horizontal part is not known: wait for it)
         b = rotate_body_to_ned(self.quat, r.field_frd)
         heading_err = math.atan2(b[1], b[0]) - self.cfg.mag_declination_rad  # field points to magnetic north
         heading_err = (heading_err + math.pi) % (2.0 * math.pi) - math.pi

@@ -20,7 +20,7 @@ import math
 
 from common.failure_injection import InjectionRefused, read_injection
 from common.fastmav import FastPacker
-from common.geodesy import Home
+from common.geodesy import Origin
 from common.mav import PLANT_COMPONENT, PLANT_SYSTEM, mavlink
 from common.ratelog import Throttle
 from common.rotation import euler_from_quat
@@ -41,7 +41,7 @@ def custom_mode_of(main: float, sub: float) -> int:
 
 
 class GroundServices:
-    def __init__(self, fc, packer: FastPacker, home: Home, params_file: str | None = None) -> None:
+    def __init__(self, fc, packer: FastPacker, home: Origin, params_file: str | None = None) -> None:
         self.fc = fc
         self.commander = fc.commander
         self.packer = packer

@@ -18,7 +18,7 @@ import logging
 import math
 
 from common.fastmav import FastPacker
-from common.geodesy import Home
+from common.geodesy import Origin
 from common.mav import mavlink
 from common.ratelog import Throttle
 from fc.commander import Commander, MissionItem
@@ -38,7 +38,7 @@ GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_INT: 
                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True}
 
 
-def item_to_ned(msg, home: Home) -> MissionItem:
+def item_to_ned(msg, home: Origin) -> MissionItem:
     """A MISSION_ITEM_INT as a MissionItem in local NED, or ValueError(MAV_MISSION_RESULT, reason)."""
     kind = KINDS.get(msg.command)
     if kind is None:
@@ -83,7 +83,7 @@ def item_to_ned(msg, home: Home) -> MissionItem:
 
 
 class MissionService:
-    def __init__(self, commander: Commander, packer: FastPacker, home: Home, throttle: Throttle | None = None) -> None:
+    def __init__(self, commander: Commander, packer: FastPacker, home: Origin, throttle: Throttle | None = None) -> None:
         self.commander = commander
         self.throttle = throttle or Throttle(log)
         self.packer = packer

@@ -264,7 +264,8 @@ class FcServer:
 
     def status(self) -> Status:
         c = self.fc.commander
-        return Status(c.custom_mode, c.is_armed, c.landed_state, c.mission.current, len(self.ground.missions.items))
+        return Status(c.custom_mode, c.is_armed, c.landed_state, c.mission.current, len(self.ground.missions.items),
+                      c.home_ned)
 
     def _set_message_interval(self, m) -> int | tuple[int, list[bytes]]:
         """SET_MESSAGE_INTERVAL: param1 a message id, param2 the interval in us (-1 stop, 0 default)."""

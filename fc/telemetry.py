@@ -17,7 +17,7 @@ import math
 from typing import NamedTuple
 
 from common.fastmav import FastPacker, msg_id
-from common.geodesy import Home
+from common.geodesy import Origin
 from common.mav import mavlink, wire_int
 from common.rotation import euler_from_quat
 from fc.commander import PX4_AUTO_READY
@@ -89,12 +89,13 @@ class Status(NamedTuple):
     landed_state: int = mavlink.MAV_LANDED_STATE_ON_GROUND
     mission_seq: int = 0
     mission_total: int = 0
+    home_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)  # where it armed (PX4's home), local NED m
 
 
 class Telemetry:
-    def __init__(self, packer: FastPacker, home: Home | None = None) -> None:
+    def __init__(self, packer: FastPacker, home: Origin | None = None) -> None:
         self.packer = packer
-        self.home = home or Home()
+        self.home = home or Origin()
         self.intervals_us = dict(DEFAULT_INTERVALS_US)
         self._next_us = {name: 0 for name in self.intervals_us}
         self._earliest_us = 0  # the soonest any stream is due: most ticks stop at this one comparison
@@ -158,9 +159,10 @@ class Telemetry:
         if name == "MISSION_CURRENT":
             return [self.mission_current(status)]
         if name == "HOME_POSITION":
-            h = self.home
-            return [pack("HOME_POSITION", round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), round(h.alt_m * 1000),
-                         0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)]
+            hn = status.home_ned
+            lat, lon, alt = self.home.to_geodetic(*hn)
+            return [pack("HOME_POSITION", wire_int(lat * 1e7, *INT32), wire_int(lon * 1e7, *INT32),
+                         wire_int(alt * 1000, *INT32), *hn, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)]
         if name == "SYSTEM_TIME":
             return [pack("SYSTEM_TIME", unix_us, ms)]
         if name == "GPS_RAW_INT":

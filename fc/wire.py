@@ -2,7 +2,8 @@
 
 HIL_SENSOR becomes an IMU reading (accel and gyro bits set), a barometric altitude and a magnetometer
 reading (their bits set); ODOMETRY a pose (frame LOCAL_NED, child BODY_FRD); HIL_GPS a NED fix about
-home; HIL_STATE_QUATERNION a ground-truth estimate (for EST_SOURCE = 1, never flown on otherwise).
+home; HIL_STATE_QUATERNION a ground-truth estimate (for EST_SOURCE = 1, never flown on otherwise). Unless
+`fc.home` fixes it, the first good fix (GPS or HIL_STATE_QUATERNION) sets home, the origin of local NED.
 
 The clock and the frame are PX4's (SimulatorMavlink's handle_message_hil_sensor): a frame is a
 HIL_SENSOR of instance 0 that moves the clock forward (one stamped at the clock again is the same
@@ -28,9 +29,10 @@ Every refusal is counted by kind (`refusals`) and logged rate-limited.
 from __future__ import annotations
 
 import logging
+import math
 
 from common.fastmav import FastPacker, Lazy
-from common.geodesy import Home
+from common.geodesy import Origin
 from common.mav import mavlink
 from common.ratelog import Throttle
 from fc.estimator import BaroReading, Estimate, GpsReading, ImuReading, MagReading, PoseReading
@@ -61,7 +63,7 @@ class SimDecoder:
     LAZY = ("HIL_STATE_QUATERNION", "ODOMETRY", "HIL_GPS")  # unpacked off the critical path, or only if used
     SKIP = ("DEBUG_VECT",)  # the plant's disturbance report is for the log, not for the fc
 
-    def __init__(self, fc, home: Home) -> None:
+    def __init__(self, fc, home: Origin) -> None:
         self.fc = fc
         self.est = fc.estimator
         self.health = fc.health
@@ -205,7 +207,12 @@ class SimDecoder:
             return False
         if t == "HIL_STATE_QUATERNION":  # ground truth: kept undecoded unless flown on (EST_SOURCE = 1)
             if self._sample_time_ok(msg.time_usec, "hil_state_quaternion"):
-                if not self.fc.use_truth or _truth_ok(msg):
+                checked = not self.fc.use_truth and self.home.known
+                if checked or _truth_ok(msg):
+                    # the truth's fix sets home once it can be related to the local frame: flown on, or an estimate
+                    # that has its position (from motion capture: a pose may come a few ms after the first truth)
+                    if not self.home.known and (self.fc.use_truth or self.est.have_position):
+                        self.learn_home_from_truth(msg)
                     self.fc.truth_msg = msg
                 else:
                     self._refuse("hil_state_quaternion_value")
@@ -238,8 +245,29 @@ class SimDecoder:
             return
         self.last_gps = msg
         if msg.fix_type >= 3:
+            if not self.home.known:
+                self._learn_home(msg.lat, msg.lon, msg.alt, "GPS")
             n, e, d = self.home.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-            self._feed("gps", GpsReading(msg.time_usec, (n, e, d), (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01)))
+            eph = msg.eph * 0.01 if msg.eph != 65535 else math.nan  # cm; UINT16_MAX: unknown
+            self._feed("gps", GpsReading(msg.time_usec, (n, e, d), (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01), eph))
+
+
+    def learn_home_from_truth(self, msg) -> None:
+        m = msg.decode() if isinstance(msg, Lazy) else msg
+        self._learn_home(m.lat, m.lon, m.alt, "ground truth (HIL_STATE_QUATERNION)")
+
+    def _learn_home(self, lat_e7: int, lon_e7: int, alt_mm: int, source: str) -> None:
+        """The first good fix sets the origin of local NED (PX4's EKF2 origin), mapped to where the estimate
+        already is: a frame motion capture started keeps its coordinates."""
+        est = self.est
+        at = est.estimate().position_ned if (est.have_position or est.have_pose) else (0.0, 0.0, 0.0)
+        lat, lon, alt = lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3
+        if self.home.learn(lat, lon, alt, at, source):
+            text = f"Home set from {source}: {lat:.7f}, {lon:.7f}, {alt:.2f} m AMSL"
+            log.info("%s (the fix at local NED %.2f, %.2f, %.2f m)", text, *at)
+            self.fc.commander.events.append((mavlink.MAV_SEVERITY_INFO, text))
+        else:
+            self._refuse("home_fix", (lat, lon, alt))
 
 
 def is_rotation(q) -> bool:
@@ -259,7 +287,7 @@ def _truth_ok(msg) -> bool:
             and within((msg.rollspeed, msg.pitchspeed, msg.yawspeed), TRUTH_RATE_MAX_RAD_S))
 
 
-def truth_estimate(msg, home: Home) -> Estimate:
+def truth_estimate(msg, home: Origin) -> Estimate:
     """Ground truth of a HIL_STATE_QUATERNION (to the wire's cm and degE7 precision)."""
     msg = msg.decode() if isinstance(msg, Lazy) else msg
     n, e, d = home.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)

@@ -31,7 +31,7 @@ Gazebo's plugin uses; every message its own datagram or TCP send, as both simula
 - Baro: ISA pressure at the true altitude AMSL (+ noise), pressure_alt the altitude that pressure means.
 - Sensor sets: "imu-only" (accel + gyro bits only, mag and pressure zero, no HIL_GPS, no ODOMETRY);
   "full" (+ mag and baro at 50 Hz in HIL_SENSOR with their bits, + HIL_GPS at 10 Hz, fix 3, degE7, mm
-  AMSL, cm/s NED, cog cdeg, 10 satellites); "mocap" (full + ODOMETRY at 100 Hz, frame LOCAL_NED, child
+  AMSL, cm/s NED, cog cdeg, 10 satellites, eph/epv its noise std in cm, as Gazebo's GPS plugin reports its own); "mocap" (full + ODOMETRY at 100 Hz, frame LOCAL_NED, child
   BODY_FRD: NED position about home, attitude, body FRD velocity and rates, unknown covariance, the
   way the Gazebo plugin forwards a vision/odometry source).
 - Order: `hil_sensor="first"` (Gazebo: HIL_SENSOR, then HIL_STATE_QUATERNION, then the rest) or
@@ -416,7 +416,7 @@ class ForeignPlant:
             glat, glon, galt = ned_to_geodetic(self.home, n + self._gauss(sh), e + self._gauss(sh), d + self._gauss(sv))
             vn, ve, vd = (v + self._gauss(GPS_VEL_NOISE) for v in b.vel)
             others.append(self.mav.hil_gps_encode(
-                t_us, 3, round(glat * 1e7), round(glon * 1e7), round(galt * 1000), 30, 50,
+                t_us, 3, round(glat * 1e7), round(glon * 1e7), round(galt * 1000), round(sh * 100), round(sv * 100),
                 _clamp_int(math.hypot(vn, ve) * 100, 0, 65534), _clamp_int(vn * 100, -32767, 32767),
                 _clamp_int(ve * 100, -32767, 32767), _clamp_int(vd * 100, -32767, 32767),
                 _clamp_int(math.degrees(math.atan2(ve, vn)) % 360.0 * 100, 0, 35999), 10))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from common.rotation import quat_from_euler
-from fc.estimator import Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
+from fc.estimator import ALIGN_SAMPLES, Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
 
 
 def truth(t, accel):
@@ -130,19 +130,25 @@ def test_magnetometer_brings_the_heading_round_with_the_declination():
 
 
 def test_gps_aided_tilt_removes_an_attitude_error_the_accelerometer_cannot_see():
-    """Hovering on GPS with a 3 deg roll error: only the GPS-aided correction can see it."""
+    """Hovering on GPS with a 3 deg roll error: only GPS-aided corrections can see it. Two of them: the
+    specific force against the acceleration between fixes, and the horizontal accel bias the position
+    filters learn (a tilt shows there as g times the angle), moved into the attitude."""
     from common.rotation import euler_from_quat
 
-    def final_roll(gain, bias_gain):
-        est = Estimator(EstimatorConfig(gps_tilt_gain=gain, gps_bias_gain=bias_gain))
-        est.on_imu(ImuReading(0, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0)))
-        est.on_gps(GpsReading(0, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0)))
+    def final_roll(**gains):
+        est = Estimator(EstimatorConfig(**gains))
+        for k in range(ALIGN_SAMPLES):  # levelled from gravity, on the ground
+            est.on_imu(ImuReading(k * 4000, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0)))
+        est.on_gps(GpsReading(k * 4000, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0)))
         est.quat = quat_from_euler(math.radians(3.0), 0.0, 0.3)
-        for k in range(1, 250 * 30):
+        for k in range(ALIGN_SAMPLES, 250 * 30):
             est.on_imu(ImuReading(k * 4000, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0)))
             if k % 25 == 0:
-                est.on_gps(GpsReading(k * 4000, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0)))
+                est.on_gps(GpsReading(k * 4000, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), 0.3))
         return abs(math.degrees(euler_from_quat(est.quat)[0]))
 
-    assert final_roll(0.0, 0.0) > 2.9  # without it the error stays
-    assert final_roll(EstimatorConfig().gps_tilt_gain, EstimatorConfig().gps_bias_gain) < 1.0
+    off = dict(gps_tilt_gain=0.0, gps_bias_gain=0.0, gps_bias_tilt_gain=0.0)
+    assert final_roll(**off) > 2.9  # without them the error stays
+    assert final_roll(**{**off, "gps_tilt_gain": EstimatorConfig().gps_tilt_gain}) < 1.0
+    assert final_roll(**{**off, "gps_bias_tilt_gain": EstimatorConfig().gps_bias_tilt_gain}) < 0.1
+    assert final_roll() < 0.1

@@ -197,10 +197,6 @@ def test_a_mocap_hil_sensor_last_tcp_heading_0_default_home():
     judge(*fly(plant, extra))
 
 
-B_NOT_YET = pytest.mark.xfail(strict=True, reason="issue 10 item 5 not built yet: the fc takes its home from plant.home, not from the vehicle, so the fixes of a plant at another home are refused and it never arms; at the default home the GPS-only estimate still hovers ~17 cm off (tilt 0.6-0.9 deg off at arming)")
-
-
-@B_NOT_YET
 def test_b_full_sensors_hil_sensor_first_udp_heading_90_another_home():
     plant, extra = variant("b", 2)
     judge(*fly(plant, extra))
@@ -229,7 +225,7 @@ def test_c_imu_only_truth_fed_rates_from_the_gyro_tcp_heading_45():
     judge(*fly(plant, extra))
 
 
-@pytest.mark.parametrize("name", ["a", pytest.param("b", marks=B_NOT_YET), "c-truth"])
+@pytest.mark.parametrize("name", ["a", "b", "c-truth"])
 def test_same_seed_same_flight_in_lockstep(name):
     """Two runs of a variant with one seed give the same record frame by frame; another seed gives another
     (the noise is real). The first 8 s (spin-up, take-off) are enough to tell."""
