@@ -24,6 +24,7 @@ from fc.gains import GainCheck, check_sliding_gains
 from fc.health import Health, HealthReport
 from fc.mixer import Mixer
 from fc.params import ParameterStore
+from fc.simsensors import SimulatedSensorsConfig
 from common.vehicle import Vehicle, load_vehicle
 
 log = logging.getLogger("quadsitl.fc")
@@ -57,6 +58,7 @@ class FcConfig:
     home: Home | None = spec(None, doc="the geodetic origin of the fc's local NED, fixed; default: learnt from the "
                                        "first good fix the plant sends (GPS or HIL_STATE_QUATERNION), as PX4 does")
     timing: FcTimingConfig = spec(default_factory=FcTimingConfig)
+    simulated_sensors: SimulatedSensorsConfig = spec(default_factory=SimulatedSensorsConfig)
 
 
 def build_fc_config(section) -> FcConfig:
@@ -65,7 +67,7 @@ def build_fc_config(section) -> FcConfig:
     if params is not None and not isinstance(params, dict):
         raise ConfigError("fc.params: must be a mapping of NAME: value")
     cfg = build(FcConfig, data, "fc")
-    return FcConfig(cfg.vehicle, params, cfg.home, cfg.timing)
+    return FcConfig(cfg.vehicle, params, cfg.home, cfg.timing, cfg.simulated_sensors)
 
 
 class TickResult(NamedTuple):
@@ -84,7 +86,7 @@ class TickResult(NamedTuple):
 
 class FlightComputer:
     def __init__(self, vehicle: Vehicle, params: ParameterStore, flight: FlightConfig, home: Origin,
-                 timing: FcTimingConfig | None = None) -> None:
+                 timing: FcTimingConfig | None = None, simulated_sensors: SimulatedSensorsConfig | None = None) -> None:
         self.vehicle = vehicle
         self.params = params
         self.home = home
@@ -99,6 +101,7 @@ class FlightComputer:
         self.health = Health(self.estimator, self.commander.events)  # its texts go out with the commander's
         self.truth_msg = None  # the latest HIL_STATE_QUATERNION, for EST_SOURCE = 1
         self.timing = timing or FcTimingConfig()  # faults the server injects into this loop
+        self.simulated_sensors = simulated_sensors or SimulatedSensorsConfig()  # models for SENS_EN_*SIM
         self.gain_check: GainCheck = self.apply_params()
 
     def apply_params(self) -> GainCheck:
@@ -200,4 +203,4 @@ def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> Flig
     vehicle = fc_vehicle(scenario, vehicle_arg)
     params = ParameterStore(fc_cfg.params)
     home = Origin(fc_cfg.home, fixed=True) if fc_cfg.home is not None else Origin()
-    return FlightComputer(vehicle, params, flight, home, fc_cfg.timing)
+    return FlightComputer(vehicle, params, flight, home, fc_cfg.timing, fc_cfg.simulated_sensors)

@@ -53,6 +53,9 @@ PARAMS: tuple[Param, ...] = (
     Param("EST_ATT_GAIN", "float", 0.05, 0.0, 1.0, "", "pose attitude correction per sample"),
     Param("EST_GPS_P_NOISE", "float", 0.01, 0.01, 10.0, "m", "GPS position noise the estimator assumes at least (a fix's own eph when larger; PX4's EKF2_GPS_P_NOISE)"),
     Param("EST_GPS_V_NOISE", "float", 0.1, 0.01, 5.0, "m/s", "GPS velocity noise the estimator assumes (PX4's EKF2_GPS_V_NOISE)"),
+    Param("SENS_EN_GPSSIM", "int", 0, 0, 2, "", "GPS simulated from the plant's ground truth: 0 never, 1 always (the plant's own ignored), 2 when the plant sends none (fc/simsensors.py)"),
+    Param("SENS_EN_BAROSIM", "int", 0, 0, 2, "", "barometer simulated from ground truth: 0 never, 1 always, 2 when the plant sends none"),
+    Param("SENS_EN_MAGSIM", "int", 0, 0, 2, "", "magnetometer simulated from ground truth: 0 never, 1 always, 2 when the plant sends none"),
     Param("EST_MAG_DECL", "float", 2.71, -180.0, 180.0, "deg", "magnetic declination (PX4 SITL home: 2.71)"),
     # PX4's names for what ground stations read and set (fc/commander.py gives each its effect)
     Param("MIS_TAKEOFF_ALT", "float", 2.5, 0.5, 100.0, "m", "take-off altitude above home (NAV_TAKEOFF without one)"),

@@ -109,7 +109,7 @@ class FcServer:
                                idempotent=True)
         self.commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._set_message_interval, idempotent=True)
         self.commands.register(mavlink.MAV_CMD_GET_HOME_POSITION, self._home_position, idempotent=True)
-        self.decoder = SimDecoder(fc, fc.home)
+        self.decoder = SimDecoder(fc, fc.home, seed)
         self.throttle = Throttle(log)
         self._gcs_datagrams: deque[bytes] = deque()  # read, not parsed yet
         self._gcs_messages: deque = deque()  # parsed, not handled yet

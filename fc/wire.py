@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import NamedTuple
 
 from common.fastmav import FastPacker, Lazy
 from common.geodesy import Origin
@@ -37,6 +38,7 @@ from common.mav import mavlink
 from common.ratelog import Throttle
 from fc.estimator import BaroReading, Estimate, GpsReading, ImuReading, MagReading, PoseReading
 from fc.health import within
+from fc.simsensors import SOURCES as SIM_SOURCES, SimulatedSensors
 
 ACCEL_GYRO_BITS = 0b111111
 MAG_BITS = 0b111000000
@@ -63,7 +65,7 @@ class SimDecoder:
     LAZY = ("HIL_STATE_QUATERNION", "ODOMETRY", "HIL_GPS")  # unpacked off the critical path, or only if used
     SKIP = ("DEBUG_VECT",)  # the plant's disturbance report is for the log, not for the fc
 
-    def __init__(self, fc, home: Origin) -> None:
+    def __init__(self, fc, home: Origin, seed: int = 0) -> None:
         self.fc = fc
         self.est = fc.estimator
         self.health = fc.health
@@ -86,6 +88,11 @@ class SimDecoder:
         self.refusals: dict[str, int] = {}
         self.early = 0  # samples before the first frame (no clock yet to judge their stamps by)
         self.throttle = Throttle(log)
+        self.empty_fields = 0  # HIL_SENSOR baro or mag flagged new but all zero: taken as not sent
+        # GPS, baro and mag from ground truth for a plant without them (SENS_EN_*SIM; fc/simsensors.py)
+        self.sim = SimulatedSensors(fc.simulated_sensors, fc.params, home, seed,
+                                    lambda severity, text: fc.commander.events.append((severity, text)),
+                                    _truth_ok, self.learn_home_from_truth)
 
     def _refuse(self, kind: str, value=None) -> None:
         self.refused += 1
@@ -93,26 +100,36 @@ class SimDecoder:
         self.throttle(f"sim_{kind}", "sim link: refused %s (%s)", kind, value)
 
     def fuse_deferred(self) -> None:
-        """Fuse the readings held back while the frame was being answered."""
+        """Fuse the readings held back while the frame was being answered, and any simulated ones due."""
         for fuse, reading in self.deferred:
             fuse(reading)
         self.deferred.clear()
+        if self.fc.truth_msg is not None and self.clock_us >= 0:
+            for source, reading in self.sim.step(self.clock_us, self.fc.truth_msg):
+                if source == "gps":
+                    self.last_gps = simulated_hil_gps(reading, self.home)
+                self._feed(source, reading, simulated=True)
 
-    def _feed(self, source: str, reading) -> None:
+    def _feed(self, source: str, reading, simulated: bool = False) -> None:
         """One reading into the estimator, if fc/health.py admits it (plausible, not stuck); health hears
-        whether the estimator took it (its gates and stamp checks may not)."""
+        whether the estimator took it (its gates and stamp checks may not). A plant's GPS, baro or mag
+        reading is not used while that sensor is simulated with SENS_EN_*SIM = 1 (`_baro`, `_mag`, `_gps`)."""
         health = self.health
         if health.admit(source, reading):
+            if not simulated and source in SIM_SOURCES:
+                self.sim.plant_reading(source)  # the plant has this sensor (in auto, its own wins)
             before = self.est.fused[source]
             self._fuse[source](reading)
             if self.est.fused[source] != before:
                 health.fused(source)
 
     def _baro(self, r: BaroReading) -> None:
-        self._feed("baro", r)
+        if not self.sim.ignores("baro"):
+            self._feed("baro", r)
 
     def _mag(self, r: MagReading) -> None:
-        self._feed("mag", r)
+        if not self.sim.ignores("mag"):
+            self._feed("mag", r)
 
     def _advance_clock(self, time_usec: int) -> bool:
         """A frame ends at time_usec: move the clock if it is believable (see the module docstring).
@@ -226,9 +243,15 @@ class SimDecoder:
         if bits & ACCEL_GYRO_BITS == ACCEL_GYRO_BITS:
             self._feed("imu", ImuReading(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
         if bits & BARO_ALT_BIT:
-            self.deferred.append((self._baro, BaroReading(t, msg.pressure_alt)))
+            if msg.pressure_alt == 0.0 and msg.abs_pressure == 0.0:
+                self.empty_fields += 1  # flagged, but zero: a plant without a barometer
+            else:
+                self.deferred.append((self._baro, BaroReading(t, msg.pressure_alt)))
         if bits & MAG_BITS == MAG_BITS:
-            self.deferred.append((self._mag, MagReading(t, (msg.xmag, msg.ymag, msg.zmag))))
+            if msg.xmag == 0.0 and msg.ymag == 0.0 and msg.zmag == 0.0:
+                self.empty_fields += 1
+            else:
+                self.deferred.append((self._mag, MagReading(t, (msg.xmag, msg.ymag, msg.zmag))))
 
 
     def _pose(self, msg) -> None:
@@ -239,6 +262,8 @@ class SimDecoder:
         self._feed("pose", PoseReading(msg.time_usec, (msg.x, msg.y, msg.z), tuple(msg.q), (msg.vx, msg.vy, msg.vz)))
 
     def _gps(self, msg) -> None:
+        if self.sim.ignores("gps"):
+            return
         msg = msg.decode() if isinstance(msg, Lazy) else msg
         if not on_earth(msg.lat, msg.lon):
             self._refuse("hil_gps_position", (msg.lat, msg.lon))
@@ -263,11 +288,35 @@ class SimDecoder:
         at = est.estimate().position_ned if (est.have_position or est.have_pose) else (0.0, 0.0, 0.0)
         lat, lon, alt = lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3
         if self.home.learn(lat, lon, alt, at, source):
-            text = f"Home set from {source}: {lat:.7f}, {lon:.7f}, {alt:.2f} m AMSL"
-            log.info("%s (the fix at local NED %.2f, %.2f, %.2f m)", text, *at)
-            self.fc.commander.events.append((mavlink.MAV_SEVERITY_INFO, text))
+            log.info("home: %.7f, %.7f, %.2f m AMSL from %s (the fix at local NED %.2f, %.2f, %.2f m)",
+                     lat, lon, alt, source, *at)
+            self.fc.commander.events.append((mavlink.MAV_SEVERITY_INFO, f"Home set from {source.split(' (')[0]}"))
         else:
             self._refuse("home_fix", (lat, lon, alt))
+
+
+class SimulatedFix(NamedTuple):
+    """A simulated GPS fix in HIL_GPS's fields and units, for GPS_RAW_INT."""
+
+    time_usec: int
+    fix_type: int
+    lat: int
+    lon: int
+    alt: int
+    eph: int
+    epv: int
+    vel: int
+    cog: int
+    satellites_visible: int
+
+
+def simulated_hil_gps(r: GpsReading, home: Origin) -> SimulatedFix:
+    lat, lon, alt = home.to_geodetic(*r.position_ned)
+    vn, ve, _ = r.velocity_ned
+    cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100) % 36000
+    eph = min(65534, round(r.eph_m * 100)) if math.isfinite(r.eph_m) else 65535
+    return SimulatedFix(r.time_us, 3, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), eph, eph,
+                        min(65534, round(math.hypot(vn, ve) * 100)), cog, 10)
 
 
 def is_rotation(q) -> bool:

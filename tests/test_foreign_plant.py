@@ -80,7 +80,7 @@ def cubic(t: float, t0: float, start, delta, duration: float):
     return tuple(a + d * f for a, d in zip(start, delta))
 
 
-def judge(rec, fc) -> dict:
+def judge(rec, fc, hover_tol_m: float = HOVER_TOL_M, rms_tol_m: float = RMS_TOL_M) -> dict:
     """The flight's figures from the plant's own record; asserts each part of the criterion."""
     log = "\n".join(fc.stderr.splitlines()[-25:])
     where = f"(plant run ended: {rec.ended!r}, frames {len(rec.t_us)}, resends {rec.resends}, " \
@@ -122,8 +122,8 @@ def judge(rec, fc) -> dict:
     figures["end_t_s"] = t[last]
     print("foreign-plant flight:", {k: (round(v, 4) if isinstance(v, float) else v) for k, v in figures.items()})
 
-    assert hover_err <= HOVER_TOL_M, f"hover: {hover_err * 100:.1f} cm from the hover point (max over the settled hold) {where}"
-    assert rms <= RMS_TOL_M, f"cubic move: {rms * 100:.1f} cm RMS {where}"
+    assert hover_err <= hover_tol_m, f"hover: {hover_err * 100:.1f} cm from the hover point (max over the settled hold) {where}"
+    assert rms <= rms_tol_m, f"cubic move: {rms * 100:.1f} cm RMS {where}"
     tail = range(max(0, last - LANDED_FRAMES), last + 1)  # the fc lingers 0.5 s after its landing: 125 frames
     assert all(rec.grounded[i] and not rec.armed[i] for i in tail), \
         f"not landed at the end: grounded={rec.grounded[last]} armed={rec.armed[last]} height {-rec.pos[last][2]:.2f} m {where}"
@@ -185,6 +185,13 @@ VARIANTS = {  # the plant of each variant of the done-criterion, and what the fc
     "c": (dict(transport="tcpin", hil_sensor="first", sensors="imu-only", heading_deg=45.0), []),
     "c-truth": (dict(transport="tcpin", hil_sensor="first", sensors="imu-only", heading_deg=45.0), ["fc.params.EST_SOURCE=1"]),
 }
+# item 3: the fc simulates GPS, baro and mag from the ground truth of an imu-only plant (SENS_EN_*SIM = 2, auto);
+# its GPS model as good as variant b's receiver (the default model is a 0.3 m GPS: test_c_..._gps_grade)
+SIM_AUTO = ["fc.params.SENS_EN_GPSSIM=2", "fc.params.SENS_EN_BAROSIM=2", "fc.params.SENS_EN_MAGSIM=2"]
+SIM_GPS_CM = ["fc.simulated_sensors.gps.horizontal_noise_std_m=0.01", "fc.simulated_sensors.gps.vertical_noise_std_m=0.02",
+              "fc.simulated_sensors.gps.velocity_noise_std_m_s=0.02", "fc.simulated_sensors.gps.position_bias_walk_m_sqrt_s=0.0"]
+VARIANTS["c"] = (VARIANTS["c"][0], SIM_AUTO + SIM_GPS_CM)
+VARIANTS["c-gps-grade"] = (VARIANTS["c"][0], SIM_AUTO)
 
 
 def variant(name: str, seed: int, **more):
@@ -202,13 +209,18 @@ def test_b_full_sensors_hil_sensor_first_udp_heading_90_another_home():
     judge(*fly(plant, extra))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 item 3 not built yet: the fc does not synthesise GPS, baro and mag "
-                                        "from HIL_STATE_QUATERNION, so it never arms on accel + gyro + ground truth")
 def test_c_imu_only_with_ground_truth_tcp_heading_45():
-    """The fc's own estimator on accel + gyro + HIL_STATE_QUATERNION only: it must synthesise GPS, baro and
-    mag from the ground truth (item 3)."""
+    """The fc's own estimator on accel + gyro + HIL_STATE_QUATERNION only: it simulates GPS, baro and mag from
+    the ground truth (item 3), the GPS a centimetre receiver."""
     plant, extra = variant("c", 3)
     judge(*fly(plant, extra))
+
+
+def test_c_imu_only_with_ground_truth_gps_grade():
+    """The same with the default models (our plant's: a 0.3 m GPS with a 2 cm/sqrt(s) bias walk): a GPS flight,
+    decimetres, not centimetres (seed 3: hover 27 cm, move 30 cm RMS)."""
+    plant, extra = variant("c-gps-grade", 3)
+    judge(*fly(plant, extra), hover_tol_m=0.6, rms_tol_m=0.6)
 
 
 def test_c_imu_only_truth_fed_tcp_heading_45():
@@ -225,7 +237,7 @@ def test_c_imu_only_truth_fed_rates_from_the_gyro_tcp_heading_45():
     judge(*fly(plant, extra))
 
 
-@pytest.mark.parametrize("name", ["a", "b", "c-truth"])
+@pytest.mark.parametrize("name", ["a", "b", "c", "c-truth"])
 def test_same_seed_same_flight_in_lockstep(name):
     """Two runs of a variant with one seed give the same record frame by frame; another seed gives another
     (the noise is real). The first 8 s (spin-up, take-off) are enough to tell."""
