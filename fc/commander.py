@@ -102,10 +102,13 @@ class MissionItem:
     """A mission item the commander can fly, already in local NED (seq as on the wire)."""
 
     seq: int
-    kind: str  # "waypoint", "takeoff", "land", "return"
+    kind: str  # "waypoint", "takeoff", "land", "return", "speed" (DO_CHANGE_SPEED), "ignored" (a payload item)
     pos_ned: tuple[float, float, float]  # NaN for "here" on an axis
-    hold_s: float = 0.0
+    hold_s: float = 0.0  # inf: until moved on (LOITER_UNLIM)
     yaw_rad: float = math.nan
+    speed_m_s: float = math.nan  # "speed": the legs' horizontal speed from here on (NaN: no change)
+    note: str = ""  # "ignored": what it was for (camera, gimbal, ROI, servo)
+    command: int = 0  # the MAV_CMD it came as
 
 
 @dataclass
@@ -124,6 +127,7 @@ class _Mission:
     current: int = 0
     reached_at: float | None = None
     finished: bool = False
+    speed_m_s: float = math.nan  # set by DO_CHANGE_SPEED items flown so far (NaN: MPC_XY_VEL_MAX)
 
 
 class Commander:
@@ -408,9 +412,18 @@ class Commander:
         return OK
 
     def set_mission(self, items: list[MissionItem]) -> Answer:
-        if self.mode == "mission" and self.armed and not self.landed and not self.mission.finished:
-            return Answer(False, "Mission update denied: a mission is running")
+        """A new mission; one uploaded while a mission flies replaces it and is flown from its first item, from
+        where the vehicle is stopping (PX4 switches to the new one)."""
+        flying = self.mode == "mission" and self.armed and not self.landed and not self.mission.finished
         self.mission = _Mission(list(items))
+        if flying:
+            if not self.mission.items:
+                self._say(SEVERITY_INFO, "Mission cleared: holding")
+                self.mode = "hold"
+                self._hold_here()
+            else:
+                self._say(SEVERITY_INFO, "Mission updated: flying the new one")
+                self._fly_item(self.last_t, [], self._stop_point())
         return OK
 
     def start_mission(self, t: float) -> Answer:
@@ -496,6 +509,26 @@ class Commander:
             self._say(SEVERITY_WARNING, "Data link lost" + (f": switching to {action.capitalize()}" if action else ""))
             if action is not None:
                 self._switch(t, action)
+
+    def battery_level(self, level: int, t: float) -> None:
+        """PX4's battery failsafe on a new level (fc/battery.py): said once per level; COM_LOW_BAT_ACT 2 lands at
+        critical, 3 returns at critical and lands at emergency; 0 only warns."""
+        if level == 0:
+            return
+        act = int(self.params["COM_LOW_BAT_ACT"])
+        action = None
+        if level == 2:
+            action = {2: "land", 3: "return"}.get(act)
+        elif level == 3 and act in (2, 3):
+            action = "land"
+        name = ("", "Low", "Critical", "Emergency")[level]
+        advice = {None: ("Return advised", "Landing advised", "Land now"), "land": ("",) * 3,
+                  "return": ("",) * 3}[action][level - 1]
+        what = f"switching to {action.capitalize()}" if action is not None else advice
+        self._say(SEVERITY_WARNING if level == 1 else SEVERITY_CRITICAL, f"{name} battery level: {what}")
+        if action is not None and self._in_air() and self.mode != action:
+            self._take_over()
+            self._switch(t, action)
 
     def _in_air(self) -> bool:
         if self.plan is not None:
@@ -782,6 +815,16 @@ class Commander:
     def _fly_item(self, t: float, prefix: list[tuple[float, float, float]], here: tuple[float, float, float]) -> None:
         """Fly to the current item (after `prefix`, the inserted take-off), from `here`."""
         m = self.mission
+        while m.items[m.current].kind in ("speed", "ignored"):  # DO items take effect at once, in order
+            item = m.items[m.current]
+            if item.kind == "speed" and not math.isnan(item.speed_m_s):
+                m.speed_m_s = item.speed_m_s
+            self.reached.append(item.seq)
+            if m.current + 1 >= len(m.items):
+                self._mission_done()
+                self._hold_here()
+                return
+            m.current += 1
         item = m.items[m.current]
         home = self._home()
         if item.kind == "land":
@@ -796,7 +839,15 @@ class Commander:
         target = tuple(h if math.isnan(v) else v for v, h in zip(item.pos_ned, here))
         if math.isfinite(item.yaw_rad):
             self.yaw = item.yaw_rad
-        self._fly([*prefix, target], "next", t)  # type: ignore[list-item]
+        self._fly([*prefix, target], "next", t, self._mission_limits())  # type: ignore[list-item]
+
+    def _mission_limits(self) -> Limits | None:
+        """The legs' limits: DO_CHANGE_SPEED's speed, never above MPC_XY_VEL_MAX (None: the defaults)."""
+        speed = self.mission.speed_m_s
+        if math.isnan(speed):
+            return None
+        lim = self._limits()
+        return Limits(min(speed, lim.xy_speed), lim.up_speed, lim.down_speed, lim.xy_accel, lim.z_accel)
 
     def _mission_arrived(self, t: float) -> None:
         m = self.mission

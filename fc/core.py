@@ -18,6 +18,7 @@ from common.config import ConfigError, build, spec
 from common.geodesy import Home, Origin
 from fc.controller import ControlOutput, PaperController
 from fc.estimator import Estimate, Estimator, EstimatorConfig
+from fc.battery import Battery
 from fc.commander import LANDED_ON_GROUND, Commander
 from fc.flight import PHASES, FlightConfig, Setpoint
 from fc.gains import GainCheck, check_sliding_gains
@@ -102,6 +103,7 @@ class FlightComputer:
         self.truth_msg = None  # the latest HIL_STATE_QUATERNION, for EST_SOURCE = 1
         self.timing = timing or FcTimingConfig()  # faults the server injects into this loop
         self.simulated_sensors = simulated_sensors or SimulatedSensorsConfig()  # models for SENS_EN_*SIM
+        self.battery = Battery(params, vehicle)
         self.gain_check: GainCheck = self.apply_params()
 
     def apply_params(self) -> GainCheck:
@@ -158,6 +160,9 @@ class FlightComputer:
         else:
             ctrl = self.controller.update(est, sp.ref, sp.yaw_rad)
             controls = self.mixer.mix(ctrl.thrust_n, ctrl.torque_frd_nm).controls
+        level = self.battery.state.level
+        if self.battery.step(t_us, controls, sp.armed).level != level:
+            self.commander.battery_level(self.battery.state.level, t)
         return TickResult(controls, sp.armed, sp, ctrl, est, nav)
 
 

@@ -9,6 +9,10 @@ Every frame gets the same limits (MAX_RANGE_M from home, 0.5..1000 m up); a para
 means "the default", as PX4 reads it, and one that is infinite is refused; a legacy MISSION_ITEM whose
 x or y does not fit the MISSION_ITEM_INT it is stored as is refused, so a download never has to pack
 an impossible value.
+Items PX4 flies: waypoints, take-off, land, return, LOITER_TIME (a waypoint held param1 s), LOITER_UNLIM (held
+until moved on), DO_CHANGE_SPEED (the horizontal speed of the legs after it, clamped to MPC_XY_VEL_MAX);
+payload items (camera, gimbal, ROI, servo: IGNORED) are kept, downloaded as sent and flown past, and the
+upload says how many. A new upload while a mission flies replaces it, flown from its first item.
 Fence and rally points are not kept: uploads of them are refused, downloads are empty.
 """
 
@@ -33,13 +37,33 @@ INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 KINDS = {
     mavlink.MAV_CMD_NAV_WAYPOINT: "waypoint", mavlink.MAV_CMD_NAV_TAKEOFF: "takeoff",
     mavlink.MAV_CMD_NAV_LAND: "land", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: "return",
+    mavlink.MAV_CMD_NAV_LOITER_TIME: "waypoint", mavlink.MAV_CMD_NAV_LOITER_UNLIM: "waypoint",
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: "speed",
 }
+# payload items a plan carries (camera, gimbal, region of interest, servos): a multirotor without that payload
+# flies on past them, as PX4 does when the payload is absent; the upload notes how many it passes over
+IGNORED = {
+    mavlink.MAV_CMD_DO_SET_ROI: "ROI", mavlink.MAV_CMD_DO_SET_ROI_LOCATION: "ROI", mavlink.MAV_CMD_DO_SET_ROI_NONE: "ROI",
+    mavlink.MAV_CMD_DO_SET_ROI_WPNEXT_OFFSET: "ROI", mavlink.MAV_CMD_DO_MOUNT_CONTROL: "gimbal",
+    mavlink.MAV_CMD_DO_MOUNT_CONFIGURE: "gimbal", mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW: "gimbal",
+    mavlink.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: "gimbal", mavlink.MAV_CMD_DO_DIGICAM_CONTROL: "camera",
+    mavlink.MAV_CMD_DO_DIGICAM_CONFIGURE: "camera", mavlink.MAV_CMD_DO_SET_CAM_TRIGG_DIST: "camera",
+    mavlink.MAV_CMD_DO_SET_CAM_TRIGG_INTERVAL: "camera", mavlink.MAV_CMD_IMAGE_START_CAPTURE: "camera",
+    mavlink.MAV_CMD_IMAGE_STOP_CAPTURE: "camera", mavlink.MAV_CMD_VIDEO_START_CAPTURE: "camera",
+    mavlink.MAV_CMD_VIDEO_STOP_CAPTURE: "camera", mavlink.MAV_CMD_SET_CAMERA_MODE: "camera",
+    mavlink.MAV_CMD_SET_CAMERA_ZOOM: "camera", mavlink.MAV_CMD_SET_CAMERA_FOCUS: "camera",
+    mavlink.MAV_CMD_DO_SET_SERVO: "servo", mavlink.MAV_CMD_DO_SET_RELAY: "servo",
+}
+SPEED_MAX_M_S = 100.0
 GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL: False, mavlink.MAV_FRAME_GLOBAL_INT: False,
                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT: True, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: True}
 
 
 def item_to_ned(msg, home: Origin) -> MissionItem:
     """A MISSION_ITEM_INT as a MissionItem in local NED, or ValueError(MAV_MISSION_RESULT, reason)."""
+    if msg.command in IGNORED:
+        return MissionItem(msg.seq, "ignored", (math.nan, math.nan, math.nan), note=IGNORED[msg.command],
+                           command=msg.command)
     kind = KINDS.get(msg.command)
     if kind is None:
         raise ValueError(mavlink.MAV_MISSION_UNSUPPORTED, f"command {msg.command} not supported in missions")
@@ -47,11 +71,21 @@ def item_to_ned(msg, home: Origin) -> MissionItem:
     for i, p in enumerate(params):
         if math.isinf(p):  # NaN is PX4's "default"; infinity is nobody's
             raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM1 + i, f"param{i + 1} infinite")
-    hold_s = 0.0 if math.isnan(msg.param1) else msg.param1
-    if kind == "waypoint" and not 0.0 <= hold_s <= MAX_HOLD_S:
+    if kind == "speed":  # param2 the speed (-1 or NaN: no change), param1 its kind (air, ground: one for us)
+        speed = msg.param2
+        if math.isnan(speed) or speed == -1.0:
+            speed = math.nan
+        elif not 0.0 < speed <= SPEED_MAX_M_S:
+            raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM2, f"speed {speed:g} m/s outside 0..{SPEED_MAX_M_S:g}")
+        return MissionItem(msg.seq, kind, (math.nan, math.nan, math.nan), speed_m_s=speed, command=msg.command)
+    if msg.command == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
+        hold_s = math.inf  # until the mission is moved on (MISSION_SET_CURRENT) or the mode changed
+    else:
+        hold_s = 0.0 if math.isnan(msg.param1) else msg.param1
+    if kind == "waypoint" and not 0.0 <= hold_s <= MAX_HOLD_S and hold_s != math.inf:
         raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM1, f"hold time {hold_s:g} s outside 0..{MAX_HOLD_S:g}")
     if kind == "return":
-        return MissionItem(msg.seq, kind, (math.nan, math.nan, math.nan))
+        return MissionItem(msg.seq, kind, (math.nan, math.nan, math.nan), command=msg.command)
     if not math.isfinite(msg.z):
         raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM7, "altitude not finite")
     yaw = math.radians(msg.param4) if math.isfinite(msg.param4) else math.nan
@@ -79,7 +113,8 @@ def item_to_ned(msg, home: Origin) -> MissionItem:
         raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM7, f"altitude {-d:.1f} m above home outside 0.5..1000")
     if kind == "takeoff":
         n = e = math.nan
-    return MissionItem(msg.seq, kind, (n, e, d), hold_s=hold_s if kind == "waypoint" else 0.0, yaw_rad=yaw)
+    return MissionItem(msg.seq, kind, (n, e, d), hold_s=hold_s if kind == "waypoint" else 0.0, yaw_rad=yaw,
+                       command=msg.command)
 
 
 class MissionService:
@@ -182,13 +217,21 @@ class MissionService:
         if len(self._incoming) < self._count:
             return [self._request(len(self._incoming))]
         self._partner = None
-        answer = self.commander.set_mission([item_to_ned(m, self.home) for m in self._incoming])
+        items = [item_to_ned(m, self.home) for m in self._incoming]
+        answer = self.commander.set_mission(items)
         if not answer.ok:
             return [self._ack(src, mavlink.MAV_MISSION_DENIED),
                     self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_WARNING, answer.reason.encode()[:50])]
         self.items = self._incoming
         log.info("mission of %d items accepted", len(self.items))
-        return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED)]
+        out = [self._ack(src, mavlink.MAV_MISSION_ACCEPTED)]
+        passed = sorted({i.note for i in items if i.kind == "ignored"})
+        if passed:
+            n = sum(i.kind == "ignored" for i in items)
+            text = f"Mission: {n} items flown past ({', '.join(passed)})"
+            log.info("%s", text)
+            out.append(self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_INFO, text.encode()[:50]))
+        return out
 
     def _request(self, seq: int) -> bytes:
         s, c = self._partner

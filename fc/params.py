@@ -75,6 +75,20 @@ PARAMS: tuple[Param, ...] = (
     Param("NAV_DLL_ACT", "int", 0, 0, 3, "", "data-link loss while flying: 0 nothing, 1 Hold, 2 Return, 3 Land"),
     Param("COM_POS_FS_DELAY", "float", 1.0, 1.0, 100.0, "s", "position (or altitude) estimate invalid this long in the air: Land (or Descend)"),
     Param("SYS_FAILURE_EN", "int", 0, 0, 1, "", "MAV_CMD_INJECT_FAILURE: 0 refused, 1 forwarded to the simulator"),
+    # the simulated battery (fc/battery.py): PX4's names where PX4 has one
+    Param("BAT1_CAPACITY", "float", 5000.0, 100.0, 100000.0, "mAh", "battery capacity"),
+    Param("BAT1_N_CELLS", "int", 4, 1, 14, "", "cells in series"),
+    Param("BAT1_V_CHARGED", "float", 4.05, 3.0, 5.0, "V", "cell voltage when full"),
+    Param("BAT1_V_EMPTY", "float", 3.6, 2.5, 4.0, "V", "cell voltage when empty"),
+    Param("BAT1_R_INTERNAL", "float", 0.01, 0.0, 1.0, "Ohm", "pack internal resistance (voltage sag under load)"),
+    Param("BAT_LOW_THR", "float", 0.15, 0.12, 0.5, "", "remaining charge at which the battery is low (warning)"),
+    Param("BAT_CRIT_THR", "float", 0.07, 0.05, 0.5, "", "remaining charge at which it is critical (COM_LOW_BAT_ACT)"),
+    Param("BAT_EMERGEN_THR", "float", 0.05, 0.03, 0.5, "", "remaining charge at which it is an emergency (land)"),
+    Param("COM_LOW_BAT_ACT", "int", 0, 0, 3, "", "battery failsafe: 0 warning, 2 Land at critical, 3 Return at critical and Land at emergency"),
+    Param("BAT_SIM_EFF", "float", 0.75, 0.1, 1.0, "", "motor and ESC efficiency (electric power = shaft power / this)"),
+    Param("BAT_SIM_IDLE_W", "float", 5.0, 0.0, 500.0, "W", "power drawn by the electronics"),
+    Param("SIM_BAT_DRAIN", "float", 0.0, 0.0, 86400.0, "s", "0: drain by the rotors' power; > 0: the full capacity in this many armed seconds (PX4's simulator)"),
+    Param("SIM_BAT_MIN_PCT", "float", 50.0, 0.0, 100.0, "%", "SIM_BAT_DRAIN stops at this charge (PX4's simulator)"),
 )
 BY_NAME = {p.name: p for p in PARAMS}
 

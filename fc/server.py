@@ -120,6 +120,8 @@ class FcServer:
         self.last: TickResult | None = None
         self.controls: list[float] = [0.0] * fc.mixer.n
         self.armed = False
+        self._was_armed = False
+        self._armed_utc_us = self._takeoff_utc_us = 0
         self.done_at_us: int | None = None
         self._next_idle_hb = 0.0
         self.ticker: LockstepTicker | DeadlineTicker | None = None
@@ -255,7 +257,8 @@ class FcServer:
             return mavlink.MAV_RESULT_UNSUPPORTED, []  # e.g. AVAILABLE_MODES: not implemented, so say so
         t = max(self.decoder.clock_us, 0)
         msgs = self.telemetry.build(name, t, self.fc.state(), self.last, self.status(),
-                                    gps=self.decoder.last_gps, unix_us=int(time.time() * 1e6))
+                                    gps=self.decoder.last_gps, unix_us=int(time.time() * 1e6),
+                                    sensor=self.decoder.last_sensor, battery=self.fc.battery.state)
         return (mavlink.MAV_RESULT_ACCEPTED, msgs) if msgs else (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, [])
 
     def _home_position(self, m) -> tuple[int, list[bytes]]:
@@ -264,8 +267,15 @@ class FcServer:
 
     def status(self) -> Status:
         c = self.fc.commander
-        return Status(c.custom_mode, c.is_armed, c.landed_state, c.mission.current, len(self.ground.missions.items),
-                      c.home_ned)
+        armed, landed_state = c.is_armed, c.landed_state
+        if armed != self._was_armed:  # FLIGHT_INFORMATION's times (wall-clock UTC, as PX4 takes them from GPS)
+            self._was_armed = armed
+            self._armed_utc_us = int(time.time() * 1e6) if armed else 0
+            self._takeoff_utc_us = 0
+        if armed and not self._takeoff_utc_us and landed_state == mavlink.MAV_LANDED_STATE_IN_AIR:
+            self._takeoff_utc_us = int(time.time() * 1e6)
+        return Status(c.custom_mode, armed, landed_state, c.mission.current, len(self.ground.missions.items),
+                      c.home_ned, self._armed_utc_us, self._takeoff_utc_us)
 
     def _set_message_interval(self, m) -> int | tuple[int, list[bytes]]:
         """SET_MESSAGE_INTERVAL: param1 a message id, param2 the interval in us (-1 stop, 0 default)."""
@@ -379,7 +389,8 @@ class FcServer:
                 try:
                     out.extend(self.telemetry.build(name, t_us, est, self.last, status,
                                                     gps=self.decoder.last_gps, unix_us=int(time.time() * 1e6),
-                                                    thrust_fraction=thrust))
+                                                    thrust_fraction=thrust, sensor=self.decoder.last_sensor,
+                                                    battery=self.fc.battery.state))
                 except Exception:  # the last line: a value that does not fit its field is a bug, not a crash
                     self._bug(f"telemetry_{name}", f"telemetry {name} could not be built (skipped)")
         self._to_gcs(t_us, out)

@@ -36,6 +36,7 @@ DEFAULT_INTERVALS_US = {
     "GPS_RAW_INT": 1_000_000, "VFR_HUD": 250_000, "ALTITUDE": 100_000, "ATTITUDE": 50_000,
     "LOCAL_POSITION_NED": 100_000, "GLOBAL_POSITION_INT": 100_000, "POSITION_TARGET_LOCAL_NED": 100_000,
     "DEBUG_VECT": 100_000, "NAMED_VALUE_FLOAT": 1_000_000, "MISSION_CURRENT": 1_000_000,
+    "HIGHRES_IMU": 0, "FLIGHT_INFORMATION": 0,
 }
 # SYS_STATUS bits per source the fc may receive (present once seen, healthy while fresh: fc/health.py)
 SOURCE_BITS = {
@@ -78,7 +79,7 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # reads as PX4 1.15.0 (official) to the tools
-BATTERY_V = 16.2  # a healthy 4S pack; the battery is not simulated (yet)
+BATTERY_V = 16.2  # a healthy 4S pack: what is reported without a battery model (fc/battery.py simulates one)
 
 
 class Status(NamedTuple):
@@ -90,6 +91,8 @@ class Status(NamedTuple):
     mission_seq: int = 0
     mission_total: int = 0
     home_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)  # where it armed (PX4's home), local NED m
+    armed_utc_us: int = 0  # FLIGHT_INFORMATION: when it last armed and took off (0: not yet)
+    takeoff_utc_us: int = 0
 
 
 class Telemetry:
@@ -139,7 +142,7 @@ class Telemetry:
                                 [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
 
     def build(self, name: str, t_us: int, est: Estimate, tick: TickResult | None, status: Status,
-              gps=None, unix_us: int = 0, thrust_fraction: float = 0.0) -> list[bytes]:
+              gps=None, unix_us: int = 0, thrust_fraction: float = 0.0, sensor=None, battery=None) -> list[bytes]:
         """One message of the stream `name` (empty when there is nothing to say yet)."""
         pack = self.packer.pack
         ms = (t_us // 1000) & 0xFFFFFFFF
@@ -149,11 +152,26 @@ class Telemetry:
             return [self.heartbeat(status)]
         if name == "SYS_STATUS":
             present, enabled, health = sys_status_bits(h)
-            return [pack("SYS_STATUS", present, enabled, health, 0,
-                         int(BATTERY_V * 1000), -1, 100, 0, 0, 0, 0, 0, 0)]
+            present |= mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+            enabled |= mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+            b = battery
+            if b is None:
+                return [pack("SYS_STATUS", present, enabled, health, 0, int(BATTERY_V * 1000), -1, 100, 0, 0, 0, 0, 0, 0)]
+            if b.level < 2:
+                health |= mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+            return [pack("SYS_STATUS", present, enabled, health, 0, wire_int(b.voltage_v * 1000, 0, 65535),
+                         wire_int(b.current_a * 100, -1, 32767), wire_int(b.remaining * 100, 0, 100), 0, 0, 0, 0, 0, 0)]
         if name == "BATTERY_STATUS":
+            b = battery
+            if b is None:
+                return [pack("BATTERY_STATUS", 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
+                             2500, [4050] * 4 + [65535] * 6, -1, -1, -1, 100)]
+            cell_mv = wire_int(b.voltage_v / max(b.cells, 1) * 1000, 0, 65534)
+            cells = [cell_mv] * min(b.cells, 10) + [65535] * (10 - min(b.cells, 10))
             return [pack("BATTERY_STATUS", 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
-                         2500, [4050] * 4 + [65535] * 6, -1, -1, -1, 100)]
+                         32767, cells, wire_int(b.current_a * 100, -1, 32767), wire_int(b.consumed_mah, -1, INT32[1]),
+                         wire_int(b.energy_j / 100, -1, INT32[1]), wire_int(b.remaining * 100, 0, 100), 0,
+                         mavlink.MAV_BATTERY_CHARGE_STATE_OK + b.level)]
         if name == "EXTENDED_SYS_STATE":
             return [pack("EXTENDED_SYS_STATE", mavlink.MAV_VTOL_STATE_UNDEFINED, status.landed_state)]
         if name == "MISSION_CURRENT":
@@ -163,6 +181,15 @@ class Telemetry:
             lat, lon, alt = self.home.to_geodetic(*hn)
             return [pack("HOME_POSITION", wire_int(lat * 1e7, *INT32), wire_int(lon * 1e7, *INT32),
                          wire_int(alt * 1000, *INT32), *hn, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)]
+        if name == "HIGHRES_IMU":  # the plant's newest HIL_SENSOR as read (its bits say what is new)
+            if sensor is None:
+                return []
+            m = sensor.decode() if hasattr(sensor, "decode") else sensor
+            return [pack("HIGHRES_IMU", m.time_usec, m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro, m.xmag,
+                         m.ymag, m.zmag, m.abs_pressure, m.diff_pressure, m.pressure_alt, m.temperature,
+                         m.fields_updated & 0xFFFF, 0)]
+        if name == "FLIGHT_INFORMATION":
+            return [pack("FLIGHT_INFORMATION", ms, status.armed_utc_us, status.takeoff_utc_us, 0)]
         if name == "SYSTEM_TIME":
             return [pack("SYSTEM_TIME", unix_us, ms)]
         if name == "GPS_RAW_INT":

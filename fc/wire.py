@@ -78,6 +78,7 @@ class SimDecoder:
         # means the tick that answers this frame has not seen them yet
         self.deferred: list = []
         self.last_gps = None  # the newest HIL_GPS, for GPS_RAW_INT
+        self.last_sensor = None  # the newest HIL_SENSOR read, for HIGHRES_IMU
         self.restarts = 0
         self.skips = 0  # confirmed jumps forward (a plant that stalled)
         self.frame_us = -1  # the time of the frame just ended (answered with it even when refused)
@@ -240,6 +241,7 @@ class SimDecoder:
         """The IMU, baro and mag parts of a HIL_SENSOR that its bits mark as new."""
         bits = msg.fields_updated
         t = msg.time_usec
+        self.last_sensor = msg  # for HIGHRES_IMU
         if bits & ACCEL_GYRO_BITS == ACCEL_GYRO_BITS:
             self._feed("imu", ImuReading(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
         if bits & BARO_ALT_BIT:

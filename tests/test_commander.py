@@ -219,7 +219,7 @@ def test_bad_mission_items_end_the_upload_with_the_reason():
     bad = st.mav.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT,
                                          0, 1, math.inf, 0, 0, 0, 473977420, 85455940, 5.0, 0)
     assert [a.type for a in _upload(st, [bad])] == [mavlink.MAV_MISSION_INVALID_PARAM1]
-    odd = st.mav.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 183,  # DO_SET_SERVO
+    odd = st.mav.mission_item_int_encode(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 177,  # DO_JUMP: not flown
                                          0, 1, 0, 0, 0, 0, 0, 0, 0.0, 0)
     assert [a.type for a in _upload(st, [odd])] == [mavlink.MAV_MISSION_UNSUPPORTED]
     st.send(st.mav.mission_count_encode(1, 1, 2, mavlink.MAV_MISSION_TYPE_FENCE))
@@ -318,3 +318,60 @@ def test_mission_set_current_replans_the_leg_in_flight():
     reached = [m.seq for m in st.heard if m.get_type() == "MISSION_ITEM_REACHED"]
     assert reached == [0, 3, 4]
     assert abs(st.truth[0] - 16.0) < 0.2
+
+
+def _do(st, seq, command, *params):
+    p = (list(params) + [0.0] * 4)[:4]
+    return st.mav.mission_item_int_encode(1, 1, seq, mavlink.MAV_FRAME_MISSION, command, 0, 1, *p, 0, 0, 0.0, 0)
+
+
+def test_missions_as_px4_takes_them_speed_payload_items_and_loiter():
+    """MAVSDK's plans: a DO_CHANGE_SPEED before a leg (its speed, within MPC_XY_VEL_MAX), gimbal and camera items
+    (flown past, with a note), NaN params meaning the default, LOITER_TIME holding its time."""
+    st = Station()
+    st.run(1.0)
+    takeoff = _item(st, 0, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 3.0)
+    takeoff.param1 = takeoff.param2 = takeoff.param3 = math.nan  # MAVSDK's own take-off item
+    items = [takeoff, _do(st, 1, mavlink.MAV_CMD_DO_CHANGE_SPEED, 1.0, 1.0, -1.0),
+             _do(st, 2, mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -30.0, 0.0, math.nan, math.nan),
+             _item(st, 3, mavlink.MAV_CMD_NAV_WAYPOINT, 12, 0, 3.0),
+             _do(st, 4, mavlink.MAV_CMD_IMAGE_START_CAPTURE, 0, 0, 1),
+             _item(st, 5, mavlink.MAV_CMD_NAV_LOITER_TIME, 12, 4, 3.0, 3.0),
+             _do(st, 6, mavlink.MAV_CMD_DO_CHANGE_SPEED, 1.0, math.nan, -1.0),  # NaN speed: no change
+             _item(st, 7, mavlink.MAV_CMD_NAV_LAND, 12, 4, 0.0)]
+    acks = _upload(st, items)
+    assert [a.type for a in acks] == [mavlink.MAV_MISSION_ACCEPTED]
+    assert "Mission: 2 items flown past (camera, gimbal)" in st.texts()
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4) == mavlink.MAV_RESULT_ACCEPTED
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    speeds, at_loiter = [], []
+    for _ in range(120 * 10):
+        st.run(0.1)
+        v = st.truth[3:5]
+        speeds.append(math.hypot(*v))
+        if math.dist(st.truth[:2], (12.0, 4.0)) < 0.3 and abs(st.truth[2] + 3.0) < 0.3:
+            at_loiter.append(st.t)
+        if not st.commander.armed:
+            break
+    reached = [m.seq for m in st.heard if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached == list(range(8)), reached
+    assert max(speeds) < 1.15, max(speeds)  # the leg flew at DO_CHANGE_SPEED's 1 m/s, not MPC_XY_VEL_MAX (5)
+    assert max(speeds) > 0.9
+    assert at_loiter and at_loiter[-1] - at_loiter[0] >= 3.0  # held its 3 s
+    assert math.dist(st.truth[:2], (12.0, 4.0)) < 0.2 and st.truth[2] == 0.0
+
+
+def test_a_new_mission_uploaded_in_flight_replaces_the_running_one():
+    st = Station()
+    st.run(1.0)
+    first = [_item(st, 0, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 3.0), _item(st, 1, mavlink.MAV_CMD_NAV_WAYPOINT, 30, 0, 3.0)]
+    assert [a.type for a in _upload(st, first)] == [mavlink.MAV_MISSION_ACCEPTED]
+    assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4) == mavlink.MAV_RESULT_ACCEPTED
+    assert st.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    st.run(8.0)
+    assert st.truth[0] > 1.0  # on its way north
+    second = [_item(st, 0, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 5, 3.0), _item(st, 1, mavlink.MAV_CMD_NAV_LAND, 0, 5, 0.0)]
+    assert [a.type for a in _upload(st, second)] == [mavlink.MAV_MISSION_ACCEPTED]
+    assert "Mission updated: flying the new one" in st.texts()
+    assert st.run(60.0, until=lambda: not st.commander.armed)
+    assert math.dist(st.truth[:2], (0.0, 5.0)) < 0.2 and st.truth[2] == 0.0

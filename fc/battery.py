@@ -1,0 +1,89 @@
+"""A simulated battery, drained by the power the rotors draw, with PX4's warning levels (pure).
+
+The plant's protocol carries no battery, so the fc simulates one, as PX4's SITL does (its battery
+simulator). Power: each rotor's shaft power is its reaction torque times its speed, k_m w^3 (w from the
+control, w = u w_max, as the plant maps it), divided by BAT_SIM_EFF (motor and ESC efficiency), plus
+BAT_SIM_IDLE_W for the electronics. The pack is BAT1_N_CELLS cells of BAT1_CAPACITY mAh; its open-circuit
+voltage is linear in the state of charge between BAT1_V_EMPTY and BAT1_V_CHARGED per cell (PX4's
+voltage-based estimate, inverted) and sags by I R under load (BAT1_R_INTERNAL). SIM_BAT_DRAIN > 0 instead
+drains the full capacity linearly in that many seconds while armed, down to SIM_BAT_MIN_PCT (PX4's
+simulator parameters, for tests of the failsafes). Levels follow PX4's thresholds on the remaining charge:
+BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR; fc/commander.py acts on them (COM_LOW_BAT_ACT).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from common.vehicle import Vehicle
+
+OK, LOW, CRITICAL, EMERGENCY = 0, 1, 2, 3  # MAV_BATTERY_CHARGE_STATE is these + 1
+LEVEL_NAMES = ("ok", "low", "critical", "emergency")
+
+
+class BatteryState(NamedTuple):
+    remaining: float  # state of charge, 0..1
+    voltage_v: float  # pack voltage under the present load
+    current_a: float
+    consumed_mah: float
+    energy_j: float
+    level: int  # OK, LOW, CRITICAL, EMERGENCY
+    cells: int
+
+
+class Battery:
+    """State of charge from the rotors' power, integrated per control tick."""
+
+    def __init__(self, params, vehicle: Vehicle) -> None:
+        self.params = params
+        self.km = vehicle.torque_coefficient_nm_per_rad2_s2
+        self.w_max = vehicle.max_rotor_speed_rad_s
+        self.consumed_mah = 0.0
+        self.energy_j = 0.0
+        self.current_a = 0.0
+        self.last_us = -1
+        self.state = self._state(0.0)
+
+    def step(self, t_us: int, controls: list[float], armed: bool) -> BatteryState:
+        """Drain for the time since the last step at the present controls; the new state."""
+        dt = 0.0 if self.last_us < 0 else max(0.0, (t_us - self.last_us) * 1e-6)
+        self.last_us = t_us
+        p = self.params
+        cap_mah = p["BAT1_CAPACITY"]
+        drain_s = p["SIM_BAT_DRAIN"]
+        if drain_s > 0.0:  # PX4's simulator: a linear drain while armed, never below SIM_BAT_MIN_PCT
+            floor = p["SIM_BAT_MIN_PCT"] / 100.0
+            if armed and 1.0 - self.consumed_mah / cap_mah > floor:
+                self.consumed_mah = min(cap_mah * (1.0 - floor), self.consumed_mah + cap_mah * dt / drain_s)
+            self.current_a = cap_mah * 3.6 / drain_s if armed else 0.0
+            self.state = self._state(self.current_a)
+            return self.state
+        power_w = p["BAT_SIM_IDLE_W"]
+        if armed:
+            k = self.km * self.w_max ** 3 / p["BAT_SIM_EFF"]
+            power_w += k * sum(max(0.0, min(1.0, u)) ** 3 for u in controls)
+        volts = max(self._open_circuit_v() - self.current_a * p["BAT1_R_INTERNAL"], 1.0)
+        self.current_a = power_w / volts
+        self.consumed_mah = min(cap_mah, self.consumed_mah + self.current_a * dt / 3.6)
+        self.energy_j += power_w * dt
+        self.state = self._state(self.current_a)
+        return self.state
+
+    def _open_circuit_v(self) -> float:
+        p = self.params
+        soc = max(0.0, 1.0 - self.consumed_mah / p["BAT1_CAPACITY"])
+        empty, full = p["BAT1_V_EMPTY"], p["BAT1_V_CHARGED"]
+        return p["BAT1_N_CELLS"] * (empty + (full - empty) * soc)
+
+    def _state(self, current_a: float) -> BatteryState:
+        p = self.params
+        remaining = max(0.0, 1.0 - self.consumed_mah / p["BAT1_CAPACITY"])
+        level = OK
+        if remaining <= p["BAT_EMERGEN_THR"]:
+            level = EMERGENCY
+        elif remaining <= p["BAT_CRIT_THR"]:
+            level = CRITICAL
+        elif remaining <= p["BAT_LOW_THR"]:
+            level = LOW
+        volts = max(self._open_circuit_v() - current_a * p["BAT1_R_INTERNAL"], 0.0)
+        return BatteryState(remaining, volts, current_a, self.consumed_mah, self.energy_j, level, int(p["BAT1_N_CELLS"]))
