@@ -30,9 +30,10 @@ from typing import NamedTuple
 
 from fc.estimator import Estimate
 from fc.health import HealthReport
-from fc.flight import (LAND_SINK_M, LANDED_HEIGHT_M, LANDED_SPEED_M_S, LANDED_TIME_S, FlightConfig, ScenarioFlight, Setpoint,
+from fc.flight import (LAND_SINK_M, AttitudeTarget, LANDED_HEIGHT_M, LANDED_SPEED_M_S, LANDED_TIME_S, FlightConfig, ScenarioFlight, Setpoint,
                        heading_of)
 from fc.params import ParameterStore
+from fc.geofence import Fence
 from fc.trajectory import Limits, Move, Reference, brake, hold, move_to
 
 # PX4 custom_mode = main << 16 | sub << 24 (docs/design.md)
@@ -60,6 +61,7 @@ OFFBOARD_LOSS_MODE = ("position", "position", "position", "return", "land", "hol
 LINK_LOSS_MODE = (None, "hold", "return", "land")  # NAV_DLL_ACT
 IN_AIR_HEIGHT_M = 0.3
 LANDED_XY_SPEED_M_S = 0.5  # PX4's land detector also wants the vehicle not sliding
+REBASE_POS_M, REBASE_VEL_M_S = 1.0, 1.0  # reference and vehicle this far apart: a stop or move starts from the vehicle
 LIFTOFF_REF_M = 0.1  # offboard: a reference this far above the ground lifts the vehicle off
 GROUND_PRESS_M = 0.1  # the idle reference on the ground lies this far below it
 
@@ -164,6 +166,9 @@ class Commander:
         self._offboard_t: float | None = None
         self._phase = "ready"
         self.nav: HealthReport | None = None  # the tick's health (None: not watched, no sensor failsafes)
+        self.fence = Fence()  # fc/geofence.py: uploaded as mission type FENCE
+        self.fence_breached = False
+        self.rally: tuple[tuple[float, float, float], ...] = ()  # rally points (NED), for Return
         self.failsafe: str | None = None  # the sensor failsafe taken ("land", "descend", "terminate")
         self._plan_failsafe = False  # a failsafe took over from the scenario plan
         self._descend_since = 0.0
@@ -388,12 +393,60 @@ class Commander:
         self.mode = "return"
         if not self.armed or self.landed:
             return OK
-        home = self._home()
         here = self._stop_point()
+        self._fly(self._return_path(here), "land", t)
+        return OK
+
+    def _return_path(self, here: tuple[float, float, float]) -> list[tuple[float, float, float]]:
+        """Return: climb to at least RTL_RETURN_ALT above home, fly over the destination (home, or with RTL_TYPE 0
+        the nearest of home and the rally points), then land there."""
+        home = self._home()
+        dest = home
+        if self.params["RTL_TYPE"] == 0 and self.rally:
+            dest = min((home, *self.rally), key=lambda p: math.hypot(p[0] - here[0], p[1] - here[1]))
         alt = max(self.params["RTL_RETURN_ALT"], home[2] - here[2])
         z = home[2] - alt
-        self._fly([(here[0], here[1], z), (home[0], home[1], z)], "land", t)
-        return OK
+        return [(here[0], here[1], z), (dest[0], dest[1], z)]
+
+    def set_fence(self, fence: Fence) -> None:
+        """A new geofence (fc/geofence.py), checked on the estimated position each tick in the air."""
+        self.fence = fence
+        self.fence_breached = False
+
+    def set_rally(self, points: tuple[tuple[float, float, float], ...]) -> None:
+        self.rally = tuple(points)
+
+    def _check_fence(self, t: float) -> None:
+        """PX4's geofence: a breach of the uploaded fence, GF_MAX_HOR_DIST or GF_MAX_VER_DIST (0: off) is said
+        once and acted on by GF_ACTION (0 none, 1 warning, 2 Hold, 3 Return, 4 terminate, 5 Land)."""
+        p = self.params
+        hmax, vmax = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
+        if self.fence.empty and hmax <= 0.0 and vmax <= 0.0:
+            return
+        n, e, d = self.est.position_ned
+        home = self._home()
+        why = self.fence.breach(n, e)
+        if not why and hmax > 0.0 and math.hypot(n - home[0], e - home[1]) > hmax:
+            why = f"over {hmax:g} m from home"
+        if not why and vmax > 0.0 and home[2] - d > vmax:
+            why = f"over {vmax:g} m high"
+        if not why:
+            self.fence_breached = False
+            return
+        if self.fence_breached:
+            return
+        self.fence_breached = True
+        action = int(p["GF_ACTION"])
+        if action == 0:
+            return
+        then = {1: "", 2: ": Hold", 3: ": Return", 4: ": flight termination", 5: ": Land"}[action]
+        self._say(SEVERITY_CRITICAL if action > 1 else SEVERITY_WARNING, f"Geofence: {why}{then}")
+        if action == 4:
+            self._take_over()
+            self.disarm(t, force=True, reason="Disarmed: geofence flight termination")
+        elif action > 1:
+            self._take_over()
+            self._switch(t, {2: "hold", 3: "return", 5: "land"}[action])
 
     def reposition(self, t: float, target_ned: tuple[float, float, float], yaw_rad: float | None) -> Answer:
         """Go to a point and hold there (DO_REPOSITION); NaN on an axis keeps where the vehicle is."""
@@ -441,8 +494,9 @@ class Commander:
             self._start_mission(t)
         return OK
 
-    def offboard_setpoint(self, t: float, target: OffboardTarget) -> None:
-        """A new offboard setpoint (already validated and in NED)."""
+    def offboard_setpoint(self, t: float, target: OffboardTarget | AttitudeTarget) -> None:
+        """A new offboard setpoint (already validated and in NED): a position/velocity target for the SMC, or an
+        attitude or rates with thrust (SET_ATTITUDE_TARGET) that bypasses it. The newest kind is flown."""
         self.offboard = target
         self.offboard_at = t
 
@@ -475,6 +529,8 @@ class Commander:
                 self._keep_heading()
             return Setpoint(self._phase, False, self.ref, self.yaw, -1.0)
         self._failsafes(t)
+        if not self.landed and self.est.valid:
+            self._check_fence(t)
         if self.mode == "descend":
             ref = self._descend_ref()
         elif self.mode == "offboard":
@@ -495,7 +551,8 @@ class Commander:
             self._phase = "land"
         elif not (self._phase == "land" and self.mode in ("return", "mission")):
             self._phase = self.mode
-        return Setpoint(self._phase, self.armed, ref, self.yaw, -1.0)
+        attitude = self.offboard if self.mode == "offboard" and isinstance(self.offboard, AttitudeTarget) else None
+        return Setpoint(self._phase, self.armed, ref, self.yaw, -1.0, attitude)
 
     def _failsafes(self, t: float) -> None:
         if self.mode == "offboard" and not self._offboard_alive(t):
@@ -628,14 +685,26 @@ class Commander:
 
     # ------------------------------------------------------------------ moves
 
+    def _from_vehicle(self) -> None:
+        """Where the reference and the vehicle are apart (a position + velocity setpoint far ahead, a move the
+        vehicle could not follow), the next stop or move starts from the vehicle's estimated state, as PX4's does."""
+        est = self.est
+        if est is None or not est.valid or self.landed:
+            return
+        r = self.ref
+        if math.dist(r.pos, est.position_ned) > REBASE_POS_M or math.dist(r.vel, est.velocity_ned) > REBASE_VEL_M_S:
+            self.ref = Reference(est.position_ned, est.velocity_ned, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
     def _stop_point(self) -> tuple[float, float, float]:
         """Where the reference would come to rest braking at the acceleration limits (itself when still)."""
+        self._from_vehicle()
         if all(v == 0.0 for v in self.ref.vel):
             return self.ref.pos
         return brake(self.ref, self.last_t, self._limits()).end
 
     def _hold_here(self) -> None:
-        """Stop where the reference is (braking if it moves) and hold."""
+        """Stop where the reference is (braking if it moves) and hold; from the vehicle if the two are apart."""
+        self._from_vehicle()
         self.leg = None
         if any(v != 0.0 for v in self.ref.vel) and not self.landed:
             self.leg = _Leg([], "hold", brake(self.ref, self.last_t, self._limits()))
@@ -646,6 +715,7 @@ class Commander:
             self.ref = hold(self.ground_ned)
             self._lift_off()
         self._phase = self.mode
+        self._from_vehicle()
         self.leg = _Leg(list(targets), then, limits=limits)
         if any(v != 0.0 for v in self.ref.vel):
             self.leg.move = brake(self.ref, t, self._limits())  # stop, then go: never a loop back
@@ -752,6 +822,14 @@ class Commander:
         sp = self.offboard
         dt = min(max(t - (self._offboard_t if self._offboard_t is not None else t), 0.0), 0.1)
         self._offboard_t = t
+        if isinstance(sp, AttitudeTarget):  # the reference follows the vehicle: any stop starts from where it is
+            self.offboard_move = self.offboard_goal = None
+            est = self.est
+            self.yaw = heading_of(est)
+            ref = Reference(est.position_ned, est.velocity_ned, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            if self.landed and est.position_ned[2] < self.ground_ned[2] - IN_AIR_HEIGHT_M:
+                self._lift_off()
+            return ref
         if sp.yaw_rad is not None:
             self.yaw = sp.yaw_rad
         elif sp.yaw_rate_rad_s is not None:
@@ -826,15 +904,13 @@ class Commander:
                 return
             m.current += 1
         item = m.items[m.current]
-        home = self._home()
         if item.kind == "land":
             p = item.pos_ned
             target = (here[0] if math.isnan(p[0]) else p[0], here[1] if math.isnan(p[1]) else p[1], here[2])
             self._fly([*prefix, target], "land", t)
             return
         if item.kind == "return":
-            alt = max(self.params["RTL_RETURN_ALT"], home[2] - here[2])
-            self._fly([*prefix, (here[0], here[1], home[2] - alt), (home[0], home[1], home[2] - alt)], "land", t)
+            self._fly([*prefix, *self._return_path(here)], "land", t)
             return
         target = tuple(h if math.isnan(v) else v for v, h in zip(item.pos_ned, here))
         if math.isfinite(item.yaw_rad):

@@ -94,6 +94,14 @@ def limit_tilt(
     return (rp * scale - roll - roll_rate * horizon) / h2, (pp * scale - pitch - pitch_rate * horizon) / h2, True
 
 
+class AttitudeGains(NamedTuple):
+    kp: float  # 1/s^2, Euler angle error -> angular acceleration
+    kd: float  # 1/s, rate error -> angular acceleration
+
+
+NO_SMC = SmcOutput(0.0, 0.0, 0.0)
+
+
 class PaperController:
     def __init__(self, mass_kg: float, inertia: list[float], gains: ControlGains) -> None:
         self.mass_kg = mass_kg
@@ -159,3 +167,35 @@ class PaperController:
         return ControlOutput(
             thrust, torque, c1, (roll_acc, pitch_acc, yaw_acc), out_f, out_r, ef, er, limited, (roll, pitch, yaw),
         )
+
+    def attitude(self, est: Estimate, target, max_thrust_n: float, gains: AttitudeGains) -> ControlOutput:
+        """Offboard attitude or rates (SET_ATTITUDE_TARGET): the position SMC and altitude PD are bypassed.
+
+        An attitude is flown by a PD on the Euler angles (its rates, when given, are the feed-forward), the
+        tilt held within TILT_MAX; body rates alone by a proportional rate loop (gain kd). Both end in the same
+        input change (eq. 13) as the SMC; the thrust is the target's fraction of max_thrust_n.
+        """
+        g = self.gains
+        roll, pitch, yaw = euler_from_quat(est.quat)
+        rd, pd, yd = euler_rates(roll, pitch, est.rates_frd)
+        amax = g.max_angular_accel
+        limited = False
+        if target.quat is not None:
+            roll_t, pitch_t, yaw_t = euler_from_quat(target.quat)
+            tilt = math.acos(max(-1.0, min(1.0, math.cos(roll_t) * math.cos(pitch_t))))
+            if tilt > g.tilt_max_rad:  # pulled back radially onto the limit, as the SMC's tilt limit does
+                limited = True
+                scale = g.tilt_max_rad / tilt
+                roll_t, pitch_t = roll_t * scale, pitch_t * scale
+            ff = euler_rates(roll_t, pitch_t, tuple(0.0 if r is None else r for r in target.rates_frd))
+            accs = (gains.kp * (roll_t - roll) + gains.kd * (ff[0] - rd),
+                    gains.kp * (pitch_t - pitch) + gains.kd * (ff[1] - pd),
+                    gains.kp * math.remainder(yaw_t - yaw, math.tau) + gains.kd * (ff[2] - yd))
+        else:
+            want = euler_rates(roll, pitch, target.rates_frd)
+            accs = (gains.kd * (want[0] - rd), gains.kd * (want[1] - pd), gains.kd * (want[2] - yd))
+        accs = tuple(min(max(a, -amax), amax) for a in accs)
+        torque = body_torque(roll, pitch, (rd, pd, yd), accs, self.inertia)
+        zero4 = (0.0, 0.0, 0.0, 0.0)
+        return ControlOutput(target.thrust * max_thrust_n, torque, math.nan, accs, NO_SMC, NO_SMC, zero4, zero4,
+                             limited, (roll, pitch, yaw))

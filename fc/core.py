@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 from common.config import ConfigError, build, spec
 from common.geodesy import Home, Origin
-from fc.controller import ControlOutput, PaperController
+from fc.controller import AttitudeGains, ControlOutput, PaperController
 from fc.estimator import Estimate, Estimator, EstimatorConfig
 from fc.battery import Battery
 from fc.commander import LANDED_ON_GROUND, Commander
@@ -158,7 +158,11 @@ class FlightComputer:
             controls = [0.0] * self.mixer.n
             ctrl = None
         else:
-            ctrl = self.controller.update(est, sp.ref, sp.yaw_rad)
+            if sp.attitude is not None:  # offboard attitude or rates
+                gains = AttitudeGains(self.params["OFFB_ATT_KP"], self.params["OFFB_ATT_KD"])
+                ctrl = self.controller.attitude(est, sp.attitude, self.mixer.f_max * self.mixer.n, gains)
+            else:
+                ctrl = self.controller.update(est, sp.ref, sp.yaw_rad)
             controls = self.mixer.mix(ctrl.thrust_n, ctrl.torque_frd_nm).controls
         level = self.battery.state.level
         if self.battery.step(t_us, controls, sp.armed).level != level:
@@ -208,4 +212,8 @@ def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> Flig
     vehicle = fc_vehicle(scenario, vehicle_arg)
     params = ParameterStore(fc_cfg.params)
     home = Origin(fc_cfg.home, fixed=True) if fc_cfg.home is not None else Origin()
-    return FlightComputer(vehicle, params, flight, home, fc_cfg.timing, fc_cfg.simulated_sensors)
+    fc = FlightComputer(vehicle, params, flight, home, fc_cfg.timing, fc_cfg.simulated_sensors)
+    if "MPC_THR_HOVER" not in (fc_cfg.params or {}):  # the model's hover thrust, unless the scenario says otherwise
+        hover = vehicle.mass_kg * 9.81 / (fc.mixer.f_max * fc.mixer.n)
+        params.set("MPC_THR_HOVER", min(max(round(hover, 4), 0.1), 0.8))
+    return fc

@@ -68,12 +68,21 @@ def heading_of(est: Estimate) -> float:
     return euler_from_quat(est.quat)[2]
 
 
+class AttitudeTarget(NamedTuple):
+    """Offboard attitude or rates with thrust (SET_ATTITUDE_TARGET), already checked; None for what is ignored."""
+
+    quat: tuple[float, float, float, float] | None  # body FRD -> NED, [w, x, y, z]
+    rates_frd: tuple[float | None, float | None, float | None]  # rad/s per axis
+    thrust: float  # collective, a fraction of the rotors' maximum (PX4's normalised thrust)
+
+
 class Setpoint(NamedTuple):
     phase: Phase
     armed: bool
     ref: Reference
     yaw_rad: float
     trajectory_time_s: float  # time since the trajectory leg began (negative before, held after)
+    attitude: AttitudeTarget | None = None  # offboard attitude: the position SMC is bypassed
 
 
 class ScenarioFlight:

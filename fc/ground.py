@@ -27,7 +27,7 @@ from common.rotation import euler_from_quat
 from fc.commander import MODE_OF_CUSTOM, Answer
 from fc.mission import MissionService
 from fc.services import CommandService, ParamService
-from fc.setpoints import offboard_target
+from fc.setpoints import attitude_target, offboard_target
 
 log = logging.getLogger("quadsitl.fc")
 
@@ -84,6 +84,8 @@ class GroundServices:
             return self.commands.handle(m, src, t_us)
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             return self._setpoint(m, t_us)
+        if kind == "SET_ATTITUDE_TARGET":
+            return self._setpoint(m, t_us, attitude=True)
         if kind.startswith("MISSION_"):
             return self.missions.handle(m, src, t_us)
         if kind == "SET_MODE":
@@ -178,11 +180,15 @@ class GroundServices:
 
     # ------------------------------------------------------------------ setpoints
 
-    def _setpoint(self, m, t_us: int) -> list[bytes]:
-        heading = euler_from_quat(self.fc.state().quat)[2]
+    def _setpoint(self, m, t_us: int, attitude: bool = False) -> list[bytes]:
         try:
-            target = offboard_target(m.type_mask, m.coordinate_frame, (m.x, m.y, m.z), (m.vx, m.vy, m.vz),
-                                     (m.afx, m.afy, m.afz), m.yaw, m.yaw_rate, heading)
+            if attitude:
+                target = attitude_target(m.type_mask, m.q, (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate),
+                                         m.thrust)
+            else:
+                heading = euler_from_quat(self.fc.state().quat)[2]
+                target = offboard_target(m.type_mask, m.coordinate_frame, (m.x, m.y, m.z), (m.vx, m.vy, m.vz),
+                                         (m.afx, m.afy, m.afz), m.yaw, m.yaw_rate, heading)
         except ValueError as exc:
             self.setpoints_refused += 1
             self.throttle("setpoint_refused", "setpoint refused: %s", exc)

@@ -10,10 +10,11 @@ means "the default", as PX4 reads it, and one that is infinite is refused; a leg
 x or y does not fit the MISSION_ITEM_INT it is stored as is refused, so a download never has to pack
 an impossible value.
 Items PX4 flies: waypoints, take-off, land, return, LOITER_TIME (a waypoint held param1 s), LOITER_UNLIM (held
-until moved on), DO_CHANGE_SPEED (the horizontal speed of the legs after it, clamped to MPC_XY_VEL_MAX);
+until moved on), NAV_DELAY (held where the vehicle is, param1 s: how MAVSDK sends a loiter time), DO_CHANGE_SPEED (the horizontal speed of the legs after it, clamped to MPC_XY_VEL_MAX);
 payload items (camera, gimbal, ROI, servo: IGNORED) are kept, downloaded as sent and flown past, and the
 upload says how many. A new upload while a mission flies replaces it, flown from its first item.
-Fence and rally points are not kept: uploads of them are refused, downloads are empty.
+Fence and rally points (mission types FENCE and RALLY, fc/geofence.py) are uploaded, downloaded and cleared
+the same way, each type on its own; a complete upload replaces that type's items and goes to the commander.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from common.geodesy import Origin
 from common.mav import mavlink
 from common.ratelog import Throttle
 from fc.commander import Commander, MissionItem
+from fc.geofence import fence_from_items, rally_from_items
 
 log = logging.getLogger("quadsitl.fc")
 
@@ -38,7 +40,7 @@ KINDS = {
     mavlink.MAV_CMD_NAV_WAYPOINT: "waypoint", mavlink.MAV_CMD_NAV_TAKEOFF: "takeoff",
     mavlink.MAV_CMD_NAV_LAND: "land", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: "return",
     mavlink.MAV_CMD_NAV_LOITER_TIME: "waypoint", mavlink.MAV_CMD_NAV_LOITER_UNLIM: "waypoint",
-    mavlink.MAV_CMD_DO_CHANGE_SPEED: "speed",
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: "speed", mavlink.MAV_CMD_NAV_DELAY: "waypoint",
 }
 # payload items a plan carries (camera, gimbal, region of interest, servos): a multirotor without that payload
 # flies on past them, as PX4 does when the payload is absent; the upload notes how many it passes over
@@ -71,6 +73,11 @@ def item_to_ned(msg, home: Origin) -> MissionItem:
     for i, p in enumerate(params):
         if math.isinf(p):  # NaN is PX4's "default"; infinity is nobody's
             raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM1 + i, f"param{i + 1} infinite")
+    if msg.command == mavlink.MAV_CMD_NAV_DELAY:  # hold where the last item left the vehicle (MAVSDK's loiter time)
+        delay = 0.0 if math.isnan(msg.param1) else msg.param1
+        if not 0.0 <= delay <= MAX_HOLD_S:  # -1 means a time of day (params 2-4): not kept by this fc
+            raise ValueError(mavlink.MAV_MISSION_INVALID_PARAM1, f"delay {delay:g} s outside 0..{MAX_HOLD_S:g}")
+        return MissionItem(msg.seq, "waypoint", (math.nan, math.nan, math.nan), hold_s=delay, command=msg.command)
     if kind == "speed":  # param2 the speed (-1 or NaN: no change), param1 its kind (air, ground: one for us)
         speed = msg.param2
         if math.isnan(speed) or speed == -1.0:
@@ -124,6 +131,9 @@ class MissionService:
         self.packer = packer
         self.home = home
         self.items: list = []  # the uploaded MISSION_ITEM_INT messages, as received (for download)
+        self.fence_items: list = []  # the same for the FENCE and RALLY types
+        self.rally_items: list = []
+        self._type = mavlink.MAV_MISSION_TYPE_MISSION  # of the upload under way
         self._partner: tuple[int, int] | None = None
         self._count = 0
         self._incoming: list = []
@@ -143,19 +153,29 @@ class MissionService:
         if t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             return self._item(msg, src, now_us)
         if t == "MISSION_REQUEST_LIST":
-            n = len(self.items) if mission_type == mavlink.MAV_MISSION_TYPE_MISSION else 0
-            return [self.packer.pack("MISSION_COUNT", src[0], src[1], n, mission_type)]
+            stored = self._stored(mission_type)
+            if stored is None:
+                return [self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)]
+            return [self.packer.pack("MISSION_COUNT", src[0], src[1], len(stored), mission_type)]
         if t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            if mission_type != mavlink.MAV_MISSION_TYPE_MISSION or not 0 <= msg.seq < len(self.items):
+            stored = self._stored(mission_type)
+            if stored is None or not 0 <= msg.seq < len(stored):
                 return [self._ack(src, mavlink.MAV_MISSION_INVALID_SEQUENCE, mission_type)]
-            return [self._item_packet(self.items[msg.seq], src)]
+            return [self._item_packet(stored[msg.seq], src, mission_type)]
         if t == "MISSION_CLEAR_ALL":
-            if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
-                return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mission_type)]
-            answer = self.commander.set_mission([])
-            if not answer.ok:
-                return [self._ack(src, mavlink.MAV_MISSION_DENIED, mission_type)]
-            self.items = []
+            if mission_type in (mavlink.MAV_MISSION_TYPE_FENCE, mavlink.MAV_MISSION_TYPE_ALL):
+                self.fence_items = []
+                self.commander.set_fence(fence_from_items([], self.home))
+            if mission_type in (mavlink.MAV_MISSION_TYPE_RALLY, mavlink.MAV_MISSION_TYPE_ALL):
+                self.rally_items = []
+                self.commander.set_rally(())
+            if mission_type in (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_ALL):
+                answer = self.commander.set_mission([])
+                if not answer.ok:
+                    return [self._ack(src, mavlink.MAV_MISSION_DENIED, mission_type)]
+                self.items = []
+            elif mission_type not in (mavlink.MAV_MISSION_TYPE_FENCE, mavlink.MAV_MISSION_TYPE_RALLY):
+                return [self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)]
             return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mission_type)]
         if t == "MISSION_SET_CURRENT":
             self.commander.set_mission_current(self.commander.last_t, msg.seq)
@@ -174,13 +194,19 @@ class MissionService:
         if self._retries > RETRIES:
             src, self._partner = self._partner, None
             log.warning("mission upload from %s cancelled: no item %d", src, len(self._incoming))
-            return [self._ack(src, mavlink.MAV_MISSION_OPERATION_CANCELLED)]
+            return [self._ack(src, mavlink.MAV_MISSION_OPERATION_CANCELLED, self._type)]
         return [self._request(len(self._incoming))]
 
+    def _stored(self, mission_type: int) -> list | None:
+        return {mavlink.MAV_MISSION_TYPE_MISSION: self.items, mavlink.MAV_MISSION_TYPE_FENCE: self.fence_items,
+                mavlink.MAV_MISSION_TYPE_RALLY: self.rally_items}.get(mission_type)
+
     def _begin_upload(self, count: int, mission_type: int, src, now_us: int) -> list[bytes]:
-        if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+        if self._stored(mission_type) is None:
             return [self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)]
         if count == 0:
+            if mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+                return self._complete(src, mission_type, [])
             answer = self.commander.set_mission([])
             if answer.ok:
                 self.items = []
@@ -190,9 +216,31 @@ class MissionService:
         if self._partner is not None and self._partner != src:  # PX4: busy with another uploader
             return [self._ack(src, mavlink.MAV_MISSION_DENIED),
                     self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_WARNING, b"mission upload busy")]
-        self._partner, self._count, self._incoming = src, count, []
+        self._partner, self._count, self._incoming, self._type = src, count, [], mission_type
         self._last_rx_us, self._retries = now_us, 0
         return [self._request(0)]
+
+    def _complete(self, src, mission_type: int, items: list) -> list[bytes]:
+        """A whole FENCE or RALLY upload: checked as a whole, then it replaces that type's items."""
+        try:
+            if mission_type == mavlink.MAV_MISSION_TYPE_FENCE:
+                fence = fence_from_items(items, self.home)
+            else:
+                rally = rally_from_items(items, self.home)
+        except ValueError as exc:
+            result, reason = exc.args
+            self.refused += 1
+            self.throttle("fence_refused", "%s upload refused: %s", _TYPE_NAME[mission_type], reason)
+            return [self._ack(src, result, mission_type),
+                    self.packer.pack("STATUSTEXT", mavlink.MAV_SEVERITY_WARNING, reason.encode()[:50])]
+        if mission_type == mavlink.MAV_MISSION_TYPE_FENCE:
+            self.fence_items = items
+            self.commander.set_fence(fence)
+        else:
+            self.rally_items = items
+            self.commander.set_rally(rally)
+        log.info("%s of %d items accepted", _TYPE_NAME[mission_type], len(items))
+        return [self._ack(src, mavlink.MAV_MISSION_ACCEPTED, mission_type)]
 
     def _item(self, msg, src, now_us: int) -> list[bytes]:
         if self._partner != src:
@@ -201,6 +249,22 @@ class MissionService:
         if msg.seq != expected:
             return [self._request(expected)]  # a resend of one we have, or one ahead: ask again in order
         self._last_rx_us = now_us
+        if getattr(msg, "mission_type", 0) != self._type:
+            self._partner = None
+            return [self._ack(src, mavlink.MAV_MISSION_INVALID_SEQUENCE, self._type)]
+        if self._type != mavlink.MAV_MISSION_TYPE_MISSION:  # fence and rally: checked whole, at the end
+            if msg.get_type() == "MISSION_ITEM":
+                try:
+                    msg = _as_int_item(msg)
+                except ValueError as exc:
+                    self._partner = None
+                    return [self._ack(src, exc.args[0], self._type)]
+            self._incoming.append(msg)
+            self._retries = 0
+            if len(self._incoming) < self._count:
+                return [self._request(len(self._incoming))]
+            self._partner = None
+            return self._complete(src, self._type, self._incoming)
         try:
             if msg.get_type() == "MISSION_ITEM":  # legacy float item: store as its INT form
                 msg = _as_int_item(msg)
@@ -235,16 +299,18 @@ class MissionService:
 
     def _request(self, seq: int) -> bytes:
         s, c = self._partner
-        return self.packer.pack("MISSION_REQUEST_INT", s, c, seq, mavlink.MAV_MISSION_TYPE_MISSION)
+        return self.packer.pack("MISSION_REQUEST_INT", s, c, seq, self._type)
 
     def _ack(self, src, result: int, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> bytes:
         return self.packer.pack("MISSION_ACK", src[0], src[1], result, mission_type)
 
-    def _item_packet(self, m, src) -> bytes:
-        current = 1 if m.seq == self.commander.mission.current else 0
+    def _item_packet(self, m, src, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> bytes:
+        current = 1 if mission_type == mavlink.MAV_MISSION_TYPE_MISSION and m.seq == self.commander.mission.current else 0
         return self.packer.pack("MISSION_ITEM_INT", src[0], src[1], m.seq, m.frame, m.command, current,
-                                m.autocontinue, m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z,
-                                mavlink.MAV_MISSION_TYPE_MISSION)
+                                m.autocontinue, m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z, mission_type)
+
+
+_TYPE_NAME = {mavlink.MAV_MISSION_TYPE_FENCE: "fence", mavlink.MAV_MISSION_TYPE_RALLY: "rally points"}
 
 
 def _as_int_item(msg):

@@ -1,4 +1,4 @@
-"""SET_POSITION_TARGET_LOCAL_NED to an offboard target, PX4's type_mask rules. Pure.
+"""SET_POSITION_TARGET_LOCAL_NED and SET_ATTITUDE_TARGET to offboard targets, PX4's type_mask rules. Pure.
 
 type_mask bits set mean "ignore": 1, 2, 4 position x y z; 8, 16, 32 velocity; 64, 128, 256
 acceleration; 512 force (refused: PX4 ignores thrust setpoints here too); 1024 yaw; 2048 yaw rate.
@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 from fc.commander import OffboardTarget
+from fc.flight import AttitudeTarget
 
 FRAME_LOCAL_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED = 1, 8, 9
 IGNORE_POS, IGNORE_VEL, IGNORE_ACC = 0x007, 0x038, 0x1C0
@@ -74,3 +75,39 @@ def offboard_target(type_mask: int, frame: int, pos, vel, acc, yaw: float, yaw_r
             raise ValueError(f"yaw rate {yaw_rate} not finite or above 2 pi rad/s")
         yr = float(yaw_rate)
     return OffboardTarget(p, v, a, y, yr)
+
+
+# SET_ATTITUDE_TARGET type_mask: bits set mean "ignore"
+IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE_ATT, IGNORE_THRUST, IGNORE_ATTITUDE = 1, 2, 4, 64, 128
+THRUST_BODY = 32  # thrust_body set (PX4: 3-D thrust): refused, collective only
+MAX_BODY_RATE_RAD_S = 4.0 * math.pi
+
+
+def attitude_target(type_mask: int, q, rates, thrust: float) -> AttitudeTarget:
+    """The target a SET_ATTITUDE_TARGET asks for, or ValueError saying why it is refused (PX4's rules: an
+    attitude, or all three body rates, and a collective thrust 0..1; rates given with an attitude are its
+    feed-forward)."""
+    if type_mask & IGNORE_THRUST:
+        raise ValueError("thrust ignored: an attitude setpoint needs a thrust")
+    if type_mask & THRUST_BODY:
+        raise ValueError("3-D body thrust not supported (collective only)")
+    if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
+        raise ValueError(f"thrust {thrust!r} outside 0..1")
+    quat = None
+    if not type_mask & IGNORE_ATTITUDE:
+        quat = tuple(float(c) for c in q)
+        if not (all(math.isfinite(c) for c in quat) and abs(math.sqrt(sum(c * c for c in quat)) - 1.0) <= 0.01):
+            raise ValueError(f"attitude {quat} is not a unit quaternion")
+        n = math.sqrt(sum(c * c for c in quat))
+        quat = tuple(c / n for c in quat)
+    out = []
+    for bit, value in zip((IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE_ATT), rates):
+        if type_mask & bit:
+            out.append(None)
+            continue
+        if not (math.isfinite(value) and abs(value) <= MAX_BODY_RATE_RAD_S):
+            raise ValueError(f"body rate {value!r} not finite or above 4 pi rad/s")
+        out.append(float(value))
+    if quat is None and None in out:
+        raise ValueError(f"type_mask 0x{type_mask:02x}: neither an attitude nor all three body rates")
+    return AttitudeTarget(quat, tuple(out), float(thrust))  # type: ignore[arg-type]

@@ -26,6 +26,27 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
         return s.getsockname()[1]
 
 
+class Up:
+    """`quadsitl up` with free ports: a QGroundControl UDP port, a MAVSDK UDP port and a TCP port; `extra`
+    arguments go to `up` (e.g. --set)."""
+
+    def __init__(self, out, *extra: str) -> None:
+        self.qgc, self.mavsdk = free_port(), free_port()
+        self.tcp = free_port(socket.SOCK_STREAM)
+        self.out = out
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "tools.cli", "up", "--udp", f"127.0.0.1:{self.qgc}", "--udp", f"127.0.0.1:{self.mavsdk}",
+             "--tcp", f"127.0.0.1:{self.tcp}", "--vehicle-port", str(free_port()), "--out", str(out), *extra],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=open(out / "up.err", "w"), text=True)
+        line = self.proc.stdout.readline()  # its first line, once all three parts run (or EOF if it failed)
+        assert "quadsitl up: vehicle 1/1" in line, line + (out / "up.err").read_text()
+
+    def stop(self) -> tuple[int, str]:
+        self.proc.send_signal(signal.SIGINT)
+        rest = self.proc.communicate(timeout=60)[0]
+        return self.proc.returncode, rest + (self.out / "up.err").read_text()
+
+
 class MavProxy:
     """MAVProxy driven through its stdin, as a user types; `expect` waits for a line of its output."""
 

@@ -22,7 +22,7 @@ class Station:
         self.mav = codec(255, 190)
         self.rx = codec(255, 190)
         self.heard: list = []
-        self.stream: tuple | None = None  # a SET_POSITION_TARGET_LOCAL_NED repeated at 20 Hz
+        self.stream = None  # repeated at 20 Hz: a SET_POSITION_TARGET_LOCAL_NED's fields, or a message
         self.refs: list = []
 
     @property
@@ -53,7 +53,10 @@ class Station:
     def run(self, seconds: float, until=None) -> bool:
         for i in range(round(seconds * RATE)):
             if self.stream is not None and i % (RATE // 20) == 0:
-                self.send(self.mav.set_position_target_local_ned_encode(0, 1, 1, *self.stream))
+                if isinstance(self.stream, tuple):
+                    self.send(self.mav.set_position_target_local_ned_encode(0, 1, 1, *self.stream))
+                else:
+                    self.send(self.stream)  # a message to repeat (a SET_ATTITUDE_TARGET)
             self.flight.exchange()
             self.refs.append(self.commander.ref)
             for data in self.flight.ground.recv():

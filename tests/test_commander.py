@@ -375,3 +375,25 @@ def test_a_new_mission_uploaded_in_flight_replaces_the_running_one():
     assert "Mission updated: flying the new one" in st.texts()
     assert st.run(60.0, until=lambda: not st.commander.armed)
     assert math.dist(st.truth[:2], (0.0, 5.0)) < 0.2 and st.truth[2] == 0.0
+
+
+def test_hold_after_a_setpoint_far_ahead_stops_near_the_vehicle():
+    """Issue 11, item 4: a position + velocity setpoint 50 m ahead puts the reference far from the vehicle; Hold
+    (and Land) then brake from the vehicle's own state, as PX4's do, not from the reference (22 m on before)."""
+    for switch, acc in (("hold", 3.0), ("land", 3.0), ("hold", 0.5), ("land", 0.5)):
+        st = Station(f"fc.params.MPC_ACC_HOR={acc}")  # PX4's default, and ours (SMC-friendly, see README)
+        st.take_off()
+        st.start_offboard((mavlink.MAV_FRAME_LOCAL_NED, 0x1C0 | 0x800, 50.0, 0.0, -2.5, 5.0, 0.0, 0.0, 0, 0, 0, 0.0, 0))
+        st.run(2.0)
+        st.stream = None
+        where = tuple(st.truth[:2])
+        speed = math.hypot(*st.truth[3:5])
+        if switch == "hold":
+            assert st.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3) == mavlink.MAV_RESULT_ACCEPTED  # AUTO.LOITER
+        else:
+            assert st.command(mavlink.MAV_CMD_NAV_LAND, *NAN7) == mavlink.MAV_RESULT_ACCEPTED
+        st.run(15.0)
+        stop = math.dist(st.truth[:2], where)
+        assert speed > 3.0 and math.hypot(*st.truth[3:5]) < 0.1
+        limit = 5.0 if acc == 3.0 else speed * speed / (2 * acc) + 1.5  # the issue's 5 m at PX4's 3 m/s^2
+        assert stop < limit, (switch, acc, speed, stop)

@@ -7,7 +7,6 @@ except the QGroundControl connect budget the issue names (5 s, normally done in 
 """
 
 import asyncio
-import signal
 import socket
 import subprocess
 import sys
@@ -18,43 +17,8 @@ import pytest
 from common.mav import codec, mavlink
 from fc.commander import PX4_POSCTL
 from fc.params import PARAMS
-from tests.procs import ROOT, MavProxy, free_port
-
-
-class Up:
-    def __init__(self, out) -> None:
-        self.qgc, self.mavsdk = free_port(), free_port()
-        self.tcp = free_port(socket.SOCK_STREAM)
-        self.out = out
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", "up", "--udp", f"127.0.0.1:{self.qgc}", "--udp", f"127.0.0.1:{self.mavsdk}",
-             "--tcp", f"127.0.0.1:{self.tcp}", "--vehicle-port", str(free_port()), "--out", str(out)],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=open(out / "up.err", "w"), text=True)
-        line = self.proc.stdout.readline()  # its first line, once all three parts run (or EOF if it failed)
-        assert "quadsitl up: vehicle 1/1" in line, line + (out / "up.err").read_text()
-
-    def stop(self) -> tuple[int, str]:
-        self.proc.send_signal(signal.SIGINT)
-        rest = self.proc.communicate(timeout=60)[0]
-        return self.proc.returncode, rest + (self.out / "up.err").read_text()
-
-
-@pytest.fixture(scope="module")
-def up(tmp_path_factory):
-    u = Up(tmp_path_factory.mktemp("up"))
-    yield u
-    if u.proc.poll() is None:
-        u.stop()
-
-
-async def _wait(what, predicate, timeout_s: float):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        value = await predicate()
-        if value:
-            return value
-        await asyncio.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
+from tests.mavsdk3_flows import wait_for as _wait
+from tests.procs import ROOT, MavProxy
 
 
 def test_mavsdk_flies_take_off_offboard_land(up):

@@ -1,0 +1,87 @@
+"""Issue 11: what PX4 users do with MAVSDK-Python 3.x (gRPC, `from mavsdk import System`), against `quadsitl up`.
+
+The flows run in their own venv (tests/mavsdk3_env.py) as tests/mavsdk3_flows.py, a real MAVSDK client with
+its own mavsdk_server, over real UDP to the gcs bridge; each prints what it saw and is judged here. Realtime:
+conditions are waited on with generous timeouts, nothing asserts on speed.
+"""
+
+import json
+import subprocess
+
+from fc.params import PARAMS
+from tests.mavsdk3_env import python
+from tests.procs import ROOT, Up, free_port
+
+
+def run_flows(up: Up, *flows: str, timeout_s: float = 400.0) -> dict:
+    exe = python()
+    done = subprocess.run([str(exe), str(ROOT / "tests" / "mavsdk3_flows.py"), str(up.mavsdk), str(free_port(1)), *flows],
+                          capture_output=True, text=True, timeout=timeout_s)
+    results = {}
+    for line in done.stdout.splitlines():
+        if line.startswith("{"):
+            r = json.loads(line)
+            results[r["flow"]] = r
+    missing = [f for f in flows if f not in results]
+    assert not missing, f"flows {missing} printed nothing (rc {done.returncode}):\n{done.stderr[-3000:]}"
+    for f in flows:
+        assert not results[f]["error"], f"{f}: {results[f]['error']}\n{done.stderr[-2000:]}"
+    return results
+
+
+def test_info_params_and_telemetry(up):
+    r = run_flows(up, "info", "params", "telemetry")
+    assert r["info"]["flight_sw"] == [1, 15, 0]  # AUTOPILOT_VERSION: reads as PX4 1.15.0
+    p = r["params"]
+    assert p["before"] == 5.0 and p["after"] == 4.0 and p["count"] == len(PARAMS)
+    assert p["refused"].startswith("ParamError")  # 1e6 m/s: the fc answers the old value; MAVSDK gives up
+    t = r["telemetry"]
+    assert abs(t["accel_frd"][2] + 9.81) < 0.5  # HIGHRES_IMU at rest: gravity along body down
+    assert 90.0 < t["battery_remaining_percent"] <= 100.0 and 14.4 < t["battery_voltage_v"] < 16.3
+    assert t["global_ok"] and t["home_ok"] and t["armable"]
+
+
+def test_mission_with_speeds_download_progress_and_return(up):
+    m = run_flows(up, "mission")["mission"]
+    assert m["uploaded"] == 3 and m["downloaded"] == 3
+    assert m["download_speeds"] == [1.0, 0.5, 1.0]  # MAVSDK reads its DO_CHANGE_SPEED items back
+    assert m["progress"][-1] == [3, 3] and m["finished"]
+    # MAVSDK's speed_m_s is the speed after its item (it sends DO_CHANGE_SPEED after the waypoint), as PX4 flies
+    # it: the first leg at the default (a 10 m cubic within MPC_ACC_HOR 0.5 peaks at 1.4 m/s), the second at
+    # item 0's 1 m/s (5 m: the acceleration limit allows 0.97), the third at item 1's 0.5 m/s
+    first, second, third = m["max_speed_per_leg"]
+    assert 1.2 < first < 1.5 and 0.7 < second < 1.05 and 0.4 < third < 0.6, m["max_speed_per_leg"]
+
+
+def test_goto_and_return_to_launch(up):
+    assert run_flows(up, "goto_rtl")["goto_rtl"]["ok"]
+
+
+def test_gps_failure_injection_and_the_failsafe(tmp_path):
+    u = Up(tmp_path, "--set", "plant.sensors.odometry.enabled=false")  # GPS the only position source
+    try:
+        g = run_flows(u, "gps_failure")["gps_failure"]
+    finally:
+        u.stop()
+    assert any("GPS" in t for t in g["texts"]), g
+    assert "LAND" in g["modes"], g
+
+
+def test_offboard_position_velocity_then_hold_velocities_and_attitude(up):
+    o = run_flows(up, "offboard")["offboard"]
+    assert o["hold_speed"] > 2.5 and o["hold_stop_m"] < 5.0, o  # stops from the vehicle, not the reference 50 m on
+    vn, ve, _ = o["velocity_ned"]
+    assert abs(ve - 1.0) < 0.1 and abs(vn) < 0.1, o  # within 10 % of the commanded 1 m/s east
+    vn, ve, _ = o["velocity_body"]
+    assert abs(vn + 1.0) < 0.1 and abs(ve) < 0.1, o  # 1 m/s backwards at heading 0: south
+    assert 0.3 < o["hover_thrust"] < 0.4  # MPC_THR_HOVER from the model (paper-plus: 0.347)
+    roll, pitch = o["attitude_deg"]
+    assert abs(pitch - 3.0) < 1.0 and abs(roll) < 1.0, o
+
+
+def test_qgroundcontrol_plan_with_fence_and_rally_and_the_geofence_plugin(up):
+    g = run_flows(up, "plan_and_fence")["plan_and_fence"]
+    assert g["imported"] == [4, 5, 2], g  # 4 items; a circle and a 4-vertex polygon; 2 rally points
+    assert g["downloaded"] == g["imported"], g
+    assert g["geofence_back"] == [1, 1, 4], g
+    assert g["cleared"] == 0, g
