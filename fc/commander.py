@@ -34,6 +34,7 @@ from fc.flight import (LAND_SINK_M, AttitudeTarget, LANDED_HEIGHT_M, LANDED_SPEE
                        heading_of)
 from fc.params import ParameterStore
 from fc.geofence import Fence
+from fc.orbit import Orbit, orbit_speed
 from fc.trajectory import Limits, Move, Reference, brake, hold, move_to
 
 # PX4 custom_mode = main << 16 | sub << 24 (docs/design.md)
@@ -46,10 +47,11 @@ PX4_AUTO_MISSION = 0x04040000
 PX4_AUTO_RTL = 0x05040000
 PX4_AUTO_LAND = 0x06040000
 PX4_DESCEND = PX4_AUTO_LAND  # PX4 shows its Descend failsafe as AUTO_LAND to ground stations
+PX4_ORBIT = 0x01030000  # POSCTL, sub-mode ORBIT
 
 MODES = {
     "position": PX4_POSCTL, "offboard": PX4_OFFBOARD, "takeoff": PX4_AUTO_TAKEOFF, "hold": PX4_AUTO_LOITER,
-    "mission": PX4_AUTO_MISSION, "return": PX4_AUTO_RTL, "land": PX4_AUTO_LAND,
+    "mission": PX4_AUTO_MISSION, "return": PX4_AUTO_RTL, "land": PX4_AUTO_LAND, "orbit": PX4_ORBIT,
 }
 MODE_OF_CUSTOM = {v: k for k, v in MODES.items()}
 PLAN_MODE = {  # what the scenario plan's phases look like to a ground station
@@ -69,7 +71,7 @@ GROUND_PRESS_M = 0.1  # the idle reference on the ground lies this far below it
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
 
 SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
-NEEDS_POSITION = ("hold", "position", "mission", "return", "takeoff", "offboard")  # PX4: local position
+NEEDS_POSITION = ("hold", "position", "mission", "return", "takeoff", "offboard", "orbit")  # PX4: local position
 FD_FAIL_TILT_DEG = 60.0  # PX4's FD_FAIL_R / FD_FAIL_P defaults
 FD_FAIL_TILT_S = 0.3  # PX4's FD_FAIL_R_TTRI / FD_FAIL_P_TTRI defaults
 COS_FD_FAIL_TILT = math.cos(math.radians(FD_FAIL_TILT_DEG))
@@ -166,6 +168,8 @@ class Commander:
         self._offboard_t: float | None = None
         self._phase = "ready"
         self.nav: HealthReport | None = None  # the tick's health (None: not watched, no sensor failsafes)
+        self.orbit_plan: tuple | None = None  # DO_ORBIT: (centre, radius, speed, yaw behaviour, yaw then)
+        self.orbit_path: Orbit | None = None  # the circle, once on it
         self.fence = Fence()  # fc/geofence.py: uploaded as mission type FENCE
         self.fence_breached = False
         self.rally: tuple[tuple[float, float, float], ...] = ()  # rally points (NED), for Return
@@ -334,6 +338,8 @@ class Commander:
             return self.return_to_launch(t)
         if mode == "offboard" and not self._offboard_streaming(t):
             return Answer(False, "Offboard denied: setpoints must stream first", temporary=True)
+        if mode == "orbit":
+            return Answer(False, "Orbit denied: send MAV_CMD_DO_ORBIT")
         if mode == "mission" and not self.mission.items:
             return Answer(False, "Mission denied: no mission uploaded")
         denied = self._mode_denied(mode)
@@ -448,6 +454,28 @@ class Commander:
             self._take_over()
             self._switch(t, {2: "hold", 3: "return", 5: "land"}[action])
 
+    def orbit(self, t: float, centre_ned: tuple[float, float, float], radius_m: float, speed_m_s: float,
+              yaw_behaviour: int) -> Answer:
+        """DO_ORBIT (fc/orbit.py): fly to the circle, then round it; NaN centre axes: where the vehicle is."""
+        if not self.armed or self.landed:
+            return Answer(False, "Orbit denied: not flying", temporary=True)
+        denied = self._mode_denied("orbit")
+        if denied is not None:
+            return denied
+        self._take_over()
+        here = self._stop_point()
+        c = tuple(h if math.isnan(v) else v for v, h in zip(centre_ned, here))
+        lim = self._limits()
+        speed = orbit_speed(speed_m_s, radius_m, lim.xy_speed, lim.xy_accel)
+        r = abs(radius_m)
+        d = math.hypot(here[0] - c[0], here[1] - c[1])
+        toward = (c[0] + r * (here[0] - c[0]) / d, c[1] + r * (here[1] - c[1]) / d) if d > 1e-6 else (c[0] + r, c[1])
+        self.mode = "orbit"
+        self.orbit_plan = (c, radius_m, speed, yaw_behaviour, self.yaw)
+        self.orbit_path = None
+        self._fly([(toward[0], toward[1], c[2])], "orbit", t)
+        return OK
+
     def reposition(self, t: float, target_ned: tuple[float, float, float], yaw_rad: float | None) -> Answer:
         """Go to a point and hold there (DO_REPOSITION); NaN on an axis keeps where the vehicle is."""
         denied = self._mode_denied("hold")
@@ -531,10 +559,17 @@ class Commander:
         self._failsafes(t)
         if not self.landed and self.est.valid:
             self._check_fence(t)
+        yaw_rate = 0.0
         if self.mode == "descend":
             ref = self._descend_ref()
         elif self.mode == "offboard":
             ref = self._offboard_ref(t)
+            if isinstance(self.offboard, OffboardTarget) and self.offboard.yaw_rate_rad_s is not None:
+                yaw_rate = self.offboard.yaw_rate_rad_s
+        elif self.mode == "orbit" and self.orbit_path is not None and self.leg is None:
+            ref = self.orbit_path.at(t)
+            self.yaw = self.orbit_path.yaw(t, heading_of(est))
+            yaw_rate = self.orbit_path.yaw_rate(t)
         elif self.leg is not None:
             ref = self._follow_leg(t)
         else:
@@ -552,7 +587,7 @@ class Commander:
         elif not (self._phase == "land" and self.mode in ("return", "mission")):
             self._phase = self.mode
         attitude = self.offboard if self.mode == "offboard" and isinstance(self.offboard, AttitudeTarget) else None
-        return Setpoint(self._phase, self.armed, ref, self.yaw, -1.0, attitude)
+        return Setpoint(self._phase, self.armed, ref, self.yaw, -1.0, attitude, yaw_rate)
 
     def _failsafes(self, t: float) -> None:
         if self.mode == "offboard" and not self._offboard_alive(t):
@@ -746,6 +781,10 @@ class Commander:
         if then == "land":
             self._land_here(t)
             return self.leg.move.at(t)
+        if then == "orbit" and self.orbit_plan is not None:  # on the circle: round it
+            c, radius, speed, behaviour, yaw0 = self.orbit_plan
+            self.orbit_path = Orbit.start(c, radius, speed, ref.pos, t, self._limits().xy_accel, behaviour, yaw0)
+            return self.orbit_path.at(t)
         if then == "next":
             self._mission_arrived(t)
             return self.leg.move.at(t) if self.leg is not None and self.leg.move is not None else ref

@@ -116,7 +116,7 @@ class PaperController:
         for axis in (self.smc_f, self.smc_r):
             axis.set_gains(gains.k1, gains.k2, gains.k3, gains.rho, gains.switching, gains.boundary)
 
-    def update(self, est: Estimate, ref: Reference, yaw_ref: float) -> ControlOutput:
+    def update(self, est: Estimate, ref: Reference, yaw_ref: float, yaw_rate_ref: float = 0.0) -> ControlOutput:
         g = self.gains
         roll, pitch, yaw = euler_from_quat(est.quat)
         rd, pd, yd = euler_rates(roll, pitch, est.rates_frd)
@@ -161,7 +161,7 @@ class PaperController:
         roll_acc = min(max(roll_acc, -amax), amax)
         pitch_acc = min(max(pitch_acc, -amax), amax)
         # 6. yaw and the input change
-        yaw_acc = yaw_accel(yaw, yd, yaw_ref, g.yaw_kd, g.yaw_kp)
+        yaw_acc = yaw_accel(yaw, yd, yaw_ref, g.yaw_kd, g.yaw_kp, yaw_rate_ref)
         yaw_acc = min(max(yaw_acc, -amax), amax)
         torque = body_torque(roll, pitch, (rd, pd, yd), (roll_acc, pitch_acc, yaw_acc), self.inertia)
         return ControlOutput(

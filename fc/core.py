@@ -162,7 +162,7 @@ class FlightComputer:
                 gains = AttitudeGains(self.params["OFFB_ATT_KP"], self.params["OFFB_ATT_KD"])
                 ctrl = self.controller.attitude(est, sp.attitude, self.mixer.f_max * self.mixer.n, gains)
             else:
-                ctrl = self.controller.update(est, sp.ref, sp.yaw_rad)
+                ctrl = self.controller.update(est, sp.ref, sp.yaw_rad, sp.yaw_rate_rad_s)
             controls = self.mixer.mix(ctrl.thrust_n, ctrl.torque_frd_nm).controls
         level = self.battery.state.level
         if self.battery.step(t_us, controls, sp.armed).level != level:

@@ -51,10 +51,10 @@ class FlightConfig:
 
 
 Phase = Literal["preflight", "spinup", "takeoff", "hold_before", "trajectory", "hold_after", "land", "landed",
-                "ready", "hold", "position", "offboard", "mission", "return"]
+                "ready", "hold", "position", "offboard", "mission", "return", "orbit"]
 # the scenario plan's phases, then the ground-commanded modes of fc/commander.py (indices are logged)
 PHASES: tuple[Phase, ...] = ("preflight", "spinup", "takeoff", "hold_before", "trajectory", "hold_after", "land", "landed",
-                             "ready", "hold", "position", "offboard", "mission", "return")
+                             "ready", "hold", "position", "offboard", "mission", "return", "orbit")
 
 LANDED_HEIGHT_M = 0.08
 LANDED_SPEED_M_S = 0.15
@@ -83,6 +83,7 @@ class Setpoint(NamedTuple):
     yaw_rad: float
     trajectory_time_s: float  # time since the trajectory leg began (negative before, held after)
     attitude: AttitudeTarget | None = None  # offboard attitude: the position SMC is bypassed
+    yaw_rate_rad_s: float = 0.0  # the heading's rate of turn (orbit, offboard yaw rate): the yaw PD's feed-forward
 
 
 class ScenarioFlight:

@@ -25,10 +25,12 @@ from common.mav import PLANT_COMPONENT, PLANT_SYSTEM, mavlink
 from common.ratelog import Throttle
 from common.rotation import euler_from_quat
 from fc.commander import MODE_OF_CUSTOM, Answer
+from fc.orbit import MAX_RADIUS_M, MIN_RADIUS_M
 from fc.mission import MissionService
 from fc.services import CommandService, ParamService
 from fc.setpoints import attitude_target, offboard_target
 
+ORBIT_RADIUS_DEFAULT_M = 10.0  # DO_ORBIT without a radius
 log = logging.getLogger("quadsitl.fc")
 
 FORCE_MAGIC = 21196
@@ -63,6 +65,7 @@ class GroundServices:
             (M.MAV_CMD_NAV_LAND, lambda m: self._result(self.commander.land(self._t))),
             (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, lambda m: self._result(self.commander.return_to_launch(self._t))),
             (M.MAV_CMD_DO_REPOSITION, self._reposition),
+            (M.MAV_CMD_DO_ORBIT, self._orbit),
             (M.MAV_CMD_DO_SET_MODE, self._do_set_mode),
             (M.MAV_CMD_MISSION_START, lambda m: self._result(self.commander.start_mission(self._t))),
             (M.MAV_CMD_INJECT_FAILURE, self._inject_failure),
@@ -141,26 +144,50 @@ class GroundServices:
         return self._result(self.commander.takeoff(self._t, above_home, math.radians(m.param4)
                                                    if math.isfinite(m.param4) else None))
 
-    def _reposition(self, m) -> tuple[int, list[bytes]]:
+    def _global_target(self, m, what: str) -> tuple[float, float, float] | Answer:
+        """The local NED point a command's lat/lon/alt name (COMMAND_INT degE7 in a global frame, COMMAND_LONG
+        degrees AMSL; NaN or INT32_MAX on an axis: where the reference is), or the refusal."""
         if m.get_type() == "COMMAND_INT":
             lat = m.x * 1e-7 if m.x != 0x7FFFFFFF else math.nan
             lon = m.y * 1e-7 if m.y != 0x7FFFFFFF else math.nan
             alt, relative = m.z, m.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
             if m.frame not in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-                return self._result(Answer(False, f"Reposition denied: frame {m.frame} not global"))
+                return Answer(False, f"{what} denied: frame {m.frame} not global")
         else:
             lat, lon, alt, relative = m.param5, m.param6, m.param7, False
         if any(math.isinf(v) for v in (lat, lon, alt)) or abs(lat) > 90.0 or abs(lon) > 180.0:
-            return self._result(Answer(False, "Reposition denied: position out of range"))
+            return Answer(False, f"{what} denied: position out of range")
         here = self.commander.ref.pos
         h_lat, h_lon, h_alt = self.home.to_geodetic(*here)
         amsl = (alt + self.home.alt_m if relative else alt) if not math.isnan(alt) else h_alt
         n, e, d = self.home.to_ned(h_lat if math.isnan(lat) else lat, h_lon if math.isnan(lon) else lon, amsl)
         if math.hypot(n, e) > 10_000.0 or not 0.5 <= -d <= 1000.0:
-            return self._result(Answer(False, "Reposition denied: target out of range"))
+            return Answer(False, f"{what} denied: target out of range")
+        return n, e, d
+
+    def _reposition(self, m) -> tuple[int, list[bytes]]:
+        target = self._global_target(m, "Reposition")
+        if isinstance(target, Answer):
+            return self._result(target)
         yaw = math.radians(m.param4) if math.isfinite(m.param4) else None
-        return self._result(self.commander.reposition(self._t, (n, e, d), yaw))
+        return self._result(self.commander.reposition(self._t, target, yaw))
+
+    def _orbit(self, m) -> tuple[int, list[bytes]]:
+        """DO_ORBIT: param1 radius (m, > 0 clockwise; NaN: ORBIT_RADIUS_DEFAULT_M), param2 tangential speed (NaN:
+        1 m/s), param3 yaw behaviour (NaN: 0, front to the centre), the centre by lat/lon/alt."""
+        radius = ORBIT_RADIUS_DEFAULT_M if math.isnan(m.param1) else m.param1
+        if not (math.isfinite(radius) and MIN_RADIUS_M <= abs(radius) <= MAX_RADIUS_M):
+            return self._result(Answer(False, f"Orbit denied: radius {m.param1} outside {MIN_RADIUS_M:g}..{MAX_RADIUS_M:g} m"))
+        if math.isinf(m.param2):
+            return self._result(Answer(False, "Orbit denied: speed infinite"))
+        behaviour = 0 if math.isnan(m.param3) else m.param3
+        if behaviour not in (0, 1, 2, 3, 4):
+            return self._result(Answer(False, f"Orbit denied: yaw behaviour {m.param3}"))
+        centre = self._global_target(m, "Orbit")
+        if isinstance(centre, Answer):
+            return self._result(centre)
+        return self._result(self.commander.orbit(self._t, centre, radius, m.param2, int(behaviour)))
 
     def _do_set_mode(self, m) -> tuple[int, list[bytes]]:
         if not (math.isfinite(m.param1) and math.isfinite(m.param2) and math.isfinite(m.param3)):

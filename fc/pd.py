@@ -18,6 +18,7 @@ def collective_thrust(mass_kg: float, c1: float, g: float, roll: float, pitch: f
     return mass_kg * (c1 + g) / max(c, 0.2)
 
 
-def yaw_accel(psi: float, psi_dot: float, psi_ref: float, a1: float, a2: float) -> float:
-    """tau~_psi = -a1 psi' - a2 wrap(psi - psi_ref)  (eq. 20), the shortest way round."""
-    return -a1 * psi_dot - a2 * wrap_pi(psi - psi_ref)
+def yaw_accel(psi: float, psi_dot: float, psi_ref: float, a1: float, a2: float, psi_dot_ref: float = 0.0) -> float:
+    """tau~_psi = -a1 (psi' - psi'_ref) - a2 wrap(psi - psi_ref)  (eq. 20, with a rate reference: a turning
+    heading, as in an orbit, is then followed without the steady lag a1 psi'_ref / a2), the shortest way round."""
+    return -a1 * (psi_dot - psi_dot_ref) - a2 * wrap_pi(psi - psi_ref)

@@ -142,6 +142,22 @@ async def flow_goto_rtl(drone) -> dict:
         return abs(p.latitude_deg - target_lat) * 111_111.0 < 0.5 and abs(p.relative_altitude_m - 4.0) < 0.5
 
     await wait_for("the goto location", there, 40.0)
+    # orbit a centre 5 m east of the goto point, radius 5 m at 1 m/s, facing the centre
+    from mavsdk.action import OrbitYawBehavior
+
+    centre_lon = home.longitude_deg + 5.0 / (111_111.0 * math.cos(math.radians(home.latitude_deg)))
+    await drone.action.do_orbit(5.0, 1.0, OrbitYawBehavior.HOLD_FRONT_TO_CIRCLE_CENTER, target_lat, centre_lon,
+                                home.absolute_altitude_m + 4.0)
+    await asyncio.sleep(15.0)  # to the circle and up to speed
+    radii, modes = [], set()
+    end = time.monotonic() + 8.0
+    while time.monotonic() < end:
+        p = await first(drone.telemetry.position())
+        dn = (p.latitude_deg - target_lat) * 111_111.0
+        de = (p.longitude_deg - centre_lon) * 111_111.0 * math.cos(math.radians(p.latitude_deg))
+        radii.append(math.hypot(dn, de))
+        modes.add((await first(drone.telemetry.flight_mode())).name)
+        await asyncio.sleep(0.2)
     await drone.action.return_to_launch()
 
     async def home_again():
@@ -149,7 +165,7 @@ async def flow_goto_rtl(drone) -> dict:
         return not await first(drone.telemetry.in_air()) and abs(p.latitude_deg - home.latitude_deg) * 111_111.0 < 0.5
 
     await wait_for("landed at home", home_again, 120.0)
-    return {"ok": True}
+    return {"ok": True, "orbit_radius": [min(radii), max(radii)], "orbit_modes": sorted(modes)}
 
 
 async def flow_gps_failure(drone) -> dict:

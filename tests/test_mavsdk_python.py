@@ -53,8 +53,11 @@ def test_mission_with_speeds_download_progress_and_return(up):
     assert 1.2 < first < 1.5 and 0.7 < second < 1.05 and 0.4 < third < 0.6, m["max_speed_per_leg"]
 
 
-def test_goto_and_return_to_launch(up):
-    assert run_flows(up, "goto_rtl")["goto_rtl"]["ok"]
+def test_goto_orbit_and_return_to_launch(up):
+    g = run_flows(up, "goto_rtl")["goto_rtl"]
+    lo, hi = g["orbit_radius"]
+    assert 4.7 < lo and hi < 5.3, g  # Action.do_orbit: radius 5 m (degE7 telemetry, about 1 cm)
+    assert g["ok"]
 
 
 def test_gps_failure_injection_and_the_failsafe(tmp_path):
