@@ -134,6 +134,20 @@ class _Mission:
     speed_m_s: float = math.nan  # set by DO_CHANGE_SPEED items flown so far (NaN: MPC_XY_VEL_MAX)
 
 
+def slew_acceleration(v_ref, v_sp, dt: float, lim: Limits) -> tuple[float, float, float]:
+    """The acceleration that moves r' toward a velocity setpoint this step: the horizontal change as a vector
+    within MPC_ACC_HOR (so a change of direction keeps its direction; per axis it would bend), the vertical
+    within MPC_ACC_UP_MAX."""
+    if dt <= 0.0:
+        return 0.0, 0.0, 0.0
+    an, ae = (v_sp[0] - v_ref[0]) / dt, (v_sp[1] - v_ref[1]) / dt
+    norm = math.hypot(an, ae)
+    if norm > lim.xy_accel:
+        an, ae = an * lim.xy_accel / norm, ae * lim.xy_accel / norm
+    ad = min(max((v_sp[2] - v_ref[2]) / dt, -lim.z_accel), lim.z_accel)
+    return an, ae, ad
+
+
 class Commander:
     def __init__(self, flight: FlightConfig, params: ParameterStore, plan: bool = True) -> None:
         self.params = params
@@ -885,11 +899,7 @@ class Commander:
         elif sp.vel is not None:  # velocity: r' slews to the setpoint within the acceleration limits
             self.offboard_move = None
             self.offboard_goal = None
-            lim = self._limits()
-            acc = []
-            for i, (v_ref, v_sp) in enumerate(zip(prev.vel, sp.vel)):
-                a_max = lim.xy_accel if i < 2 else lim.z_accel
-                acc.append(min(max((v_sp - v_ref) / dt, -a_max), a_max) if dt > 0.0 else 0.0)
+            acc = list(slew_acceleration(prev.vel, sp.vel, dt, self._limits()))
             vel = tuple(v + a * dt for v, a in zip(prev.vel, acc))
             pos = tuple(p + v * dt for p, v in zip(prev.pos, vel))
             ref = Reference(pos, vel, tuple(acc), (0.0, 0.0, 0.0))  # type: ignore[arg-type]

@@ -397,3 +397,17 @@ def test_hold_after_a_setpoint_far_ahead_stops_near_the_vehicle():
         assert speed > 3.0 and math.hypot(*st.truth[3:5]) < 0.1
         limit = 5.0 if acc == 3.0 else speed * speed / (2 * acc) + 1.5  # the issue's 5 m at PX4's 3 m/s^2
         assert stop < limit, (switch, acc, speed, stop)
+
+
+def test_velocity_changes_slew_as_a_vector():
+    """Issue 11, item 3: a velocity change is slewed along the change, within MPC_ACC_HOR as a whole, not per axis
+    (per axis, a diagonal change reached one component first and bent the path)."""
+    from fc.commander import slew_acceleration
+    from fc.trajectory import Limits
+
+    lim = Limits(5.0, 3.0, 1.5, 0.5, 4.0)
+    a = slew_acceleration((0.0, 0.0, 0.0), (3.0, 4.0, 0.0), 0.004, lim)
+    assert math.hypot(a[0], a[1]) == pytest.approx(0.5) and a[1] / a[0] == pytest.approx(4.0 / 3.0)
+    assert slew_acceleration((1.0, 1.0, 0.0), (1.0, 1.0, 0.0), 0.004, lim) == (0.0, 0.0, 0.0)
+    small = slew_acceleration((0.0, 0.0, 0.0), (0.001, 0.0, -0.001), 0.004, lim)
+    assert small == pytest.approx((0.25, 0.0, -0.25))  # reached within the step: no overshoot
