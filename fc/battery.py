@@ -29,6 +29,7 @@ class BatteryState(NamedTuple):
     energy_j: float
     level: int  # OK, LOW, CRITICAL, EMERGENCY
     cells: int
+    time_remaining_s: float = 0.0  # to empty at the present current (0: not draining)
 
 
 class Battery:
@@ -86,4 +87,7 @@ class Battery:
         elif remaining <= p["BAT_LOW_THR"]:
             level = LOW
         volts = max(self._open_circuit_v() - current_a * p["BAT1_R_INTERNAL"], 0.0)
-        return BatteryState(remaining, volts, current_a, self.consumed_mah, self.energy_j, level, int(p["BAT1_N_CELLS"]))
+        # at the present current, to empty (0: not draining)
+        left_s = (p["BAT1_CAPACITY"] - self.consumed_mah) * 3.6 / current_a if current_a > 0.0 else 0.0
+        return BatteryState(remaining, volts, current_a, self.consumed_mah, self.energy_j, level, int(p["BAT1_N_CELLS"]),
+                            left_s)

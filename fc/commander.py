@@ -285,6 +285,11 @@ class Commander:
             return Answer(False, "Arming denied: no offboard setpoints")
         if mode == "mission" and not self.mission.items:
             return Answer(False, "Arming denied: no mission")
+        if self.params["GF_ACTION"] > 0 and not self.fence.empty:  # PX4: never arm where the fence is breached
+            p = self.est.position_ned
+            why = self.fence.breach(p[0], p[1])
+            if why:
+                return Answer(False, f"Arming denied: {why}")
         return OK
 
     def _mode_denied(self, mode: str) -> Answer | None:

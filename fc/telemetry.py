@@ -170,8 +170,8 @@ class Telemetry:
             cells = [cell_mv] * min(b.cells, 10) + [65535] * (10 - min(b.cells, 10))
             return [pack("BATTERY_STATUS", 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
                          32767, cells, wire_int(b.current_a * 100, -1, 32767), wire_int(b.consumed_mah, -1, INT32[1]),
-                         wire_int(b.energy_j / 100, -1, INT32[1]), wire_int(b.remaining * 100, 0, 100), 0,
-                         mavlink.MAV_BATTERY_CHARGE_STATE_OK + b.level)]
+                         wire_int(b.energy_j / 100, -1, INT32[1]), wire_int(b.remaining * 100, 0, 100),
+                         wire_int(b.time_remaining_s, 0, INT32[1]), mavlink.MAV_BATTERY_CHARGE_STATE_OK + b.level)]
         if name == "EXTENDED_SYS_STATE":
             return [pack("EXTENDED_SYS_STATE", mavlink.MAV_VTOL_STATE_UNDEFINED, status.landed_state)]
         if name == "MISSION_CURRENT":

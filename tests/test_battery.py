@@ -3,6 +3,8 @@ battery failsafes (COM_LOW_BAT_ACT)."""
 
 import math
 
+import pytest
+
 from common.mav import mavlink as M
 from fc.battery import Battery, CRITICAL, EMERGENCY, LOW, OK
 from fc.params import ParameterStore
@@ -80,3 +82,12 @@ def test_highres_imu_at_the_interval_asked_and_flight_information():
     st.run(0.5)
     assert st.command(M.MAV_CMD_REQUEST_MESSAGE, 264) == M.MAV_RESULT_ACCEPTED
     assert st.last("FLIGHT_INFORMATION").arming_time_utc > 1.6e15  # microseconds since 1970: after 2020
+
+
+def test_time_remaining_at_the_present_draw():
+    params = ParameterStore()
+    b = Battery(params, load_vehicle("paper-plus", "vehicle"))
+    b.step(0, [0.6] * 4, True)
+    s = b.step(4000, [0.6] * 4, True)
+    assert s.time_remaining_s == pytest.approx((5000.0 - s.consumed_mah) * 3.6 / s.current_a)
+    assert 60.0 < s.time_remaining_s < 3600.0

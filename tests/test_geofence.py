@@ -110,3 +110,16 @@ def test_return_goes_to_the_nearest_rally_point():
     assert st.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, *NAN7) == M.MAV_RESULT_ACCEPTED
     assert st.run(60.0, until=lambda: not st.commander.armed)
     assert math.dist(st.truth[:2], (25.0, 0.0)) < 0.5  # the rally point 7 m on, not home 18 m back
+
+
+def test_arming_outside_the_fence_is_denied_with_the_reason():
+    st = Station()
+    st.run(0.5)
+    shifted = [item(st, i, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, n, e, 4, FENCE)
+               for i, (n, e) in enumerate(((60, 10), (60, -10), (40, -10), (40, 10)))]  # 40..60 m north: not here
+    assert upload(st, shifted, FENCE) == M.MAV_MISSION_ACCEPTED
+    assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_DENIED
+    assert "Arming denied: outside the fence" in st.texts() and not st.commander.armed
+    st.send(st.mav.mission_clear_all_encode(1, 1, FENCE))
+    st.run(0.1)
+    assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
