@@ -70,6 +70,7 @@ class SimulatedSensors:
         self.produced: dict[str, int] = {s: 0 for s in SOURCES}
         self._models: dict[str, Sensor] = {}
         self._next_us: dict[str, int] = {}
+        self._sampled_us: dict[str, int] = {}  # the truth time each sensor last sampled
         self.first_truth_us = -1
         self._decided = False
         self._hinted = False
@@ -111,7 +112,10 @@ class SimulatedSensors:
             if not self.active[source]:
                 continue
             model = self._models.get(source) or self._model(source, clock_us)
-            if clock_us >= self._next_us[source]:
+            # each truth is sampled at most once per sensor: a plant that stopped sending it leaves the sensors
+            # quiet (health then sees them stale) instead of repeating one truth as fresh readings
+            if clock_us >= self._next_us[source] and truth_msg.time_usec > self._sampled_us.get(source, -1):
+                self._sampled_us[source] = truth_msg.time_usec
                 if state is None:
                     truth = truth_msg.decode() if isinstance(truth_msg, Lazy) else truth_msg
                     if not self.truth_ok(truth):

@@ -255,7 +255,6 @@ class SimDecoder:
             else:
                 self.deferred.append((self._mag, MagReading(t, (msg.xmag, msg.ymag, msg.zmag))))
 
-
     def _pose(self, msg) -> None:
         msg = msg.decode() if isinstance(msg, Lazy) else msg
         if msg.frame_id not in POSE_FRAMES or msg.child_frame_id not in VELOCITY_FRAMES or not is_rotation(msg.q):
@@ -277,7 +276,6 @@ class SimDecoder:
             n, e, d = self.home.to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
             eph = msg.eph * 0.01 if msg.eph != 65535 else math.nan  # cm; UINT16_MAX: unknown
             self._feed("gps", GpsReading(msg.time_usec, (n, e, d), (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01), eph))
-
 
     def learn_home_from_truth(self, msg) -> None:
         m = msg.decode() if isinstance(msg, Lazy) else msg

@@ -137,3 +137,19 @@ def test_the_parameters_are_refused_out_of_range():
     p = ParameterStore()
     with pytest.raises(Exception, match="SENS_EN_GPSSIM"):
         p.set("SENS_EN_GPSSIM", 3)
+
+
+def test_a_truth_that_stopped_coming_is_not_sampled():
+    """A plant that goes silent leaves its last HIL_STATE_QUATERNION behind: the simulated sensors go quiet
+    too (health then sees them stale), instead of repeating that one truth as fresh readings."""
+    sim, truth = _sim("SENS_EN_GPSSIM", 1, [])
+    out = []
+    for k in range(250):  # 1 s with the truth coming
+        truth.time_usec = k * 4000
+        out += sim.step(k * 4000, truth)
+    assert len(out) >= 8
+    later = []
+    for k in range(250, 750):  # 2 s more, the truth stuck at t = 0.996 s
+        later += sim.step(k * 4000, truth)
+    # only what was queued or due from the last truth (a repeating truth would give 20 in 2 s)
+    assert len(later) <= 2 and all(r.time_us <= truth.time_usec for _, r in later)
