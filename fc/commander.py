@@ -2,8 +2,8 @@
 
 The commander turns requests (arm, take off, land, return, reposition, set a mode, offboard setpoints,
 a mission) into the reference the controller tracks, one `update(t, estimate)` per control tick.
-Every move it makes itself is a cubic (fc/trajectory.py) within PX4's MPC_* limits, so the
-sliding-mode tracker always sees a smooth reference with bounded derivatives.
+Every move it makes itself is a jerk-limited profile (fc/moves.py) within PX4's MPC_* limits, with
+continuous position, velocity, acceleration and jerk, so the sliding-mode tracker meets no step.
 
 Modes carry PX4's custom-mode values (main << 16 | sub << 24). Position mode without sticks holds
 position, as Hold does. A scenario's self-running plan (fc/flight.py) is a mode of its own: `quadsitl
@@ -25,7 +25,7 @@ termination disabled (its default, CBRK_FLIGHTTERM).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 from fc.estimator import Estimate
@@ -35,7 +35,8 @@ from fc.flight import (LAND_SINK_M, AttitudeTarget, LANDED_HEIGHT_M, LANDED_SPEE
 from fc.params import ParameterStore
 from fc.geofence import Fence
 from fc.orbit import Orbit, orbit_speed
-from fc.trajectory import Limits, Move, Reference, brake, hold, move_to
+from fc.moves import Limits, Path, TurningRamp, brake, move_to, ramp
+from fc.trajectory import Reference, hold
 
 # PX4 custom_mode = main << 16 | sub << 24 (docs/design.md)
 PX4_POSCTL = 0x00030000
@@ -99,6 +100,7 @@ class OffboardTarget(NamedTuple):
     acc: tuple[float, float, float] | None
     yaw_rad: float | None
     yaw_rate_rad_s: float | None
+    heading_frame: bool = False  # vel is (forward, right, down) in the heading frame: it turns with the yaw
 
 
 @dataclass(frozen=True)
@@ -121,7 +123,7 @@ class _Leg:
 
     targets: list[tuple[float, float, float]]
     then: str  # "hold", "land" or "next" (the mission's next item)
-    move: Move | None = None
+    move: Path | None = None
     limits: Limits | None = None  # the moves' limits, when not the MPC_* ones (a landing's descent)
 
 
@@ -132,20 +134,6 @@ class _Mission:
     reached_at: float | None = None
     finished: bool = False
     speed_m_s: float = math.nan  # set by DO_CHANGE_SPEED items flown so far (NaN: MPC_XY_VEL_MAX)
-
-
-def slew_acceleration(v_ref, v_sp, dt: float, lim: Limits) -> tuple[float, float, float]:
-    """The acceleration that moves r' toward a velocity setpoint this step: the horizontal change as a vector
-    within MPC_ACC_HOR (so a change of direction keeps its direction; per axis it would bend), the vertical
-    within MPC_ACC_UP_MAX."""
-    if dt <= 0.0:
-        return 0.0, 0.0, 0.0
-    an, ae = (v_sp[0] - v_ref[0]) / dt, (v_sp[1] - v_ref[1]) / dt
-    norm = math.hypot(an, ae)
-    if norm > lim.xy_accel:
-        an, ae = an * lim.xy_accel / norm, ae * lim.xy_accel / norm
-    ad = min(max((v_sp[2] - v_ref[2]) / dt, -lim.z_accel), lim.z_accel)
-    return an, ae, ad
 
 
 class Commander:
@@ -175,8 +163,8 @@ class Commander:
         # offboard: the latest target, when setpoints arrived, and the state of its shaping
         self.offboard: OffboardTarget | None = None
         self.offboard_at: float | None = None  # when the latest setpoint arrived
-        self.offboard_move: Move | None = None
-        self.offboard_goal: tuple[float, float, float] | None = None
+        self.offboard_move: Path | TurningRamp | None = None
+        self.offboard_goal: tuple | None = None  # what offboard_move was planned for
         self.gcs_seen_at: float | None = None
         self.link_lost = False
         self._offboard_t: float | None = None
@@ -234,10 +222,10 @@ class Commander:
     def _say(self, severity: int, text: str) -> None:
         self.events.append((severity, text))
 
-    def _limits(self) -> Limits:
+    def _limits(self, jerk: str = "MPC_JERK_AUTO") -> Limits:
         p = self.params
         return Limits(p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"], p["MPC_ACC_HOR"],
-                      p["MPC_ACC_UP_MAX"])
+                      p["MPC_ACC_UP_MAX"], p["MPC_ACC_DOWN_MAX"], p[jerk])
 
     def _home(self) -> tuple[float, float, float]:
         return self.origin if self.origin is not None else (0.0, 0.0, 0.0)
@@ -802,7 +790,8 @@ class Commander:
             return self.leg.move.at(t)
         if then == "orbit" and self.orbit_plan is not None:  # on the circle: round it
             c, radius, speed, behaviour, yaw0 = self.orbit_plan
-            self.orbit_path = Orbit.start(c, radius, speed, ref.pos, t, self._limits().xy_accel, behaviour, yaw0)
+            lim = self._limits()
+            self.orbit_path = Orbit.start(c, radius, speed, ref.pos, t, lim.xy_accel, behaviour, yaw0, lim.jerk)
             return self.orbit_path.at(t)
         if then == "next":
             self._mission_arrived(t)
@@ -815,9 +804,7 @@ class Commander:
         here = self._stop_point()  # brake, then descend: never back past the point where land was asked
         floor = self.ground_ned[2] if self.origin is None else max(self.ground_ned[2], self._home()[2])
         end = (here[0], here[1], floor + LAND_SINK_M)
-        lim = self._limits()
-        speed = self.params["MPC_LAND_SPEED"]  # the mean speed of the cubic descent: its peak is 1.5 times it
-        self._fly([end], "hold", t, Limits(lim.xy_speed, lim.up_speed, 1.5 * speed, lim.xy_accel, lim.z_accel))
+        self._fly([end], "hold", t, replace(self._limits(), down_speed=self.params["MPC_LAND_SPEED"]))
         self._phase = "land"
 
     def _detect_landing(self, t: float, est: Estimate, ref: Reference) -> None:
@@ -896,18 +883,19 @@ class Commander:
         if sp.pos is not None and sp.vel is not None:  # a trajectory point: r and r' (and r'') as given
             self.offboard_move = None
             ref = Reference(sp.pos, sp.vel, sp.acc or (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        elif sp.pos is not None:  # a bare position step: shaped into a rest-to-rest move
-            if self.offboard_goal != sp.pos or self.offboard_move is None:
-                self.offboard_goal = sp.pos
-                self.offboard_move = move_to(prev, sp.pos, t, self._limits())
+        elif sp.pos is not None or sp.vel is not None:  # a position step, or a velocity change, shaped
+            goal = ("pos", sp.pos) if sp.pos is not None else ("vel", sp.vel, sp.heading_frame, sp.yaw_rad, sp.yaw_rate_rad_s)
+            if self.offboard_goal != goal or self.offboard_move is None:  # planned from where the reference is
+                self.offboard_goal = goal
+                lim = self._limits("MPC_JERK_MAX")
+                if sp.pos is not None:
+                    self.offboard_move = move_to(prev, sp.pos, t, lim)
+                elif sp.heading_frame:  # turning with the yaw reference: one plan follows the circle it asks
+                    rate = sp.yaw_rate_rad_s if sp.yaw_rad is None and sp.yaw_rate_rad_s is not None else 0.0
+                    self.offboard_move = TurningRamp(prev, sp.vel, self.yaw, rate, t, lim)
+                else:
+                    self.offboard_move = ramp(prev, sp.vel, t, lim)
             ref = self.offboard_move.at(t)
-        elif sp.vel is not None:  # velocity: r' slews to the setpoint within the acceleration limits
-            self.offboard_move = None
-            self.offboard_goal = None
-            acc = list(slew_acceleration(prev.vel, sp.vel, dt, self._limits()))
-            vel = tuple(v + a * dt for v, a in zip(prev.vel, acc))
-            pos = tuple(p + v * dt for p, v in zip(prev.pos, vel))
-            ref = Reference(pos, vel, tuple(acc), (0.0, 0.0, 0.0))  # type: ignore[arg-type]
         else:
             ref = hold(prev.pos)
         if self.landed and (ref.pos[2] < self.ground_ned[2] - LIFTOFF_REF_M
@@ -977,7 +965,7 @@ class Commander:
         if math.isnan(speed):
             return None
         lim = self._limits()
-        return Limits(min(speed, lim.xy_speed), lim.up_speed, lim.down_speed, lim.xy_accel, lim.z_accel)
+        return replace(lim, xy_speed=min(speed, lim.xy_speed))
 
     def _mission_arrived(self, t: float) -> None:
         m = self.mission

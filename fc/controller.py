@@ -11,10 +11,13 @@ the internals worth logging. Steps, with h = -z_NED (the paper's altitude is up)
    (the paper's eq. 21a-b, written with its transposed rotation, puts the 1/cos on the other
    angle); jerk is its time derivative through the Euler rates; e3 = a - r'', e4 = jerk - r'''
    (eq. 28 omits r''' from e4: a slip for any trajectory whose jerk is not zero, the paper's own
-   r''' = -6b included).
-4. The sliding-mode law gives the commanded snap per axis (eq. 32-47); the exact inverse of the
-   model's snap gives the Euler-angle accelerations theta'', phi'' (for small angles theta'' =
-   -snap_f/g and phi'' = snap_r/g: eq. 24-25 and 46 with g kept, not normalised to 1).
+   r''' = -6b included). When the heading turns (rate psi'), the heading frame rotates: the jerk of
+   the NED acceleration seen in it is a' + psi' J a (J a quarter turn), and the snap asked for has
+   2 psi' J a' - psi'^2 a taken off before the inverse below (the paper holds yaw still: both vanish).
+4. The sliding-mode law gives the commanded snap per axis (eq. 32-47, with the reference's snap
+   r'''' fed forward); the exact inverse of the model's snap gives the Euler-angle accelerations
+   theta'', phi'' (for small angles theta'' = -snap_f/g and phi'' = snap_r/g: eq. 24-25 and 46
+   with g kept, not normalised to 1).
 5. A tilt limit (pi/6 by default, the paper's small-angle assumption) bounds the predicted total tilt.
 6. Yaw PD (eq. 20) with wrapping, then the input change (eq. 13) to body torques.
 """
@@ -136,6 +139,8 @@ class PaperController:
         raf, rar = cy * dn + sy * de, cy * de - sy * dn
         dn, de = ref.jerk[0], ref.jerk[1]
         rjf, rjr = cy * dn + sy * de, cy * de - sy * dn
+        dn, de = ref.snap[0], ref.snap[1]
+        rsf, rsr = cy * dn + sy * de, cy * de - sy * dn
         # 3. model acceleration and jerk (eq. 21a-b on the nonlinear model)
         tp, sec_p = math.tan(pitch), 1.0 / math.cos(pitch)
         tr, sec_r = math.tan(roll), 1.0 / math.cos(roll)
@@ -144,17 +149,22 @@ class PaperController:
         a_r = big_g * tr * sec_p
         j_f = -big_g * sec_p2 * pd
         j_r = big_g * (sec_r2 * sec_p * rd + tr * sec_p * tp * pd)
-        ef = (e1f, e2f, a_f - raf, j_f - rjf)
-        er = (e1r, e2r, a_r - rar, j_r - rjr)
+        # the heading frame turns at yd: the jerk in it of the NED acceleration adds yd J a (J: a quarter turn)
+        jn_f, jn_r = j_f - yd * a_r, j_r + yd * a_f
+        ef = (e1f, e2f, a_f - raf, jn_f - rjf)
+        er = (e1r, e2r, a_r - rar, jn_r - rjr)
         # 4. sliding mode, then the exact inverse of the model's snap
-        out_f = self.smc_f.update(*ef)
-        out_r = self.smc_r.update(*er)
+        out_f = self.smc_f.update(*ef, rsf)
+        out_r = self.smc_r.update(*er, rsr)
+        # the NED snap asked for, less what the turning frame adds (2 yd J a' - yd^2 a), is the model's a''
+        snap_f = out_f.snap_cmd + 2.0 * yd * j_r + yd * yd * a_f
+        snap_r = out_r.snap_cmd - 2.0 * yd * j_f + yd * yd * a_r
         amax = g.max_angular_accel
-        pitch_acc = -(out_f.snap_cmd / big_g + 2.0 * sec_p2 * tp * pd * pd) / sec_p2
+        pitch_acc = -(snap_f / big_g + 2.0 * sec_p2 * tp * pd * pd) / sec_p2
         pitch_acc = min(max(pitch_acc, -amax), amax)
         n_r = (2.0 * sec_r2 * tr * sec_p * rd * rd + 2.0 * sec_r2 * sec_p * tp * rd * pd
                + tr * sec_p * (tp * tp + sec_p2) * pd * pd)
-        roll_acc = (out_r.snap_cmd / big_g - tr * sec_p * tp * pitch_acc - n_r) / (sec_r2 * sec_p)
+        roll_acc = (snap_r / big_g - tr * sec_p * tp * pitch_acc - n_r) / (sec_r2 * sec_p)
         roll_acc = min(max(roll_acc, -amax), amax)
         # 5. tilt limit on the total tilt
         roll_acc, pitch_acc, limited = limit_tilt(roll, pitch, rd, pd, roll_acc, pitch_acc, g.tilt_max_rad, TILT_HORIZON_S)

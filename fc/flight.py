@@ -3,8 +3,8 @@
 `ScenarioFlight.update(t_s, estimate)` returns the setpoint for this tick: the phase, whether the
 motors are armed, the reference (position, velocity, acceleration, jerk in NED) and the yaw target:
 `yaw_deg` when the scenario gives it, else the heading the vehicle has when take-off starts (PX4's way).
-Every leg is a rest-to-rest cubic of the paper's form, so the sliding-mode tracker always sees a
-smooth reference with bounded derivatives.
+The tracked leg is the paper's cubic (or a cubic of its form); take-off and landing are septics from
+rest to rest (fc/moves.py), continuous in acceleration and jerk, so they kick no sliding surface.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from typing import Literal, NamedTuple
 from common.config import ConfigError, spec
 from common.rotation import euler_from_quat
 from fc.estimator import Estimate
+from fc.moves import Path, smooth_rest_to_rest
 from fc.trajectory import Cubic, Reference, Segment, hold, rest_to_rest
 
 
@@ -92,7 +93,7 @@ class ScenarioFlight:
         self.phase: Phase = "preflight"
         self.phase_start_s = 0.0
         self.origin = (0.0, 0.0, 0.0)
-        self.leg: Segment | None = None
+        self.leg: Segment | Path | None = None
         self.trajectory_start_s = math.inf
         self.landed_since: float | None = None
         self.yaw_given = cfg.yaw_deg is not None  # else the heading is the vehicle's, taken at take-off
@@ -101,7 +102,7 @@ class ScenarioFlight:
         self.gave_up = False  # done without a detected landing
         self._last_ref = hold((0.0, 0.0, 0.0))
 
-    def _enter(self, phase: Phase, t: float, leg: Segment | None = None) -> None:
+    def _enter(self, phase: Phase, t: float, leg: Segment | Path | None = None) -> None:
         self.phase = phase
         self.phase_start_s = t
         self.leg = leg
@@ -130,7 +131,7 @@ class ScenarioFlight:
                 self._last_ref = hold(self.origin)
                 self._enter("spinup", t)
         elif self.phase == "spinup" and elapsed >= c.arm_delay_s:
-            self._enter("takeoff", t, rest_to_rest(self.origin, self._hold_point(), c.takeoff_duration_s, t))
+            self._enter("takeoff", t, smooth_rest_to_rest(self.origin, self._hold_point(), c.takeoff_duration_s, t))
         elif self.phase == "takeoff" and t >= self.leg.end_s:
             self._enter("hold_before", t)
         elif self.phase == "hold_before" and elapsed >= c.hold_before_s:
@@ -168,4 +169,4 @@ class ScenarioFlight:
     def _begin_landing(self, t: float) -> None:
         here = self._last_ref.pos
         floor = (here[0], here[1], self.origin[2] + LAND_SINK_M)
-        self._enter("land", t, rest_to_rest(here, floor, self.cfg.land_duration_s, t))
+        self._enter("land", t, smooth_rest_to_rest(here, floor, self.cfg.land_duration_s, t))

@@ -6,10 +6,14 @@ On the circle of centre c and radius R the angle is theta(t); the reference is
 
 with u = (cos theta, sin theta) in (north, east), u_p = (-sin theta, cos theta) and w = theta'. The angular
 speed ramps from 0 to its final value w_f = v / R (sign: clockwise seen from above is positive, as PX4 takes
-the radius' sign) by the smoothstep w = w_f (3 s^2 - 2 s^3), s = (t - t0) / T_ramp, so the tangential
-acceleration starts and ends at zero and the SMC meets no acceleration step; T_ramp makes its peak 1.5 v / T
-equal to the acceleration limit. The speed is held within sqrt(a R) so that the centripetal v^2 / R stays
-within the same limit. The height is the centre's.
+the radius' sign) by the quintic smoothstep w = w_f (10 s^3 - 15 s^4 + 6 s^5), s = (t - t0) / T_ramp, so the
+tangential acceleration and jerk start and end at zero and the SMC meets no step; T_ramp keeps the peak
+tangential acceleration 15/8 v / T and jerk 10/sqrt(3) v / T^2 within the limits. The speed is held within
+sqrt(a R) so that the centripetal v^2 / R stays within the same limit. The snap is fed forward:
+
+    r'''' = R (w''' - 6 w^2 w') u_p + R (w^4 - 4 w w'' - 3 w'^2) u.
+
+The height is the centre's.
 
 Yaw (param3, ORBIT_YAW_BEHAVIOUR): 0 front to the centre, 1 the heading at the start, 2 and 4 as it is,
 3 front along the tangent.
@@ -45,31 +49,34 @@ class Orbit:
 
     @classmethod
     def start(cls, centre, radius_m: float, speed_m_s: float, entry_ned, t0_s: float, max_accel: float,
-              yaw_behaviour: int, yaw0_rad: float) -> "Orbit":
+              yaw_behaviour: int, yaw0_rad: float, max_jerk: float = math.inf) -> "Orbit":
         """An orbit entered at the circle point nearest `entry_ned` (where the vehicle arrives), ramping up."""
         r = abs(radius_m)
         theta0 = math.atan2(entry_ned[1] - centre[1], entry_ned[0] - centre[0])
         omega = math.copysign(speed_m_s / r, radius_m)
-        ramp = max(1.5 * speed_m_s / max_accel, 0.5)
+        ramp = max(15.0 / 8.0 * speed_m_s / max_accel, math.sqrt(10.0 / math.sqrt(3.0) * speed_m_s / max_jerk), 0.5)
         return cls(tuple(centre), r, omega, theta0, t0_s, ramp, yaw_behaviour, yaw0_rad)
 
     def entry(self) -> tuple[float, float, float]:
         c, r = self.centre_ned, self.radius_m
         return (c[0] + r * math.cos(self.theta0_rad), c[1] + r * math.sin(self.theta0_rad), c[2])
 
-    def _angle(self, t: float) -> tuple[float, float, float, float]:
-        """theta, w, w', w'' at t (the ramp, then constant speed)."""
+    def _angle(self, t: float) -> tuple[float, float, float, float, float]:
+        """theta, w, w', w'', w''' at t (the ramp, then constant speed)."""
         tau = max(t - self.t0_s, 0.0)
         wf, T = self.omega_rad_s, self.ramp_s
         if tau < T:
             s = tau / T
-            theta = self.theta0_rad + wf * T * (s ** 3 - 0.5 * s ** 4)
-            return theta, wf * (3 * s * s - 2 * s ** 3), wf * (6 * s - 6 * s * s) / T, wf * (6 - 12 * s) / (T * T)
+            theta = self.theta0_rad + wf * T * (2.5 * s ** 4 - 3.0 * s ** 5 + s ** 6)
+            return (theta, wf * (10.0 * s ** 3 - 15.0 * s ** 4 + 6.0 * s ** 5),
+                    wf * (30.0 * s * s - 60.0 * s ** 3 + 30.0 * s ** 4) / T,
+                    wf * (60.0 * s - 180.0 * s * s + 120.0 * s ** 3) / (T * T),
+                    wf * (60.0 - 360.0 * s + 360.0 * s * s) / T ** 3)
         theta = self.theta0_rad + wf * (0.5 * T + (tau - T))
-        return theta, wf, 0.0, 0.0
+        return theta, wf, 0.0, 0.0, 0.0
 
     def at(self, t: float) -> Reference:
-        theta, w, w1, w2 = self._angle(t)
+        theta, w, w1, w2, w3 = self._angle(t)
         c, r = self.centre_ned, self.radius_m
         cu, su = math.cos(theta), math.sin(theta)
         u, up = (cu, su), (-su, cu)
@@ -77,7 +84,9 @@ class Orbit:
         vel = (r * w * up[0], r * w * up[1], 0.0)
         acc = (r * w1 * up[0] - r * w * w * u[0], r * w1 * up[1] - r * w * w * u[1], 0.0)
         jerk = tuple(r * w2 * up[i] - 3 * r * w * w1 * u[i] - r * w ** 3 * up[i] for i in range(2)) + (0.0,)
-        return Reference(pos, vel, acc, jerk)  # type: ignore[arg-type]
+        snap = tuple(r * (w3 - 6 * w * w * w1) * up[i] + r * (w ** 4 - 4 * w * w2 - 3 * w1 * w1) * u[i]
+                     for i in range(2)) + (0.0,)
+        return Reference(pos, vel, acc, jerk, snap)  # type: ignore[arg-type]
 
     def yaw_rate(self, t: float) -> float:
         """The heading's rate of turn for `yaw` (the yaw PD's feed-forward): theta' facing the centre or the

@@ -3,7 +3,9 @@
 type_mask bits set mean "ignore": 1, 2, 4 position x y z; 8, 16, 32 velocity; 64, 128, 256
 acceleration; 512 force (refused: PX4 ignores thrust setpoints here too); 1024 yaw; 2048 yaw rate.
 MAVSDK sends 0x09F8 (position + yaw) and 0x09C7 (velocity + yaw). Frames: LOCAL_NED, and BODY_NED /
-BODY_OFFSET_NED for velocities in the heading frame (forward, right, down). A used field that is not
+BODY_OFFSET_NED for velocities in the heading frame (forward, right, down): a velocity alone is kept in
+that frame, so that it turns with the heading (with a yaw rate: a circle); with an acceleration it is
+turned into NED at the heading it arrives at. A used field that is not
 finite, or lies outside the envelope below, refuses the whole setpoint with the reason.
 """
 
@@ -41,6 +43,7 @@ def offboard_target(type_mask: int, frame: int, pos, vel, acc, yaw: float, yaw_r
     if type_mask & FORCE:
         raise ValueError("force setpoints not supported")
     p = v = a = None
+    heading_frame = False
     if type_mask & IGNORE_POS not in (0, IGNORE_POS) or type_mask & IGNORE_VEL not in (0, IGNORE_VEL) \
             or type_mask & IGNORE_ACC not in (0, IGNORE_ACC):
         raise ValueError(f"type_mask 0x{type_mask:04x}: partial axes not supported")
@@ -54,9 +57,11 @@ def offboard_target(type_mask: int, frame: int, pos, vel, acc, yaw: float, yaw_r
         v = _triplet(vel, "velocity")
         if math.sqrt(sum(x * x for x in v)) > MAX_SPEED_M_S:
             raise ValueError(f"velocity {v} above {MAX_SPEED_M_S:g} m/s")
-        if frame != FRAME_LOCAL_NED:  # heading frame -> NED
+        if frame != FRAME_LOCAL_NED and (p is not None or not type_mask & IGNORE_ACC):  # heading frame -> NED
             c, s = math.cos(heading_rad), math.sin(heading_rad)
             v = (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+        elif frame != FRAME_LOCAL_NED:
+            heading_frame = True  # a velocity alone stays in the heading frame: it turns with the yaw (a circle)
     if not type_mask & IGNORE_ACC:
         a = _triplet(acc, "acceleration")
         if math.sqrt(sum(x * x for x in a)) > MAX_ACCEL_M_S2:
@@ -74,7 +79,7 @@ def offboard_target(type_mask: int, frame: int, pos, vel, acc, yaw: float, yaw_r
         if not math.isfinite(yaw_rate) or abs(yaw_rate) > MAX_YAW_RATE_RAD_S:
             raise ValueError(f"yaw rate {yaw_rate} not finite or above 2 pi rad/s")
         yr = float(yaw_rate)
-    return OffboardTarget(p, v, a, y, yr)
+    return OffboardTarget(p, v, a, y, yr, heading_frame)
 
 
 # SET_ATTITUDE_TARGET type_mask: bits set mean "ignore"

@@ -211,13 +211,26 @@ async def _mean_velocity(drone, seconds: float) -> tuple[float, float, float]:
     return tuple(sum(v[i] for v in vs) / len(vs) for i in range(3))
 
 
+async def _speed_and_turn(drone, seconds: float) -> tuple[float, float]:
+    """Mean horizontal speed [m/s] and rate of turn of the velocity's direction [deg/s] over `seconds`."""
+    samples = []
+    end = time.monotonic() + seconds
+    async for pv in drone.telemetry.position_velocity_ned():
+        samples.append((time.monotonic(), pv.velocity.north_m_s, pv.velocity.east_m_s))
+        if time.monotonic() > end:
+            break
+    speed = sum(math.hypot(n, e) for _, n, e in samples) / len(samples)
+    turned = sum(math.remainder(math.atan2(b[2], b[1]) - math.atan2(a[2], a[1]), math.tau)
+                 for a, b in zip(samples, samples[1:]))
+    return speed, math.degrees(turned) / (samples[-1][0] - samples[0][0])
+
+
 async def flow_offboard(drone) -> dict:
     """Offboard as the MAVSDK examples fly it: position, position + velocity then Hold, velocity NED and body,
-    attitude; at PX4's default MPC_ACC_HOR (3 m/s^2)."""
+    attitude, the body-velocity circle; at PX4's default MPC_ACC_HOR (3 m/s^2)."""
     from mavsdk.offboard import Attitude, PositionNedYaw, VelocityBodyYawspeed, VelocityNedYaw
 
     await _ready(drone)
-    await drone.param.set_param_float("MPC_ACC_HOR", 3.0)
     await _take_off(drone, 3.0)
     out = {}
     await _offboard_start(drone, lambda: drone.offboard.set_position_ned(PositionNedYaw(0.0, 0.0, -3.0, 0.0)))
@@ -255,6 +268,12 @@ async def flow_offboard(drone) -> dict:
     out["attitude_deg"] = [att.roll_deg, att.pitch_deg]
     await drone.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
     await asyncio.sleep(3.0)
+    # MAVSDK's offboard_velocity_body example: 5 m/s forward turning at 30 deg/s (a circle of radius 9.55 m)
+    await drone.offboard.set_velocity_body(VelocityBodyYawspeed(5.0, 0.0, 0.0, 30.0))
+    await asyncio.sleep(6.0)
+    out["circle"] = await _speed_and_turn(drone, 3.0)
+    await drone.offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+    await asyncio.sleep(4.0)
     await drone.offboard.stop()
     await drone.action.land()
 

@@ -268,7 +268,8 @@ def test_land_while_moving_brakes_first_and_never_backtracks():
     assert st.run(40.0, until=lambda: not st.commander.armed)
     north = [r.pos[0] for r in st.refs[start:]]
     assert all(b >= a - 1e-9 for a, b in zip(north, north[1:]))  # braking only: no turn back
-    stop = north[0] + 2.0 ** 2 / (2 * st.commander.params["MPC_ACC_HOR"])
+    stop = north[-1]  # 2 m/s to rest within MPC_JERK_AUTO: tau = sqrt(10/sqrt(3) 2 / 4) = 1.7 s, v tau / 2 = 1.7 m
+    assert 1.5 < stop - north[0] < 1.8
     assert abs(st.truth[0] - stop) < 0.3 and north[-1] > here[0] + 10.0
     assert st.truth[2] == 0.0
 
@@ -381,7 +382,7 @@ def test_hold_after_a_setpoint_far_ahead_stops_near_the_vehicle():
     """Issue 11, item 4: a position + velocity setpoint 50 m ahead puts the reference far from the vehicle; Hold
     (and Land) then brake from the vehicle's own state, as PX4's do, not from the reference (22 m on before)."""
     for switch, acc in (("hold", 3.0), ("land", 3.0), ("hold", 0.5), ("land", 0.5)):
-        st = Station(f"fc.params.MPC_ACC_HOR={acc}")  # PX4's default, and ours (SMC-friendly, see README)
+        st = Station(f"fc.params.MPC_ACC_HOR={acc}")  # PX4's default (and ours), and a gentle one
         st.take_off()
         st.start_offboard((mavlink.MAV_FRAME_LOCAL_NED, 0x1C0 | 0x800, 50.0, 0.0, -2.5, 5.0, 0.0, 0.0, 0, 0, 0, 0.0, 0))
         st.run(2.0)
@@ -395,19 +396,6 @@ def test_hold_after_a_setpoint_far_ahead_stops_near_the_vehicle():
         st.run(15.0)
         stop = math.dist(st.truth[:2], where)
         assert speed > 3.0 and math.hypot(*st.truth[3:5]) < 0.1
-        limit = 5.0 if acc == 3.0 else speed * speed / (2 * acc) + 1.5  # the issue's 5 m at PX4's 3 m/s^2
+        # the issue's 5 m at PX4's 3 m/s^2; at 0.5 the smooth stop takes tau = 15/8 v / a, v tau / 2 on
+        limit = 5.0 if acc == 3.0 else speed * (15.0 / 8.0 * speed / acc) / 2.0 + 1.5
         assert stop < limit, (switch, acc, speed, stop)
-
-
-def test_velocity_changes_slew_as_a_vector():
-    """Issue 11, item 3: a velocity change is slewed along the change, within MPC_ACC_HOR as a whole, not per axis
-    (per axis, a diagonal change reached one component first and bent the path)."""
-    from fc.commander import slew_acceleration
-    from fc.trajectory import Limits
-
-    lim = Limits(5.0, 3.0, 1.5, 0.5, 4.0)
-    a = slew_acceleration((0.0, 0.0, 0.0), (3.0, 4.0, 0.0), 0.004, lim)
-    assert math.hypot(a[0], a[1]) == pytest.approx(0.5) and a[1] / a[0] == pytest.approx(4.0 / 3.0)
-    assert slew_acceleration((1.0, 1.0, 0.0), (1.0, 1.0, 0.0), 0.004, lim) == (0.0, 0.0, 0.0)
-    small = slew_acceleration((0.0, 0.0, 0.0), (0.001, 0.0, -0.001), 0.004, lim)
-    assert small == pytest.approx((0.25, 0.0, -0.25))  # reached within the step: no overshoot

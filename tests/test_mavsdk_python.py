@@ -47,10 +47,10 @@ def test_mission_with_speeds_download_progress_and_return(up):
     assert m["download_speeds"] == [1.0, 0.5, 1.0]  # MAVSDK reads its DO_CHANGE_SPEED items back
     assert m["progress"][-1] == [3, 3] and m["finished"]
     # MAVSDK's speed_m_s is the speed after its item (it sends DO_CHANGE_SPEED after the waypoint), as PX4 flies
-    # it: the first leg at the default (a 10 m cubic within MPC_ACC_HOR 0.5 peaks at 1.4 m/s), the second at
-    # item 0's 1 m/s (5 m: the acceleration limit allows 0.97), the third at item 1's 0.5 m/s
+    # it: the first leg at the default (10 m within MPC_ACC_HOR 3 and MPC_JERK_AUTO 4 peaks at 4 m/s), the second
+    # at item 0's 1 m/s, the third at item 1's 0.5 m/s
     first, second, third = m["max_speed_per_leg"]
-    assert 1.2 < first < 1.5 and 0.7 < second < 1.05 and 0.4 < third < 0.6, m["max_speed_per_leg"]
+    assert 3.6 < first < 4.3 and 0.9 < second < 1.08 and 0.45 < third < 0.55, m["max_speed_per_leg"]
 
 
 def test_goto_orbit_and_return_to_launch(up):
@@ -80,6 +80,8 @@ def test_offboard_position_velocity_then_hold_velocities_and_attitude(up):
     assert 0.3 < o["hover_thrust"] < 0.4  # MPC_THR_HOVER from the model (paper-plus: 0.347)
     roll, pitch = o["attitude_deg"]
     assert abs(pitch - 3.0) < 1.0 and abs(roll) < 1.0, o
+    speed, turn = o["circle"]  # flies the commanded velocities within 10 %: 5 m/s, turning at 30 deg/s
+    assert abs(speed - 5.0) < 0.5 and abs(turn - 30.0) < 3.0, o
 
 
 def test_qgroundcontrol_plan_with_fence_and_rally_and_the_geofence_plugin(up):

@@ -51,9 +51,11 @@ def test_an_attitude_is_flown_then_rates_then_losing_the_stream_stops_where_the_
     st.run(12.0)
     stop = math.dist(st.truth[:2], where)
     assert math.hypot(*st.truth[3:5]) < 0.25
-    # from the vehicle's own speed (about 4 m/s) at MPC_ACC_HOR 0.5 m/s^2: v^2 / 2a, plus what the SMC needs to
-    # turn an acceleration round (it was still accelerating: rates alone hold the tilt it had)
-    assert speed > 3.0 and stop < 1.3 * speed * speed / (2 * 0.5) + 1.0, (speed, stop)
+    # from the vehicle's own speed (about 4 m/s) within MPC_ACC_HOR 3 m/s^2 and MPC_JERK_AUTO 4 m/s^3: v tau / 2 with
+    # tau = max(15/8 v / a, sqrt(10/sqrt(3) v / j)), plus what the SMC needs to turn an acceleration round (it
+    # was still accelerating: rates alone hold the tilt it had)
+    tau = max(15.0 / 8.0 * speed / 3.0, math.sqrt(10.0 / math.sqrt(3.0) * speed / 4.0))
+    assert speed > 3.0 and stop < 1.3 * speed * tau / 2.0 + 1.0, (speed, stop)
 
 
 def test_bad_attitude_targets_are_refused_with_the_reason():

@@ -15,7 +15,8 @@ def test_the_circle_reference_is_consistent_and_smooth():
     h = 1e-5
     for t in (1.001, 1.7, 1.0 + o.ramp_s - 1e-3, 1.0 + o.ramp_s + 1e-3, 20.0):
         a, b = o.at(t - h), o.at(t + h)
-        for lo, hi, d in ((a.pos, b.pos, o.at(t).vel), (a.vel, b.vel, o.at(t).acc), (a.acc, b.acc, o.at(t).jerk)):
+        for lo, hi, d in ((a.pos, b.pos, o.at(t).vel), (a.vel, b.vel, o.at(t).acc), (a.acc, b.acc, o.at(t).jerk),
+                          (a.jerk, b.jerk, o.at(t).snap)):
             assert [(y - x) / (2 * h) for x, y in zip(lo, hi)] == pytest.approx(list(d), abs=1e-4)
         r = o.at(t)
         assert math.dist(r.pos[:2], (10.0, -5.0)) == pytest.approx(4.0) and r.pos[2] == -3.0

@@ -10,7 +10,7 @@ import time
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=["plant", "fly", "loop", "sweep", "fuzz"], help="what to measure")
+    p.add_argument("what", choices=["plant", "fly", "loop", "sweep", "fuzz", "moves"], help="what to measure")
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement (plant)")
     p.add_argument("--runs", type=int, default=3, help="flights to fly (fly); the median is the figure")
     p.add_argument("--count", type=int, default=1_000_000, help="fuzzed packets per target (fuzz; default 10^6)")
@@ -209,4 +209,8 @@ def main(args: argparse.Namespace) -> int:
         bench_sweep()
     elif args.what == "fuzz":
         return bench_fuzz(args.count)
+    elif args.what == "moves":
+        from tools.benchmoves import bench_moves
+
+        bench_moves()
     return 0
