@@ -63,7 +63,8 @@ def test_mavsdk_flies_take_off_offboard_land(up):
 
             async def at_point():
                 pv = await tel.position_velocity_ned()
-                return abs(pv.position.north_m - 2.0) < 0.15 and abs(pv.position.down_m + 3.0) < 0.15
+                still = abs(pv.velocity.north_m_s) < 0.05  # (at 3 m/s^2 it brakes hard until the last few cm)
+                return abs(pv.position.north_m - 2.0) < 0.15 and abs(pv.position.down_m + 3.0) < 0.15 and still
 
             await _wait("the offboard position", at_point, 25.0)
             att = await tel.attitude_euler()
