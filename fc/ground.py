@@ -144,13 +144,15 @@ class GroundServices:
         return self._result(self.commander.takeoff(self._t, above_home, math.radians(m.param4)
                                                    if math.isfinite(m.param4) else None))
 
-    def _global_target(self, m, what: str) -> tuple[float, float, float] | Answer:
+    def _global_target(self, m, what: str, amsl: bool = False) -> tuple[float, float, float] | Answer:
         """The local NED point a command's lat/lon/alt name (COMMAND_INT degE7 in a global frame, COMMAND_LONG
-        degrees AMSL; NaN or INT32_MAX on an axis: where the reference is), or the refusal."""
+        degrees AMSL; NaN or INT32_MAX on an axis: where the reference is), or the refusal. `amsl`: the altitude
+        is AMSL whatever the frame says (PX4's DO_ORBIT; MAVSDK sends its AMSL altitude in GLOBAL_RELATIVE_ALT)."""
         if m.get_type() == "COMMAND_INT":
             lat = m.x * 1e-7 if m.x != 0x7FFFFFFF else math.nan
             lon = m.y * 1e-7 if m.y != 0x7FFFFFFF else math.nan
-            alt, relative = m.z, m.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            alt = m.z
+            relative = not amsl and m.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
             if m.frame not in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
                 return Answer(False, f"{what} denied: frame {m.frame} not global")
@@ -175,7 +177,8 @@ class GroundServices:
 
     def _orbit(self, m) -> tuple[int, list[bytes]]:
         """DO_ORBIT: param1 radius (m, > 0 clockwise; NaN: ORBIT_RADIUS_DEFAULT_M), param2 tangential speed (NaN:
-        1 m/s), param3 yaw behaviour (NaN: 0, front to the centre), the centre by lat/lon/alt."""
+        1 m/s), param3 yaw behaviour (NaN: 0, front to the centre), the centre by lat/lon and AMSL altitude (as
+        PX4's Orbit reads param7, whatever the frame)."""
         radius = ORBIT_RADIUS_DEFAULT_M if math.isnan(m.param1) else m.param1
         if not (math.isfinite(radius) and MIN_RADIUS_M <= abs(radius) <= MAX_RADIUS_M):
             return self._result(Answer(False, f"Orbit denied: radius {m.param1} outside {MIN_RADIUS_M:g}..{MAX_RADIUS_M:g} m"))
@@ -184,9 +187,11 @@ class GroundServices:
         behaviour = 0 if math.isnan(m.param3) else m.param3
         if behaviour not in (0, 1, 2, 3, 4):
             return self._result(Answer(False, f"Orbit denied: yaw behaviour {m.param3}"))
-        centre = self._global_target(m, "Orbit")
+        centre = self._global_target(m, "Orbit", amsl=True)
         if isinstance(centre, Answer):
             return self._result(centre)
+        log.info("orbit: centre %.2f, %.2f, %.2f m (local NED), radius %.1f m, speed %s, yaw behaviour %d (%s, frame %s)",
+                 *centre, radius, m.param2, behaviour, m.get_type(), getattr(m, "frame", "-"))
         return self._result(self.commander.orbit(self._t, centre, radius, m.param2, int(behaviour)))
 
     def _do_set_mode(self, m) -> tuple[int, list[bytes]]:

@@ -141,7 +141,9 @@ async def flow_goto_rtl(drone) -> dict:
         p = await first(drone.telemetry.position())
         return abs(p.latitude_deg - target_lat) * 111_111.0 < 0.5 and abs(p.relative_altitude_m - 4.0) < 0.5
 
+    started = time.monotonic()
     await wait_for("the goto location", there, 40.0)
+    stages = {"goto_s": round(time.monotonic() - started, 1)}
     # orbit a centre 5 m east of the goto point, radius 5 m at 1 m/s, facing the centre
     from mavsdk.action import OrbitYawBehavior
 
@@ -149,23 +151,30 @@ async def flow_goto_rtl(drone) -> dict:
     await drone.action.do_orbit(5.0, 1.0, OrbitYawBehavior.HOLD_FRONT_TO_CIRCLE_CENTER, target_lat, centre_lon,
                                 home.absolute_altitude_m + 4.0)
     await asyncio.sleep(15.0)  # to the circle and up to speed
-    radii, modes = [], set()
+    radii, heights, modes = [], [], set()
     end = time.monotonic() + 8.0
     while time.monotonic() < end:
         p = await first(drone.telemetry.position())
         dn = (p.latitude_deg - target_lat) * 111_111.0
         de = (p.longitude_deg - centre_lon) * 111_111.0 * math.cos(math.radians(p.latitude_deg))
         radii.append(math.hypot(dn, de))
+        heights.append(p.relative_altitude_m)
         modes.add((await first(drone.telemetry.flight_mode())).name)
         await asyncio.sleep(0.2)
+    stages["orbit_s"] = round(time.monotonic() - started, 1)
     await drone.action.return_to_launch()
 
-    async def home_again():
-        p = await first(drone.telemetry.position())
-        return not await first(drone.telemetry.in_air()) and abs(p.latitude_deg - home.latitude_deg) * 111_111.0 < 0.5
+    async def landed():
+        return not await first(drone.telemetry.in_air())
 
-    await wait_for("landed at home", home_again, 120.0)
-    return {"ok": True, "orbit_radius": [min(radii), max(radii)], "orbit_modes": sorted(modes)}
+    await wait_for("landed", landed, 60.0)
+    stages["landed_s"] = round(time.monotonic() - started, 1)
+    p = await first(drone.telemetry.position())  # the estimate's (GPS-grade on this plant: decimetres)
+    miss = math.hypot((p.latitude_deg - home.latitude_deg) * 111_111.0,
+                      (p.longitude_deg - home.longitude_deg) * 111_111.0 * math.cos(math.radians(p.latitude_deg)))
+    return {"ok": True, "orbit_radius": [min(radii), max(radii)], "orbit_height": [min(heights), max(heights)],
+            "orbit_modes": sorted(modes), "stages": stages,
+            "home_miss_m": miss}
 
 
 async def flow_gps_failure(drone) -> dict:

@@ -1,22 +1,31 @@
-"""Issue 11: what PX4 users do with MAVSDK-Python 3.x (gRPC, `from mavsdk import System`), against `quadsitl up`.
+"""Issue 11: what PX4 users do with MAVSDK-Python 3.x (gRPC, `from mavsdk import System`) and with MAVSDK 4 (the
+native binding), against `quadsitl up`.
 
-The flows run in their own venv (tests/mavsdk3_env.py) as tests/mavsdk3_flows.py, a real MAVSDK client with
-its own mavsdk_server, over real UDP to the gcs bridge; each prints what it saw and is judged here. Realtime:
-conditions are waited on with generous timeouts, nothing asserts on speed.
+Each flow is written once (tests/mavsdk3_flows.py) and flown by both clients: MAVSDK 3 in its own venv
+(tests/mavsdk3_env.py) with its own mavsdk_server, MAVSDK 4 in this environment (tests/mavsdk4_flows.py), each a
+real client over real UDP to the gcs bridge; each prints what it saw and is judged here. Realtime: conditions
+are waited on with generous timeouts, nothing asserts on speed.
 """
 
 import json
 import subprocess
+import sys
+
+import pytest
 
 from fc.params import PARAMS
 from tests.mavsdk3_env import python
 from tests.procs import ROOT, Up, free_port
 
 
-def run_flows(up: Up, *flows: str, timeout_s: float = 400.0) -> dict:
-    exe = python()
-    done = subprocess.run([str(exe), str(ROOT / "tests" / "mavsdk3_flows.py"), str(up.mavsdk), str(free_port(1)), *flows],
-                          capture_output=True, text=True, timeout=timeout_s)
+def run_flows(up: Up, *flows: str, timeout_s: float = 400.0, client: str = "mavsdk3") -> dict:
+    """Fly `flows` with MAVSDK-Python 3 (its venv, tests/mavsdk3_flows.py) or MAVSDK 4 (this environment,
+    tests/mavsdk4_flows.py: the same flows through MAVSDK 4's plugins); each flow's report by name."""
+    if client == "mavsdk3":
+        cmd = [str(python()), str(ROOT / "tests" / "mavsdk3_flows.py"), str(up.mavsdk), str(free_port(1))]
+    else:
+        cmd = [sys.executable, str(ROOT / "tests" / "mavsdk4_flows.py"), str(up.mavsdk)]
+    done = subprocess.run([*cmd, *flows], capture_output=True, text=True, timeout=timeout_s)
     results = {}
     for line in done.stdout.splitlines():
         if line.startswith("{"):
@@ -29,8 +38,12 @@ def run_flows(up: Up, *flows: str, timeout_s: float = 400.0) -> dict:
     return results
 
 
-def test_info_params_and_telemetry(up):
-    r = run_flows(up, "info", "params", "telemetry")
+CLIENTS = pytest.mark.parametrize("client", ["mavsdk3", "mavsdk4"])
+
+
+@CLIENTS
+def test_info_params_and_telemetry(up, client):
+    r = run_flows(up, "info", "params", "telemetry", client=client)
     assert r["info"]["flight_sw"] == [1, 15, 0]  # AUTOPILOT_VERSION: reads as PX4 1.15.0
     p = r["params"]
     assert p["before"] == 5.0 and p["after"] == 4.0 and p["count"] == len(PARAMS)
@@ -41,8 +54,9 @@ def test_info_params_and_telemetry(up):
     assert t["global_ok"] and t["home_ok"] and t["armable"]
 
 
-def test_mission_with_speeds_download_progress_and_return(up):
-    m = run_flows(up, "mission")["mission"]
+@CLIENTS
+def test_mission_with_speeds_download_progress_and_return(up, client):
+    m = run_flows(up, "mission", client=client)["mission"]
     assert m["uploaded"] == 3 and m["downloaded"] == 3
     assert m["download_speeds"] == [1.0, 0.5, 1.0]  # MAVSDK reads its DO_CHANGE_SPEED items back
     assert m["progress"][-1] == [3, 3] and m["finished"]
@@ -53,25 +67,30 @@ def test_mission_with_speeds_download_progress_and_return(up):
     assert 3.6 < first < 4.3 and 0.9 < second < 1.08 and 0.45 < third < 0.55, m["max_speed_per_leg"]
 
 
-def test_goto_orbit_and_return_to_launch(up):
-    g = run_flows(up, "goto_rtl")["goto_rtl"]
+@CLIENTS
+def test_goto_orbit_and_return_to_launch(up, client):
+    g = run_flows(up, "goto_rtl", client=client)["goto_rtl"]
     lo, hi = g["orbit_radius"]
     assert 4.7 < lo and hi < 5.3, g  # Action.do_orbit: radius 5 m (degE7 telemetry, about 1 cm)
-    assert g["ok"]
+    low, high = g["orbit_height"]
+    assert 3.7 < low and high < 4.3, g  # at the centre's altitude, given AMSL (MAVSDK marks it relative; PX4 reads AMSL)
+    assert g["ok"] and g["home_miss_m"] < 1.0, g  # returned and landed at home (the estimate's GPS-grade noise)
 
 
-def test_gps_failure_injection_and_the_failsafe(tmp_path):
+@CLIENTS
+def test_gps_failure_injection_and_the_failsafe(tmp_path, client):
     u = Up(tmp_path, "--set", "plant.sensors.odometry.enabled=false")  # GPS the only position source
     try:
-        g = run_flows(u, "gps_failure")["gps_failure"]
+        g = run_flows(u, "gps_failure", client=client)["gps_failure"]
     finally:
         u.stop()
     assert any("GPS" in t for t in g["texts"]), g
     assert "LAND" in g["modes"], g
 
 
-def test_offboard_position_velocity_then_hold_velocities_and_attitude(up):
-    o = run_flows(up, "offboard")["offboard"]
+@CLIENTS
+def test_offboard_position_velocity_then_hold_velocities_and_attitude(up, client):
+    o = run_flows(up, "offboard", client=client)["offboard"]
     assert o["hold_speed"] > 2.5 and o["hold_stop_m"] < 5.0, o  # stops from the vehicle, not the reference 50 m on
     vn, ve, _ = o["velocity_ned"]
     assert abs(ve - 1.0) < 0.1 and abs(vn) < 0.1, o  # within 10 % of the commanded 1 m/s east
@@ -84,8 +103,9 @@ def test_offboard_position_velocity_then_hold_velocities_and_attitude(up):
     assert abs(speed - 5.0) < 0.5 and abs(turn - 30.0) < 3.0, o
 
 
-def test_qgroundcontrol_plan_with_fence_and_rally_and_the_geofence_plugin(up):
-    g = run_flows(up, "plan_and_fence")["plan_and_fence"]
+@CLIENTS
+def test_qgroundcontrol_plan_with_fence_and_rally_and_the_geofence_plugin(up, client):
+    g = run_flows(up, "plan_and_fence", client=client)["plan_and_fence"]
     assert g["imported"] == [4, 5, 2], g  # 4 items; a circle and a 4-vertex polygon; 2 rally points
     assert g["downloaded"] == g["imported"], g
     assert g["geofence_back"] == [1, 1, 4], g
