@@ -1,7 +1,9 @@
-"""Flight modes, arming and failsafes, PX4's way. Pure: no I/O, no clock; time comes in as `t` [s].
+"""Arming, modes and failsafes, PX4's way. Pure: no I/O, no clock; time comes in as `t` [s].
 
 The commander turns requests (arm, take off, land, return, reposition, set a mode, offboard setpoints,
-a mission) into the reference the controller tracks, one `update(t, estimate)` per control tick.
+a mission) into the reference the controller tracks, one `update(t, estimate)` per control tick. As in
+PX4, the modes themselves are the navigator's, one file each in fc/navigator/ (mixed into `Commander`:
+they share its state), and landing is judged by the one land detector (fc/land_detector.py).
 Every move it makes itself is a jerk-limited profile (fc/moves.py) within PX4's MPC_* limits, with
 continuous position, velocity, acceleration and jerk, so the sliding-mode tracker meets no step.
 
@@ -25,17 +27,23 @@ termination disabled (its default, CBRK_FLIGHTTERM).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
-from typing import NamedTuple
 
 from fc.estimator import Estimate
-from fc.health import HealthReport
-from fc.flight import (LAND_SINK_M, AttitudeTarget, LANDED_HEIGHT_M, LANDED_SPEED_M_S, LANDED_TIME_S, FlightConfig, ScenarioFlight, Setpoint,
-                       heading_of)
-from fc.params import ParameterStore
+from fc.flight import AttitudeTarget, FlightConfig, ScenarioFlight, Setpoint, heading_of
 from fc.geofence import Fence
-from fc.orbit import Orbit, orbit_speed
-from fc.moves import Limits, Path, TurningRamp, brake, move_to, ramp
+from fc.health import HealthReport
+from fc.land_detector import LANDED_HEIGHT_M, LandDetector, still
+from fc.moves import Path, TurningRamp
+from fc.navigator.base import IN_AIR_HEIGHT_M, OK, SEVERITY_CRITICAL, SEVERITY_INFO, SEVERITY_WARNING, Answer, Navigator, _Leg
+from fc.navigator.hold import HoldMode
+from fc.navigator.land import LandMode
+from fc.navigator.mission import MissionMode, _Mission
+from fc.navigator.offboard import OffboardMode, OffboardTarget
+from fc.navigator.orbit import OrbitMode
+from fc.navigator.rtl import ReturnMode
+from fc.navigator.takeoff import TakeoffMode
+from fc.orbit import Orbit
+from fc.params import ParameterStore
 from fc.trajectory import Reference, hold
 
 # PX4 custom_mode = main << 16 | sub << 24 (docs/design.md)
@@ -62,81 +70,23 @@ PLAN_MODE = {  # what the scenario plan's phases look like to a ground station
 }
 OFFBOARD_LOSS_MODE = ("position", "position", "position", "return", "land", "hold")  # COM_OBL_RC_ACT
 LINK_LOSS_MODE = (None, "hold", "return", "land")  # NAV_DLL_ACT
-IN_AIR_HEIGHT_M = 0.3
-LANDED_XY_SPEED_M_S = 0.5  # PX4's land detector also wants the vehicle not sliding
-REBASE_POS_M, REBASE_VEL_M_S = 1.0, 1.0  # reference and vehicle this far apart: a stop or move starts from the vehicle
-LIFTOFF_REF_M = 0.1  # offboard: a reference this far above the ground lifts the vehicle off
 GROUND_PRESS_M = 0.1  # the idle reference on the ground lies this far below it
 
 # MAV_LANDED_STATE values (kept here so the commander stays free of the MAVLink dialect)
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
 
-SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
 NEEDS_POSITION = ("hold", "position", "mission", "return", "takeoff", "offboard", "orbit")  # PX4: local position
 FD_FAIL_TILT_DEG = 60.0  # PX4's FD_FAIL_R / FD_FAIL_P defaults
 FD_FAIL_TILT_S = 0.3  # PX4's FD_FAIL_R_TTRI / FD_FAIL_P_TTRI defaults
 COS_FD_FAIL_TILT = math.cos(math.radians(FD_FAIL_TILT_DEG))
 PREARM_REPORT_AFTER_S = 0.5  # a pre-arm problem standing this long is said (well within the second asked)
 DESCEND_MIN_S = 1.0  # a blind descent is not taken for landed before it has run this long
-DESCEND_PRESS_M_S = 1.0  # landed after a blind descent: asked to sink this much faster than it seems to
 DESCEND_PAST_FLOOR_M = 1.0  # a blind descent has landed once its IMU-integrated height is this far below the
 # floor (the floor stops the vehicle without a jolt the fc could feel; 1 m covers the integration's drift)
 
 
-class Answer(NamedTuple):
-    ok: bool
-    reason: str = ""
-    temporary: bool = False  # refused now, may work soon (MAV_RESULT_TEMPORARILY_REJECTED)
-
-
-OK = Answer(True)
-
-
-class OffboardTarget(NamedTuple):
-    """One SET_POSITION_TARGET_LOCAL_NED in NED, with None for what its type_mask ignores."""
-
-    pos: tuple[float, float, float] | None
-    vel: tuple[float, float, float] | None
-    acc: tuple[float, float, float] | None
-    yaw_rad: float | None
-    yaw_rate_rad_s: float | None
-    heading_frame: bool = False  # vel is (forward, right, down) in the heading frame: it turns with the yaw
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """A mission item the commander can fly, already in local NED (seq as on the wire)."""
-
-    seq: int
-    kind: str  # "waypoint", "takeoff", "land", "return", "speed" (DO_CHANGE_SPEED), "ignored" (a payload item)
-    pos_ned: tuple[float, float, float]  # NaN for "here" on an axis
-    hold_s: float = 0.0  # inf: until moved on (LOITER_UNLIM)
-    yaw_rad: float = math.nan
-    speed_m_s: float = math.nan  # "speed": the legs' horizontal speed from here on (NaN: no change)
-    note: str = ""  # "ignored": what it was for (camera, gimbal, ROI, servo)
-    command: int = 0  # the MAV_CMD it came as
-
-
-@dataclass
-class _Leg:
-    """A queue of targets the vehicle moves through, then what to do at the end."""
-
-    targets: list[tuple[float, float, float]]
-    then: str  # "hold", "land" or "next" (the mission's next item)
-    move: Path | None = None
-    limits: Limits | None = None  # the moves' limits, when not the MPC_* ones (a landing's descent)
-
-
-@dataclass
-class _Mission:
-    items: list[MissionItem] = field(default_factory=list)
-    current: int = 0
-    reached_at: float | None = None
-    finished: bool = False
-    speed_m_s: float = math.nan  # set by DO_CHANGE_SPEED items flown so far (NaN: MPC_XY_VEL_MAX)
-
-
-class Commander:
+class Commander(Navigator, TakeoffMode, LandMode, HoldMode, ReturnMode, OrbitMode, MissionMode,
+                OffboardMode):
     def __init__(self, flight: FlightConfig, params: ParameterStore, plan: bool = True) -> None:
         self.params = params
         self.plan: ScenarioFlight | None = ScenarioFlight(flight) if plan else None
@@ -157,7 +107,7 @@ class Commander:
         self.reached: list[int] = []  # MISSION_ITEM_REACHED to send
         self.disarm_at: float | None = None  # auto-disarm on the ground (COM_DISARM_PRFLT, COM_DISARM_LAND)
         self._disarm_reason = "Disarmed: no takeoff"
-        self.landed_since: float | None = None
+        self.land_detector = LandDetector()
         self.last_t = 0.0
         self.est: Estimate | None = None
         # offboard: the latest target, when setpoints arrived, and the state of its shaping
@@ -183,8 +133,6 @@ class Commander:
         self._prearm_problems: tuple[str, ...] = ()
         self._prearm_since = 0.0
         self._prearm_said = True
-
-    # ------------------------------------------------------------------ what the ground sees
 
     @property
     def done(self) -> bool:
@@ -219,25 +167,12 @@ class Commander:
             return LANDED_LANDING
         return LANDED_IN_AIR
 
-    def _say(self, severity: int, text: str) -> None:
-        self.events.append((severity, text))
-
-    def _limits(self, jerk: str = "MPC_JERK_AUTO") -> Limits:
-        p = self.params
-        return Limits(p["MPC_XY_VEL_MAX"], p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"], p["MPC_ACC_HOR"],
-                      p["MPC_ACC_UP_MAX"], p["MPC_ACC_DOWN_MAX"], p[jerk])
-
-    def _home(self) -> tuple[float, float, float]:
-        return self.origin if self.origin is not None else (0.0, 0.0, 0.0)
-
     @property
     def home_ned(self) -> tuple[float, float, float]:
         """PX4's home: where the vehicle armed (the scenario plan's origin while it flies), local NED m."""
         if self.origin is None and self.plan is not None and self.plan.origin is not None:
             return tuple(self.plan.origin)
         return tuple(self._home())
-
-    # ------------------------------------------------------------------ requests
 
     def _take_over(self) -> None:
         """A ground station takes charge: leave the scenario plan where it is."""
@@ -320,7 +255,7 @@ class Commander:
             return Answer(False, "Disarming denied: not landed")
         self.armed = False
         self.leg = None
-        self.landed_since = None
+        self.land_detector.reset()
         self.disarm_at = None
         self.landed = True  # PX4 too: a disarmed vehicle is on the ground (or will be)
         if self.mode in ("land", "return", "takeoff", "descend"):
@@ -365,69 +300,10 @@ class Commander:
             self._start_mission(t)
         return OK
 
-    def takeoff(self, t: float, altitude_m: float | None, yaw_rad: float | None = None) -> Answer:
-        """Climb to `altitude_m` above home (MIS_TAKEOFF_ALT when None), then hold."""
-        denied = self._mode_denied("takeoff")
-        if denied is not None:
-            return denied
-        self._take_over()
-        if not self.armed:
-            return Answer(False, "Takeoff denied: disarmed")
-        alt = self.params["MIS_TAKEOFF_ALT"] if altitude_m is None else altitude_m
-        if not 0.5 <= alt <= 500.0:
-            return Answer(False, f"Takeoff denied: altitude {alt:.1f} m outside 0.5..500 m")
-        here = self._stop_point() if not self.landed else self.ground_ned
-        target = (here[0], here[1], min(self._home()[2] - alt, here[2]))  # in the air: climb, never descend
-        if yaw_rad is not None and math.isfinite(yaw_rad):
-            self.yaw = yaw_rad
-        elif self.landed:
-            self._keep_heading()  # no yaw asked: climb on the heading it has (in the air: the one it holds)
-        self.mode = "takeoff"
-        self._fly([target], "hold", t)
-        return OK
-
-    def land(self, t: float) -> Answer:
-        denied = self._mode_denied("land")
-        if denied is not None and self.is_armed:
-            return denied
-        self._take_over()
-        if not self.armed or self.landed:
-            self.mode = "land"
-            return OK
-        self.mode = "land"
-        self._land_here(t)
-        return OK
-
-    def return_to_launch(self, t: float) -> Answer:
-        denied = self._mode_denied("return")
-        if denied is not None and self.is_armed:
-            return denied
-        self._take_over()
-        self.mode = "return"
-        if not self.armed or self.landed:
-            return OK
-        here = self._stop_point()
-        self._fly(self._return_path(here), "land", t)
-        return OK
-
-    def _return_path(self, here: tuple[float, float, float]) -> list[tuple[float, float, float]]:
-        """Return: climb to at least RTL_RETURN_ALT above home, fly over the destination (home, or with RTL_TYPE 0
-        the nearest of home and the rally points), then land there."""
-        home = self._home()
-        dest = home
-        if self.params["RTL_TYPE"] == 0 and self.rally:
-            dest = min((home, *self.rally), key=lambda p: math.hypot(p[0] - here[0], p[1] - here[1]))
-        alt = max(self.params["RTL_RETURN_ALT"], home[2] - here[2])
-        z = home[2] - alt
-        return [(here[0], here[1], z), (dest[0], dest[1], z)]
-
     def set_fence(self, fence: Fence) -> None:
         """A new geofence (fc/geofence.py), checked on the estimated position each tick in the air."""
         self.fence = fence
         self.fence_breached = False
-
-    def set_rally(self, points: tuple[tuple[float, float, float], ...]) -> None:
-        self.rally = tuple(points)
 
     def _check_fence(self, t: float) -> None:
         """PX4's geofence: a breach of the uploaded fence, GF_MAX_HOR_DIST or GF_MAX_VER_DIST (0: off) is said
@@ -461,87 +337,11 @@ class Commander:
             self._take_over()
             self._switch(t, {2: "hold", 3: "return", 5: "land"}[action])
 
-    def orbit(self, t: float, centre_ned: tuple[float, float, float], radius_m: float, speed_m_s: float,
-              yaw_behaviour: int) -> Answer:
-        """DO_ORBIT (fc/orbit.py): fly to the circle, then round it; NaN centre axes: where the vehicle is."""
-        if not self.armed or self.landed:
-            return Answer(False, "Orbit denied: not flying", temporary=True)
-        denied = self._mode_denied("orbit")
-        if denied is not None:
-            return denied
-        self._take_over()
-        here = self._stop_point()
-        c = tuple(h if math.isnan(v) else v for v, h in zip(centre_ned, here))
-        lim = self._limits()
-        speed = orbit_speed(speed_m_s, radius_m, lim.xy_speed, lim.xy_accel)
-        r = abs(radius_m)
-        d = math.hypot(here[0] - c[0], here[1] - c[1])
-        toward = (c[0] + r * (here[0] - c[0]) / d, c[1] + r * (here[1] - c[1]) / d) if d > 1e-6 else (c[0] + r, c[1])
-        self.mode = "orbit"
-        self.orbit_plan = (c, radius_m, speed, yaw_behaviour, self.yaw)
-        self.orbit_path = None
-        self._fly([(toward[0], toward[1], c[2])], "orbit", t)
-        return OK
-
-    def reposition(self, t: float, target_ned: tuple[float, float, float], yaw_rad: float | None) -> Answer:
-        """Go to a point and hold there (DO_REPOSITION); NaN on an axis keeps where the vehicle is."""
-        denied = self._mode_denied("hold")
-        if denied is not None:
-            return Answer(False, "Reposition denied: no position estimate")
-        self._take_over()
-        if not self.armed or self.landed:
-            return Answer(False, "Reposition denied: not flying")
-        here = self.ref.pos
-        target = tuple(h if math.isnan(v) else v for v, h in zip(target_ned, here))
-        if yaw_rad is not None and math.isfinite(yaw_rad):
-            self.yaw = yaw_rad
-        self.mode = "hold"
-        self._fly([target], "hold", t)  # type: ignore[list-item]
-        return OK
-
-    def set_mission(self, items: list[MissionItem]) -> Answer:
-        """A new mission; one uploaded while a mission flies replaces it and is flown from its first item, from
-        where the vehicle is stopping (PX4 switches to the new one)."""
-        flying = self.mode == "mission" and self.armed and not self.landed and not self.mission.finished
-        self.mission = _Mission(list(items))
-        if flying:
-            if not self.mission.items:
-                self._say(SEVERITY_INFO, "Mission cleared: holding")
-                self.mode = "hold"
-                self._hold_here()
-            else:
-                self._say(SEVERITY_INFO, "Mission updated: flying the new one")
-                self._fly_item(self.last_t, [], self._stop_point())
-        return OK
-
-    def start_mission(self, t: float) -> Answer:
-        """MISSION_START: switch to mission mode and fly from the first item."""
-        if not self.mission.items:
-            return Answer(False, "Mission denied: no mission uploaded")
-        denied = self._mode_denied("mission")
-        if denied is not None and self.is_armed:
-            return denied
-        self._take_over()
-        self.mode = "mission"
-        self.mission.current = 0
-        self.mission.finished = False
-        if self.armed:
-            self._start_mission(t)
-        return OK
-
-    def offboard_setpoint(self, t: float, target: OffboardTarget | AttitudeTarget) -> None:
-        """A new offboard setpoint (already validated and in NED): a position/velocity target for the SMC, or an
-        attitude or rates with thrust (SET_ATTITUDE_TARGET) that bypasses it. The newest kind is flown."""
-        self.offboard = target
-        self.offboard_at = t
-
     def gcs_heartbeat(self, t: float) -> None:
         if self.link_lost:
             self._say(SEVERITY_INFO, "Data link regained")
         self.gcs_seen_at = t
         self.link_lost = False
-
-    # ------------------------------------------------------------------ the tick
 
     def update(self, t: float, est: Estimate, nav: HealthReport | None = None) -> Setpoint:
         self.last_t = t
@@ -681,15 +481,6 @@ class Commander:
             for text in problems:
                 self._say(SEVERITY_CRITICAL, f"Preflight Fail: {text}")
 
-    def _descend(self, t: float, text: str) -> str:
-        """Switch to the blind descent (PX4's Descend), say why."""
-        self._take_over()
-        self._say(SEVERITY_CRITICAL, text)
-        self.mode = "descend"
-        self.leg = None
-        self._descend_since = t
-        return "descend"
-
     def _failure_detector(self, t: float) -> None:
         """PX4's attitude failure detection: tilt beyond FD_FAIL_TILT_DEG for FD_FAIL_TILT_S, reported."""
         if not self.is_armed or self.est is None:
@@ -707,15 +498,6 @@ class Commander:
             self._fd_said = True
             self._say(SEVERITY_CRITICAL, f"Critical failure: attitude (tilt {tilt:.0f} deg)")
 
-    def _descend_ref(self) -> Reference:
-        """Descend: no altitude or position to hold, so the reference follows the estimate (no position
-        error) and asks for MPC_LAND_SPEED down and no horizontal motion, held on IMU-propagated velocity.
-        Landed, it asks for DESCEND_PRESS_M_S more than the (drifting) estimate's sink: thrust stays low."""
-        p, v = self.est.position_ned, self.est.velocity_ned
-        zero = (0.0, 0.0, 0.0)
-        sink = v[2] + DESCEND_PRESS_M_S if self.landed else self.params["MPC_LAND_SPEED"]
-        return Reference(p, (0.0, 0.0, sink), zero, zero)
-
     def _switch(self, t: float, mode: str) -> None:
         if mode == "land":
             self.land(t)
@@ -725,265 +507,28 @@ class Commander:
             self.mode = mode
             self._hold_here()
 
-    # ------------------------------------------------------------------ moves
-
-    def _from_vehicle(self) -> None:
-        """Where the reference and the vehicle are apart (a position + velocity setpoint far ahead, a move the
-        vehicle could not follow), the next stop or move starts from the vehicle's estimated state, as PX4's does."""
-        est = self.est
-        if est is None or not est.valid or self.landed:
-            return
-        r = self.ref
-        if math.dist(r.pos, est.position_ned) > REBASE_POS_M or math.dist(r.vel, est.velocity_ned) > REBASE_VEL_M_S:
-            self.ref = Reference(est.position_ned, est.velocity_ned, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-
-    def _stop_point(self) -> tuple[float, float, float]:
-        """Where the reference would come to rest braking at the acceleration limits (itself when still)."""
-        self._from_vehicle()
-        if all(v == 0.0 for v in self.ref.vel):
-            return self.ref.pos
-        return brake(self.ref, self.last_t, self._limits()).end
-
-    def _hold_here(self) -> None:
-        """Stop where the reference is (braking if it moves) and hold; from the vehicle if the two are apart."""
-        self._from_vehicle()
-        self.leg = None
-        if any(v != 0.0 for v in self.ref.vel) and not self.landed:
-            self.leg = _Leg([], "hold", brake(self.ref, self.last_t, self._limits()))
-
-    def _fly(self, targets: list[tuple[float, float, float]], then: str, t: float, limits: Limits | None = None) -> None:
-        """Move through `targets`, braking first if the reference is moving, then do `then`."""
-        if self.landed:
-            self.ref = hold(self.ground_ned)
-            self._lift_off()
-        self._phase = self.mode
-        self._from_vehicle()
-        self.leg = _Leg(list(targets), then, limits=limits)
-        if any(v != 0.0 for v in self.ref.vel):
-            self.leg.move = brake(self.ref, t, self._limits())  # stop, then go: never a loop back
-        else:
-            self._next_move(t)
-
-    def _next_move(self, t: float) -> None:
-        leg = self.leg
-        if leg.targets:
-            leg.move = move_to(self.ref, leg.targets.pop(0), t, leg.limits or self._limits())
-        else:
-            leg.move = None
-
-    def _follow_leg(self, t: float) -> Reference:
-        leg = self.leg
-        if leg.move is not None:
-            ref = leg.move.at(t)
-            if t < leg.move.end_s:
-                return ref
-            self.ref = ref
-            if leg.targets:
-                self._next_move(t)
-                return leg.move.at(t)
-        ref = hold(leg.move.end if leg.move is not None else self.ref.pos)
-        self.ref = ref
-        then = leg.then
-        self.leg = None
-        if then == "land":
-            self._land_here(t)
-            return self.leg.move.at(t)
-        if then == "orbit" and self.orbit_plan is not None:  # on the circle: round it
-            c, radius, speed, behaviour, yaw0 = self.orbit_plan
-            lim = self._limits()
-            self.orbit_path = Orbit.start(c, radius, speed, ref.pos, t, lim.xy_accel, behaviour, yaw0, lim.jerk)
-            return self.orbit_path.at(t)
-        if then == "next":
-            self._mission_arrived(t)
-            return self.leg.move.at(t) if self.leg is not None and self.leg.move is not None else ref
-        if self.mode == "takeoff":
-            self.mode = "hold"
-        return ref
-
-    def _land_here(self, t: float) -> None:
-        here = self._stop_point()  # brake, then descend: never back past the point where land was asked
-        floor = self.ground_ned[2] if self.origin is None else max(self.ground_ned[2], self._home()[2])
-        end = (here[0], here[1], floor + LAND_SINK_M)
-        self._fly([end], "hold", t, replace(self._limits(), down_speed=self.params["MPC_LAND_SPEED"]))
-        self._phase = "land"
-
     def _detect_landing(self, t: float, est: Estimate, ref: Reference) -> None:
-        """PX4's land detector, simplified: low, slow and asked to be lower, for LANDED_TIME_S."""
+        """The land detector (fc/land_detector.py) on the estimate; after a blind descent, stopped or far past
+        the floor on the IMU alone counts as landed."""
         if self.landed:
             return
-        still = abs(est.velocity_ned[2]) < LANDED_SPEED_M_S and math.hypot(*est.velocity_ned[:2]) < LANDED_XY_SPEED_M_S
-        if self.mode == "descend":  # no altitude: stopped, or far past the floor on the IMU alone
+        is_still = still(est.velocity_ned)
+        if self.mode == "descend":
             asked_down = t - self._descend_since >= DESCEND_MIN_S
             low = True
             if est.position_ned[2] - self.ground_ned[2] > DESCEND_PAST_FLOOR_M:
-                still = True
+                is_still = True
         else:
             low = self.ground_ned[2] - est.position_ned[2] < LANDED_HEIGHT_M
             asked_down = ref.pos[2] >= self.ground_ned[2] - LANDED_HEIGHT_M and ref.vel[2] >= 0.0  # not climbing
-        if low and still and asked_down:
-            if self.landed_since is None:
-                self.landed_since = t
-            elif t - self.landed_since >= LANDED_TIME_S:
-                self.landed = True
-                self.leg = None
-                self.ground_ned = est.position_ned
-                self.ref = hold(self.ground_ned)
-                self._say(SEVERITY_INFO, "Landing detected")
-                if self.mode == "mission" and not self.mission.finished:
-                    self.reached.append(self.mission.items[self.mission.current].seq)
-                    self._mission_done()
-                self.disarm_at = t + self.params["COM_DISARM_LAND"]
-                self._disarm_reason = "Disarmed: landed"
-        else:
-            self.landed_since = None
-
-    def _keep_heading(self) -> None:
-        """On the ground with no scenario yaw: the heading to hold is the one the vehicle has."""
-        if not self.yaw_given and self.est is not None and self.est.valid:
-            self.yaw = heading_of(self.est)
-
-    def _lift_off(self) -> None:
-        self.landed = False
-        self.landed_since = None
-        self.disarm_at = None
-
-    # ------------------------------------------------------------------ offboard
-
-    def _offboard_streaming(self, t: float) -> bool:
-        """PX4's entry rule as its commander applies it: a setpoint newer than COM_OF_LOSS_T.
-
-        (PX4's docs ask for a stream faster than 2 Hz; MAVSDK sends one setpoint and then starts
-        offboard at once, and PX4 accepts that, so the check is the timeout, as in PX4.)
-        """
-        return self.offboard is not None and self._offboard_alive(t)
-
-    def _offboard_alive(self, t: float) -> bool:
-        if self.offboard_at is None:
-            return False
-        return t - self.offboard_at <= max(self.params["COM_OF_LOSS_T"], 0.05)
-
-    def _offboard_ref(self, t: float) -> Reference:
-        """The SMC's r, r', r'' from the latest offboard setpoint (PX4's type_mask semantics)."""
-        sp = self.offboard
-        dt = min(max(t - (self._offboard_t if self._offboard_t is not None else t), 0.0), 0.1)
-        self._offboard_t = t
-        if isinstance(sp, AttitudeTarget):  # the reference follows the vehicle: any stop starts from where it is
-            self.offboard_move = self.offboard_goal = None
-            est = self.est
-            self.yaw = heading_of(est)
-            ref = Reference(est.position_ned, est.velocity_ned, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-            if self.landed and est.position_ned[2] < self.ground_ned[2] - IN_AIR_HEIGHT_M:
-                self._lift_off()
-            return ref
-        if sp.yaw_rad is not None:
-            self.yaw = sp.yaw_rad
-        elif sp.yaw_rate_rad_s is not None:
-            self.yaw = math.remainder(self.yaw + sp.yaw_rate_rad_s * dt, math.tau)
-        prev = self.ref
-        if sp.pos is not None and sp.vel is not None:  # a trajectory point: r and r' (and r'') as given
-            self.offboard_move = None
-            ref = Reference(sp.pos, sp.vel, sp.acc or (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        elif sp.pos is not None or sp.vel is not None:  # a position step, or a velocity change, shaped
-            goal = ("pos", sp.pos) if sp.pos is not None else ("vel", sp.vel, sp.heading_frame, sp.yaw_rad, sp.yaw_rate_rad_s)
-            if self.offboard_goal != goal or self.offboard_move is None:  # planned from where the reference is
-                self.offboard_goal = goal
-                lim = self._limits("MPC_JERK_MAX")
-                if sp.pos is not None:
-                    self.offboard_move = move_to(prev, sp.pos, t, lim)
-                elif sp.heading_frame:  # turning with the yaw reference: one plan follows the circle it asks
-                    rate = sp.yaw_rate_rad_s if sp.yaw_rad is None and sp.yaw_rate_rad_s is not None else 0.0
-                    self.offboard_move = TurningRamp(prev, sp.vel, self.yaw, rate, t, lim)
-                else:
-                    self.offboard_move = ramp(prev, sp.vel, t, lim)
-            ref = self.offboard_move.at(t)
-        else:
-            ref = hold(prev.pos)
-        if self.landed and (ref.pos[2] < self.ground_ned[2] - LIFTOFF_REF_M
-                            or self.est.position_ned[2] < self.ground_ned[2] - IN_AIR_HEIGHT_M):
-            self._lift_off()  # the setpoint lifts the vehicle off
-        return ref
-
-    # ------------------------------------------------------------------ missions
-
-    def _start_mission(self, t: float) -> None:
-        m = self.mission
-        if not m.items:
-            return
-        if m.finished:  # flown to the end before: start again from the first item, as PX4 does
-            m.current = 0
-        m.finished = False
-        m.reached_at = None
-        m.current = min(m.current, len(m.items) - 1)
-        prefix: list[tuple[float, float, float]] = []
-        here = self._stop_point() if not self.landed else self.ground_ned
-        if self.landed and m.items[m.current].kind != "takeoff":  # PX4 inserts a take-off first
-            here = (self.ground_ned[0], self.ground_ned[1], self._home()[2] - self.params["MIS_TAKEOFF_ALT"])
-            prefix = [here]
-        self._fly_item(t, prefix, here)
-
-    def set_mission_current(self, t: float, seq: int) -> None:
-        """MISSION_SET_CURRENT: fly from item `seq` now if the mission is flying, else start there."""
-        m = self.mission
-        if not 0 <= seq < len(m.items):
-            return
-        m.current = seq
-        m.finished = False
-        m.reached_at = None
-        if self.mode == "mission" and self.armed and not self.landed:
-            self._fly_item(t, [], self._stop_point())
-
-    def _fly_item(self, t: float, prefix: list[tuple[float, float, float]], here: tuple[float, float, float]) -> None:
-        """Fly to the current item (after `prefix`, the inserted take-off), from `here`."""
-        m = self.mission
-        while m.items[m.current].kind in ("speed", "ignored"):  # DO items take effect at once, in order
-            item = m.items[m.current]
-            if item.kind == "speed" and not math.isnan(item.speed_m_s):
-                m.speed_m_s = item.speed_m_s
-            self.reached.append(item.seq)
-            if m.current + 1 >= len(m.items):
+        if self.land_detector.update(t, low, is_still, asked_down):
+            self.landed = True
+            self.leg = None
+            self.ground_ned = est.position_ned
+            self.ref = hold(self.ground_ned)
+            self._say(SEVERITY_INFO, "Landing detected")
+            if self.mode == "mission" and not self.mission.finished:
+                self.reached.append(self.mission.items[self.mission.current].seq)
                 self._mission_done()
-                self._hold_here()
-                return
-            m.current += 1
-        item = m.items[m.current]
-        if item.kind == "land":
-            p = item.pos_ned
-            target = (here[0] if math.isnan(p[0]) else p[0], here[1] if math.isnan(p[1]) else p[1], here[2])
-            self._fly([*prefix, target], "land", t)
-            return
-        if item.kind == "return":
-            self._fly([*prefix, *self._return_path(here)], "land", t)
-            return
-        target = tuple(h if math.isnan(v) else v for v, h in zip(item.pos_ned, here))
-        if math.isfinite(item.yaw_rad):
-            self.yaw = item.yaw_rad
-        self._fly([*prefix, target], "next", t, self._mission_limits())  # type: ignore[list-item]
-
-    def _mission_limits(self) -> Limits | None:
-        """The legs' limits: DO_CHANGE_SPEED's speed, never above MPC_XY_VEL_MAX (None: the defaults)."""
-        speed = self.mission.speed_m_s
-        if math.isnan(speed):
-            return None
-        lim = self._limits()
-        return replace(lim, xy_speed=min(speed, lim.xy_speed))
-
-    def _mission_arrived(self, t: float) -> None:
-        m = self.mission
-        item = m.items[m.current]
-        if m.reached_at is None:
-            m.reached_at = t
-            self.reached.append(item.seq)
-        self.leg = _Leg([], "next", None)  # hold here while the item's hold time runs
-        if t - m.reached_at < item.hold_s:
-            return
-        m.reached_at = None
-        self.leg = None
-        if m.current + 1 >= len(m.items):
-            self._mission_done()
-            return
-        m.current += 1
-        self._fly_item(t, [], self.ref.pos)
-
-    def _mission_done(self) -> None:
-        self.mission.finished = True
-        self._say(SEVERITY_INFO, "Mission finished")
+            self.disarm_at = t + self.params["COM_DISARM_LAND"]
+            self._disarm_reason = "Disarmed: landed"

@@ -16,6 +16,7 @@ from typing import Literal, NamedTuple
 from common.config import ConfigError, spec
 from common.rotation import euler_from_quat
 from fc.estimator import Estimate
+from fc.land_detector import LANDED_HEIGHT_M, LandDetector, still
 from fc.moves import Path, smooth_rest_to_rest
 from fc.trajectory import Cubic, Reference, Segment, hold, rest_to_rest
 
@@ -57,9 +58,6 @@ Phase = Literal["preflight", "spinup", "takeoff", "hold_before", "trajectory", "
 PHASES: tuple[Phase, ...] = ("preflight", "spinup", "takeoff", "hold_before", "trajectory", "hold_after", "land", "landed",
                              "ready", "hold", "position", "offboard", "mission", "return", "orbit")
 
-LANDED_HEIGHT_M = 0.08
-LANDED_SPEED_M_S = 0.15
-LANDED_TIME_S = 0.5
 LAND_SINK_M = 0.5  # the landing reference ends this far below the floor, so the vehicle settles
 GIVE_UP_AFTER_S = 30.0  # a landing not detected this long after its reference ended: the run is over
 
@@ -95,7 +93,7 @@ class ScenarioFlight:
         self.origin = (0.0, 0.0, 0.0)
         self.leg: Segment | Path | None = None
         self.trajectory_start_s = math.inf
-        self.landed_since: float | None = None
+        self.land_detector = LandDetector()
         self.yaw_given = cfg.yaw_deg is not None  # else the heading is the vehicle's, taken at take-off
         self.yaw = math.radians(cfg.yaw_deg) if self.yaw_given else 0.0
         self.done = False
@@ -148,15 +146,10 @@ class ScenarioFlight:
             self.gave_up = True
             self.done = True
         if self.phase == "land":
-            h = -est.position_ned[2] + self.origin[2]
-            if h < LANDED_HEIGHT_M and abs(est.velocity_ned[2]) < LANDED_SPEED_M_S:
-                if self.landed_since is None:
-                    self.landed_since = t
-                elif t - self.landed_since >= LANDED_TIME_S:
-                    self._enter("landed", t)
-                    self.done = True
-            else:
-                self.landed_since = None
+            low = -est.position_ned[2] + self.origin[2] < LANDED_HEIGHT_M
+            if self.land_detector.update(t, low, still(est.velocity_ned), True):
+                self._enter("landed", t)
+                self.done = True
 
         if self.leg is not None and self.phase in ("takeoff", "trajectory", "land"):
             ref = self.leg.at(t)

@@ -26,7 +26,8 @@ from common.fastmav import FastPacker
 from common.geodesy import Origin
 from common.mav import mavlink
 from common.ratelog import Throttle
-from fc.commander import Commander, MissionItem
+from fc.commander import Commander
+from fc.navigator.mission import MissionItem
 from fc.geofence import fence_from_items, rally_from_items
 
 log = logging.getLogger("quadsitl.fc")
