@@ -8,6 +8,8 @@ from fc.navigator.base import OK, Answer
 
 
 class HoldMode:
+    """Hold's one request: DO_REPOSITION."""
+
     def reposition(self, t: float, target_ned: tuple[float, float, float], yaw_rad: float | None) -> Answer:
         """Go to a point and hold there (DO_REPOSITION); NaN on an axis keeps where the vehicle is."""
         denied = self._mode_denied("hold")

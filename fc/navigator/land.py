@@ -12,6 +12,8 @@ DESCEND_PRESS_M_S = 1.0  # landed after a blind descent: asked to sink this much
 
 
 class LandMode:
+    """Land (NAV_LAND, the Land mode, the Land failsafes) and the blind Descend."""
+
     def land(self, t: float) -> Answer:
         denied = self._mode_denied("land")
         if denied is not None and self.is_armed:

@@ -33,6 +33,8 @@ class _Mission:
 
 
 class MissionMode:
+    """Mission: set, start, jump to an item, fly each and say each reached."""
+
     def set_mission(self, items: list[MissionItem]) -> Answer:
         """A new mission; one uploaded while a mission flies replaces it and is flown from its first item, from
         where the vehicle is stopping (PX4 switches to the new one)."""

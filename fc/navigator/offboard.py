@@ -25,6 +25,8 @@ class OffboardTarget(NamedTuple):
 
 
 class OffboardMode:
+    """Offboard: the latest setpoint, its timeout, and the reference it becomes."""
+
     def offboard_setpoint(self, t: float, target: OffboardTarget | AttitudeTarget) -> None:
         """A new offboard setpoint (already validated and in NED): a position/velocity target for the SMC, or an
         attitude or rates with thrust (SET_ATTITUDE_TARGET) that bypasses it. The newest kind is flown."""

@@ -9,6 +9,8 @@ from fc.orbit import orbit_speed
 
 
 class OrbitMode:
+    """Orbit (DO_ORBIT)."""
+
     def orbit(self, t: float, centre_ned: tuple[float, float, float], radius_m: float, speed_m_s: float,
               yaw_behaviour: int) -> Answer:
         """DO_ORBIT (fc/orbit.py): fly to the circle, then round it; NaN centre axes: where the vehicle is."""

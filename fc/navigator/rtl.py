@@ -8,6 +8,8 @@ from fc.navigator.base import OK, Answer
 
 
 class ReturnMode:
+    """Return (NAV_RETURN_TO_LAUNCH, the Return mode and failsafes) and the rally points it may use."""
+
     def return_to_launch(self, t: float) -> Answer:
         denied = self._mode_denied("return")
         if denied is not None and self.is_armed:

@@ -8,6 +8,8 @@ from fc.navigator.base import Answer, OK
 
 
 class TakeoffMode:
+    """Takeoff (NAV_TAKEOFF, the Takeoff mode)."""
+
     def takeoff(self, t: float, altitude_m: float | None, yaw_rad: float | None = None) -> Answer:
         """Climb to `altitude_m` above home (MIS_TAKEOFF_ALT when None), then hold."""
         denied = self._mode_denied("takeoff")
