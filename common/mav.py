@@ -1,4 +1,7 @@
-"""The MAVLink codec every part uses: pymavlink's generated MAVLink 2 `common` dialect.
+"""The MAVLink codec every part uses: pymavlink's generated MAVLink 2 `development` dialect.
+
+`development` is `common` plus the messages still in review, among them the standard modes protocol
+(AVAILABLE_MODES, CURRENT_MODE) that PX4 1.15 and QGroundControl 4.4 use; PX4 builds with it too.
 
 pymavlink defaults to MAVLink 1 and reads that choice from the environment at import time, so this
 module sets MAVLINK20 before the import; every part imports the dialect from here.
@@ -10,7 +13,7 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import development as mavlink  # noqa: E402
 
 # Identities on the links (docs/design.md): the fc is system 1 component 1 (MAV_COMP_ID_AUTOPILOT1).
 FC_SYSTEM, FC_COMPONENT = 1, mavlink.MAV_COMP_ID_AUTOPILOT1

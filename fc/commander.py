@@ -126,6 +126,7 @@ class Commander(Navigator, TakeoffMode, LandMode, HoldMode, ReturnMode, OrbitMod
         self.fence_breached = False
         self.rally: tuple[tuple[float, float, float], ...] = ()  # rally points (NED), for Return
         self.failsafe: str | None = None  # the sensor failsafe taken ("land", "descend", "terminate")
+        self.failsafe_took = False  # a failsafe changed the mode since the ground last asked for one
         self._plan_failsafe = False  # a failsafe took over from the scenario plan
         self._descend_since = 0.0
         self._fd_since: float | None = None
@@ -464,6 +465,7 @@ class Commander(Navigator, TakeoffMode, LandMode, HoldMode, ReturnMode, OrbitMod
                     taken = self._descend(t, "Position lost, no altitude: Descend (blind)")
         if taken is not None:
             self.failsafe = taken
+            self.failsafe_took = True
             self._plan_failsafe = self._plan_failsafe or was_plan
 
     def _prearm_report(self, t: float, nav: HealthReport) -> None:
@@ -499,6 +501,8 @@ class Commander(Navigator, TakeoffMode, LandMode, HoldMode, ReturnMode, OrbitMod
             self._say(SEVERITY_CRITICAL, f"Critical failure: attitude (tilt {tilt:.0f} deg)")
 
     def _switch(self, t: float, mode: str) -> None:
+        """A failsafe's switch: the mode the ground asked for is no longer the one flown (CURRENT_MODE says so)."""
+        self.failsafe_took = True
         if mode == "land":
             self.land(t)
         elif mode == "return":

@@ -4,7 +4,8 @@ missions and parameters, answered PX4's way. No sockets here: each message in, t
 - COMMAND_LONG / COMMAND_INT: ARM_DISARM (param2 21196 forces), NAV_TAKEOFF (param7 AMSL altitude, or
   MIS_TAKEOFF_ALT when NaN, as MAVSDK sends it), NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_REPOSITION (lat/lon
   degE7 in COMMAND_INT, degrees in COMMAND_LONG; NaN keeps the current value), DO_SET_MODE (param1 base
-  mode, param2 main, param3 sub), MISSION_START, GET_HOME_POSITION. A refusal answers DENIED (or
+  mode, param2 main, param3 sub), DO_SET_STANDARD_MODE (fc/standard_modes.py), MISSION_START,
+  GET_HOME_POSITION. A refusal answers DENIED (or
   TEMPORARILY_REJECTED when it may work soon) with a STATUSTEXT saying why.
 - SET_MODE (the message QGroundControl sends): no ACK; the next heartbeat shows the mode, a refusal
   comes as a STATUSTEXT.
@@ -24,10 +25,11 @@ from common.geodesy import Origin
 from common.mav import PLANT_COMPONENT, PLANT_SYSTEM, mavlink
 from common.ratelog import Throttle
 from common.rotation import euler_from_quat
-from fc.commander import MODE_OF_CUSTOM, Answer
+from fc.commander import MODE_OF_CUSTOM, MODES, Answer
 from fc.orbit import MAX_RADIUS_M, MIN_RADIUS_M
 from fc.mission import MissionService
 from fc.services import CommandService, ParamService
+from fc.standard_modes import current_mode_fields, mode_for_standard
 from fc.setpoints import attitude_target, offboard_target
 
 ORBIT_RADIUS_DEFAULT_M = 10.0  # DO_ORBIT without a radius
@@ -58,19 +60,50 @@ class GroundServices:
         self._t_us = 0
         self._mission_seq = -1
         self.sim_outbox: list[bytes] = []  # packets for the plant (e.g. injected failures); the server sends them
+        self._asked_mode: int | None = None  # the custom mode the ground's last accepted mode request left flying
+        self._mode_said: int | None = None  # the custom mode CURRENT_MODE last said
         M = mavlink
         for command, handler in (
             (M.MAV_CMD_COMPONENT_ARM_DISARM, self._arm_disarm),
+            (M.MAV_CMD_INJECT_FAILURE, self._inject_failure),
+        ):
+            self.commands.register(command, handler)
+        for command, handler in (  # requests for a mode: what they leave flying is the mode the ground intends
             (M.MAV_CMD_NAV_TAKEOFF, self._takeoff),
             (M.MAV_CMD_NAV_LAND, lambda m: self._result(self.commander.land(self._t))),
             (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, lambda m: self._result(self.commander.return_to_launch(self._t))),
             (M.MAV_CMD_DO_REPOSITION, self._reposition),
             (M.MAV_CMD_DO_ORBIT, self._orbit),
             (M.MAV_CMD_DO_SET_MODE, self._do_set_mode),
+            (M.MAV_CMD_DO_SET_STANDARD_MODE, self._do_set_standard_mode),
             (M.MAV_CMD_MISSION_START, lambda m: self._result(self.commander.start_mission(self._t))),
-            (M.MAV_CMD_INJECT_FAILURE, self._inject_failure),
         ):
-            self.commands.register(command, handler)
+            self.commands.register(command, self._intends(handler))
+
+    def _intends(self, handler):
+        """A mode request's handler that, once accepted, records the mode it left flying as the one intended."""
+        def run(m):
+            answer = handler(m)
+            if answer[0] == mavlink.MAV_RESULT_ACCEPTED:
+                self._asked()
+            return answer
+        return run
+
+    def _asked(self) -> None:
+        self._asked_mode = self.commander.custom_mode
+        self.commander.failsafe_took = False
+
+    @property
+    def mode_changed(self) -> bool:
+        """The mode flown is not the one CURRENT_MODE last said (drain says it)."""
+        return self.commander.custom_mode != self._mode_said
+
+    @property
+    def intended_custom_mode(self) -> int:
+        """CURRENT_MODE's intended mode: the one the ground asked for while a failsafe flies another, else the
+        mode flown (the vehicle's own moves on, take-off to Hold, mission to Land, are what was intended)."""
+        c = self.commander
+        return self._asked_mode if c.failsafe_took and self._asked_mode is not None else c.custom_mode
 
     @property
     def _t(self) -> float:
@@ -95,6 +128,8 @@ class GroundServices:
             if not m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return [self.text(mavlink.MAV_SEVERITY_WARNING, "SET_MODE: only PX4 custom modes")]
             answer = self._set_custom_mode(m.custom_mode)
+            if answer.ok:
+                self._asked()
             return [] if answer.ok else [self.text(mavlink.MAV_SEVERITY_WARNING, answer.reason)]
         if kind == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_GCS:
             self.commander.gcs_heartbeat(self._t)
@@ -111,6 +146,9 @@ class GroundServices:
         for seq in c.reached:
             out.append(self.packer.pack("MISSION_ITEM_REACHED", seq))
         c.reached.clear()
+        if self.mode_changed:  # CURRENT_MODE on every change (and every 2 s as a stream)
+            self._mode_said = c.custom_mode
+            out.append(self.packer.pack("CURRENT_MODE", *current_mode_fields(c.custom_mode, self.intended_custom_mode)))
         if c.mission.current != self._mission_seq and self.missions.items:
             self._mission_seq = c.mission.current
             out.append(self.packer.pack("MISSION_CURRENT", c.mission.current, len(self.missions.items), 0, 0))
@@ -195,6 +233,13 @@ class GroundServices:
         if not int(m.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return self._result(Answer(False, "DO_SET_MODE: only PX4 custom modes"))
         return self._result(self._set_custom_mode(custom_mode_of(m.param2, m.param3)))
+
+    def _do_set_standard_mode(self, m) -> tuple[int, list[bytes]]:
+        """DO_SET_STANDARD_MODE: param1 a MAV_STANDARD_MODE (fc/standard_modes.py)."""
+        mode = mode_for_standard(m.param1) if math.isfinite(m.param1) else None
+        if mode is None:
+            return self._result(Answer(False, f"standard mode {m.param1} not available"))
+        return self._result(self._set_custom_mode(MODES[mode]))
 
     def _set_custom_mode(self, custom_mode: int) -> Answer:
         mode = MODE_OF_CUSTOM.get(custom_mode)

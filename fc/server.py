@@ -28,6 +28,7 @@ from fc.core import INTERNAL_FIELDS, FlightComputer, TickResult
 from fc.flight import GIVE_UP_AFTER_S
 from fc.scheduler import DeadlineTicker, LockstepTicker, LoopStats
 from fc.ground import GroundServices
+from fc.standard_modes import AVAILABLE, available_modes_fields
 from fc.telemetry import Status, Telemetry
 from fc.wire import SimDecoder, actuator_controls
 
@@ -212,7 +213,7 @@ class FcServer:
                 self.sim_link.send(b"".join(self.ground.sim_outbox))
                 self.ground.sim_outbox.clear()
         if tick and (self.fc.commander.events or self.fc.commander.reached or self.ground.missions.uploading
-                     or self.fc.commander.mission.items):
+                     or self.fc.commander.mission.items or self.ground.mode_changed):
             out = self.ground.drain(t_us)  # logged here too: without a ground link the log is the only reader
             if self.gcs_link is not None:
                 self._to_gcs(t_us, out)
@@ -252,9 +253,15 @@ class FcServer:
             return self._refuse("REQUEST_MESSAGE: param1 not a message id")
         if wanted == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return mavlink.MAV_RESULT_ACCEPTED, [self.telemetry.autopilot_version()]
+        if wanted == mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES:  # param2: 0 every mode, else its 1-based index
+            index = param_int(m.param2, 0, 255)
+            fields = available_modes_fields(index) if index is not None else []
+            if not fields:
+                return self._refuse(f"AVAILABLE_MODES: no mode {m.param2} (1..{len(AVAILABLE)}, 0: all)")
+            return mavlink.MAV_RESULT_ACCEPTED, [self.ground.packer.pack("AVAILABLE_MODES", *f) for f in fields]
         name = self.telemetry.by_id.get(wanted)
         if name is None or name in ("NAMED_VALUE_FLOAT", "DEBUG_VECT"):
-            return mavlink.MAV_RESULT_UNSUPPORTED, []  # e.g. AVAILABLE_MODES: not implemented, so say so
+            return mavlink.MAV_RESULT_UNSUPPORTED, []  # a message we do not have: say so
         t = max(self.decoder.clock_us, 0)
         msgs = self.telemetry.build(name, t, self.fc.state(), self.last, self.status(),
                                     gps=self.decoder.last_gps, unix_us=int(time.time() * 1e6),
@@ -275,7 +282,7 @@ class FcServer:
         if armed and not self._takeoff_utc_us and landed_state == mavlink.MAV_LANDED_STATE_IN_AIR:
             self._takeoff_utc_us = int(time.time() * 1e6)
         return Status(c.custom_mode, armed, landed_state, c.mission.current, len(self.ground.missions.items),
-                      c.home_ned, self._armed_utc_us, self._takeoff_utc_us)
+                      c.home_ned, self._armed_utc_us, self._takeoff_utc_us, self.ground.intended_custom_mode)
 
     def _set_message_interval(self, m) -> int | tuple[int, list[bytes]]:
         """SET_MESSAGE_INTERVAL: param1 a message id, param2 the interval in us (-1 stop, 0 default)."""

@@ -24,6 +24,7 @@ from fc.commander import PX4_AUTO_READY
 from fc.core import INTERNAL_FIELDS, TickResult
 from fc.estimator import Estimate
 from fc.health import HealthReport
+from fc.standard_modes import MODES_SEQ, current_mode_fields
 
 INT32 = (-(2**31) + 1, 2**31 - 1)  # an int32 field's range, for wire_int: an estimate gone wild still packs
 POS_VEL_ACC_MASK = 0  # POSITION_TARGET_LOCAL_NED: position, velocity and acceleration all valid
@@ -36,7 +37,7 @@ DEFAULT_INTERVALS_US = {
     "GPS_RAW_INT": 1_000_000, "VFR_HUD": 250_000, "ALTITUDE": 100_000, "ATTITUDE": 50_000,
     "LOCAL_POSITION_NED": 100_000, "GLOBAL_POSITION_INT": 100_000, "POSITION_TARGET_LOCAL_NED": 100_000,
     "DEBUG_VECT": 100_000, "NAMED_VALUE_FLOAT": 1_000_000, "MISSION_CURRENT": 1_000_000,
-    "HIGHRES_IMU": 0, "FLIGHT_INFORMATION": 0,
+    "HIGHRES_IMU": 0, "FLIGHT_INFORMATION": 0, "CURRENT_MODE": 2_000_000, "AVAILABLE_MODES_MONITOR": 5_000_000,
 }
 # SYS_STATUS bits per source the fc may receive (present once seen, healthy while fresh: fc/health.py)
 SOURCE_BITS = {
@@ -93,6 +94,7 @@ class Status(NamedTuple):
     home_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)  # where it armed (PX4's home), local NED m
     armed_utc_us: int = 0  # FLIGHT_INFORMATION: when it last armed and took off (0: not yet)
     takeoff_utc_us: int = 0
+    intended_custom_mode: int = PX4_AUTO_READY  # the mode the ground last asked for (CURRENT_MODE)
 
 
 class Telemetry:
@@ -176,6 +178,10 @@ class Telemetry:
             return [pack("EXTENDED_SYS_STATE", mavlink.MAV_VTOL_STATE_UNDEFINED, status.landed_state)]
         if name == "MISSION_CURRENT":
             return [self.mission_current(status)]
+        if name == "CURRENT_MODE":
+            return [pack("CURRENT_MODE", *current_mode_fields(status.custom_mode, status.intended_custom_mode))]
+        if name == "AVAILABLE_MODES_MONITOR":
+            return [pack("AVAILABLE_MODES_MONITOR", MODES_SEQ)]
         if name == "HOME_POSITION":
             hn = status.home_ned
             lat, lon, alt = self.home.to_geodetic(*hn)

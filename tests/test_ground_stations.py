@@ -116,7 +116,7 @@ def test_mavproxy_detects_fetches_parameters_and_changes_mode(up, tmp_path):
 
 
 def test_qgroundcontrol_style_connect_in_under_5_s(up):
-    """QGroundControl's PX4 connect order: heartbeat, AUTOPILOT_VERSION, AVAILABLE_MODES (refused),
+    """QGroundControl's PX4 connect order: heartbeat, AUTOPILOT_VERSION, AVAILABLE_MODES (all 8),
     every parameter (re-reading missing ones), the mission, then SET_MODE and the heartbeat showing it."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", up.qgc))
@@ -134,10 +134,11 @@ def test_qgroundcontrol_style_connect_in_under_5_s(up):
             except socket.timeout:
                 continue
             vehicle = addr
-            for m in rx.parse_buffer(data) or []:
-                inbox.append(m)
-                if want(m):
-                    return m
+            got = rx.parse_buffer(data) or []
+            inbox.extend(got)
+            match = next((m for m in got if want(m)), None)
+            if match is not None:
+                return match
         raise AssertionError("timed out")
 
     def send(msg):
@@ -153,7 +154,12 @@ def test_qgroundcontrol_style_connect_in_under_5_s(up):
         send(mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 435, 0, 0, 0, 0, 0, 0))
         ack = pump(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_REQUEST_MESSAGE
                    and m.get_srcSystem() == 1)
-        assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED  # the standard modes protocol: every mode, then on
+        def last_mode(m):
+            return m.get_type() == "AVAILABLE_MODES" and m.mode_index == m.number_modes
+
+        last = next((m for m in inbox if last_mode(m)), None) or pump(last_mode)
+        assert last.number_modes == 8
         inbox.clear()
         send(mav.param_request_list_encode(1, 1))
         values: dict[int, object] = {}
