@@ -3,13 +3,15 @@ native binding), against `quadsitl up`.
 
 Each flow is written once (tests/mavsdk3_flows.py) and flown by both clients: MAVSDK 3 in its own venv
 (tests/mavsdk3_env.py) with its own mavsdk_server, MAVSDK 4 in this environment (tests/mavsdk4_flows.py), each a
-real client over real UDP to the gcs bridge; each prints what it saw and is judged here. Realtime: conditions
-are waited on with generous timeouts, nothing asserts on speed.
+real client over real UDP to the gcs bridge; each prints what it saw and is judged here. The two clients fly at
+once, each against its own `quadsitl up` (the flights are realtime: flown one after the other they would take
+twice the wall time). Conditions are waited on with generous timeouts, nothing asserts on speed.
 """
 
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
@@ -38,75 +40,95 @@ def run_flows(up: Up, *flows: str, timeout_s: float = 400.0, client: str = "mavs
     return results
 
 
-CLIENTS = pytest.mark.parametrize("client", ["mavsdk3", "mavsdk4"])
+CLIENTS = ("mavsdk3", "mavsdk4")
 
 
-@CLIENTS
-def test_info_params_and_telemetry(up, client):
-    r = run_flows(up, "info", "params", "telemetry", client=client)
-    assert r["info"]["flight_sw"] == [1, 15, 0]  # AUTOPILOT_VERSION: reads as PX4 1.15.0
-    p = r["params"]
-    assert p["before"] == 5.0 and p["after"] == 4.0 and p["count"] == len(PARAMS)
-    assert p["refused"].startswith("ParamError")  # 1e6 m/s: the fc answers the old value; MAVSDK gives up
-    t = r["telemetry"]
-    assert abs(t["accel_frd"][2] + 9.81) < 0.5  # HIGHRES_IMU at rest: gravity along body down
-    assert 90.0 < t["battery_remaining_percent"] <= 100.0 and 14.4 < t["battery_voltage_v"] < 16.3
-    assert t["global_ok"] and t["home_ok"] and t["armable"]
+@pytest.fixture(scope="module")
+def ups(tmp_path_factory):
+    """One `quadsitl up` per client, for the module."""
+    made = {c: Up(tmp_path_factory.mktemp(c)) for c in CLIENTS}
+    yield made
+    for u in made.values():
+        if u.proc.poll() is None:
+            u.stop()
 
 
-@CLIENTS
-def test_mission_with_speeds_download_progress_and_return(up, client):
-    m = run_flows(up, "mission", client=client)["mission"]
-    assert m["uploaded"] == 3 and m["downloaded"] == 3
-    assert m["download_speeds"] == [1.0, 0.5, 1.0]  # MAVSDK reads its DO_CHANGE_SPEED items back
-    assert m["progress"][-1] == [3, 3] and m["finished"]
-    # MAVSDK's speed_m_s is the speed after its item (it sends DO_CHANGE_SPEED after the waypoint), as PX4 flies
-    # it: the first leg at the default (10 m within MPC_ACC_HOR 3 and MPC_JERK_AUTO 4 peaks at 4 m/s), the second
-    # at item 0's 1 m/s, the third at item 1's 0.5 m/s
-    first, second, third = m["max_speed_per_leg"]
-    assert 3.6 < first < 4.3 and 0.9 < second < 1.08 and 0.45 < third < 0.55, m["max_speed_per_leg"]
+def fly_both(ups: dict, *flows: str) -> dict:
+    """The same flows by both clients at once, each on its own vehicle: {client: {flow: report}}."""
+    with ThreadPoolExecutor(len(CLIENTS)) as pool:
+        futures = {c: pool.submit(run_flows, ups[c], *flows, client=c) for c in CLIENTS}
+        return {c: f.result() for c, f in futures.items()}
 
 
-@CLIENTS
-def test_goto_orbit_and_return_to_launch(up, client):
-    g = run_flows(up, "goto_rtl", client=client)["goto_rtl"]
-    lo, hi = g["orbit_radius"]
-    assert 4.7 < lo and hi < 5.3, g  # Action.do_orbit: radius 5 m (degE7 telemetry, about 1 cm)
-    low, high = g["orbit_height"]
-    assert 3.7 < low and high < 4.3, g  # at the centre's altitude, given AMSL (MAVSDK marks it relative; PX4 reads AMSL)
-    assert g["ok"] and g["home_miss_m"] < 1.0, g  # returned and landed at home (the estimate's GPS-grade noise)
+def test_info_params_and_telemetry(ups):
+    for client, r in fly_both(ups, "info", "params", "telemetry").items():
+        assert r["info"]["flight_sw"] == [1, 15, 0], client  # AUTOPILOT_VERSION: reads as PX4 1.15.0
+        p = r["params"]
+        assert p["before"] == 5.0 and p["after"] == 4.0 and p["count"] == len(PARAMS), (client, p)
+        assert p["refused"].startswith("ParamError"), (client, p)  # 1e6 m/s: the fc answers the old value
+        t = r["telemetry"]
+        assert abs(t["accel_frd"][2] + 9.81) < 0.5, (client, t)  # HIGHRES_IMU at rest: gravity along body down
+        assert 90.0 < t["battery_remaining_percent"] <= 100.0 and 14.4 < t["battery_voltage_v"] < 16.3, (client, t)
+        assert t["global_ok"] and t["home_ok"] and t["armable"], (client, t)
 
 
-@CLIENTS
-def test_gps_failure_injection_and_the_failsafe(tmp_path, client):
-    u = Up(tmp_path, "--set", "plant.sensors.odometry.enabled=false")  # GPS the only position source
-    try:
-        g = run_flows(u, "gps_failure", client=client)["gps_failure"]
+def test_mission_with_speeds_download_progress_and_return(ups):
+    for client, r in fly_both(ups, "mission").items():
+        m = r["mission"]
+        assert m["uploaded"] == 3 and m["downloaded"] == 3, (client, m)
+        assert m["download_speeds"] == [1.0, 0.5, 1.0], (client, m)  # MAVSDK reads its DO_CHANGE_SPEED items back
+        assert m["progress"][-1] == [3, 3] and m["finished"], (client, m)
+        # MAVSDK's speed_m_s is the speed after its item (it sends DO_CHANGE_SPEED after the waypoint), as PX4
+        # flies it: the first leg at the default (10 m within MPC_ACC_HOR 3 and MPC_JERK_AUTO 4 peaks at 4 m/s),
+        # the second at item 0's 1 m/s, the third at item 1's 0.5 m/s
+        first, second, third = m["max_speed_per_leg"]
+        assert 3.6 < first < 4.3 and 0.9 < second < 1.08 and 0.45 < third < 0.55, (client, m["max_speed_per_leg"])
+
+
+def test_goto_orbit_and_return_to_launch(ups):
+    for client, r in fly_both(ups, "goto_rtl").items():
+        g = r["goto_rtl"]
+        lo, hi = g["orbit_radius"]
+        assert 4.7 < lo and hi < 5.3, (client, g)  # Action.do_orbit: radius 5 m (degE7 telemetry, about 1 cm)
+        low, high = g["orbit_height"]
+        assert 3.7 < low and high < 4.3, (client, g)  # the centre's altitude, given AMSL (MAVSDK marks it relative)
+        assert g["ok"] and g["home_miss_m"] < 1.0, (client, g)  # landed at home (the estimate's GPS-grade noise)
+
+
+def test_gps_failure_injection_and_the_failsafe(tmp_path):
+    for c in CLIENTS:
+        (tmp_path / c).mkdir()
+    gps_only = {c: Up(tmp_path / c, "--set", "plant.sensors.odometry.enabled=false") for c in CLIENTS}
+    try:  # GPS the only position source
+        reports = fly_both(gps_only, "gps_failure")
     finally:
-        u.stop()
-    assert any("GPS" in t for t in g["texts"]), g
-    assert "LAND" in g["modes"], g
+        for u in gps_only.values():
+            u.stop()
+    for client, r in reports.items():
+        g = r["gps_failure"]
+        assert any("GPS" in t for t in g["texts"]), (client, g)
+        assert "LAND" in g["modes"], (client, g)
 
 
-@CLIENTS
-def test_offboard_position_velocity_then_hold_velocities_and_attitude(up, client):
-    o = run_flows(up, "offboard", client=client)["offboard"]
-    assert o["hold_speed"] > 2.5 and o["hold_stop_m"] < 5.0, o  # stops from the vehicle, not the reference 50 m on
-    vn, ve, _ = o["velocity_ned"]
-    assert abs(ve - 1.0) < 0.1 and abs(vn) < 0.1, o  # within 10 % of the commanded 1 m/s east
-    vn, ve, _ = o["velocity_body"]
-    assert abs(vn + 1.0) < 0.1 and abs(ve) < 0.1, o  # 1 m/s backwards at heading 0: south
-    assert 0.3 < o["hover_thrust"] < 0.4  # MPC_THR_HOVER from the model (paper-plus: 0.347)
-    roll, pitch = o["attitude_deg"]
-    assert abs(pitch - 3.0) < 1.0 and abs(roll) < 1.0, o
-    speed, turn = o["circle"]  # flies the commanded velocities within 10 %: 5 m/s, turning at 30 deg/s
-    assert abs(speed - 5.0) < 0.5 and abs(turn - 30.0) < 3.0, o
+def test_offboard_position_velocity_then_hold_velocities_and_attitude(ups):
+    for client, r in fly_both(ups, "offboard").items():
+        o = r["offboard"]
+        assert o["hold_speed"] > 2.5 and o["hold_stop_m"] < 5.0, (client, o)  # stops from the vehicle, not 50 m on
+        vn, ve, _ = o["velocity_ned"]
+        assert abs(ve - 1.0) < 0.1 and abs(vn) < 0.1, (client, o)  # within 10 % of the commanded 1 m/s east
+        vn, ve, _ = o["velocity_body"]
+        assert abs(vn + 1.0) < 0.1 and abs(ve) < 0.1, (client, o)  # 1 m/s backwards at heading 0: south
+        assert 0.3 < o["hover_thrust"] < 0.4, (client, o)  # MPC_THR_HOVER from the model (paper-plus: 0.347)
+        roll, pitch = o["attitude_deg"]
+        assert abs(pitch - 3.0) < 1.0 and abs(roll) < 1.0, (client, o)
+        speed, turn = o["circle"]  # flies the commanded velocities within 10 %: 5 m/s, turning at 30 deg/s
+        assert abs(speed - 5.0) < 0.5 and abs(turn - 30.0) < 3.0, (client, o)
 
 
-@CLIENTS
-def test_qgroundcontrol_plan_with_fence_and_rally_and_the_geofence_plugin(up, client):
-    g = run_flows(up, "plan_and_fence", client=client)["plan_and_fence"]
-    assert g["imported"] == [4, 5, 2], g  # 4 items; a circle and a 4-vertex polygon; 2 rally points
-    assert g["downloaded"] == g["imported"], g
-    assert g["geofence_back"] == [1, 1, 4], g
-    assert g["cleared"] == 0, g
+def test_qgroundcontrol_plan_with_fence_and_rally_and_the_geofence_plugin(ups):
+    for client, r in fly_both(ups, "plan_and_fence").items():
+        g = r["plan_and_fence"]
+        assert g["imported"] == [4, 5, 2], (client, g)  # 4 items; a circle and a 4-vertex polygon; 2 rally points
+        assert g["downloaded"] == g["imported"], (client, g)
+        assert g["geofence_back"] == [1, 1, 4], (client, g)
+        assert g["cleared"] == 0, (client, g)

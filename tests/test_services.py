@@ -138,9 +138,13 @@ def test_identity_streams_and_time_services(flying):
     assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # the mission protocol exists now
-    ground.send(ground.mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 435, 0, 0, 0, 0, 0, 0))
+    ground.send(ground.mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 259, 0, 0, 0, 0, 0, 0))
     acks = [m for m in ground.receive(1.0) if m.get_type() == "COMMAND_ACK"]
-    assert [a.result for a in acks] == [mavlink.MAV_RESULT_UNSUPPORTED]
+    assert [a.result for a in acks] == [mavlink.MAV_RESULT_UNSUPPORTED]  # CAMERA_INFORMATION: no camera here
+    ground.send(ground.mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 435, 0, 0, 0, 0, 0, 0))
+    got = ground.receive(1.0)
+    assert [a.result for a in got if a.get_type() == "COMMAND_ACK"] == [mavlink.MAV_RESULT_ACCEPTED]
+    assert len([m for m in got if m.get_type() == "AVAILABLE_MODES"]) == 8  # tests/test_standard_modes.py
 
     # SET_MESSAGE_INTERVAL: EXTENDED_SYS_STATE from 1 Hz to 10 Hz (of simulation time, here lockstep)
     ground.send(ground.mav.command_long_encode(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
