@@ -96,7 +96,7 @@ async def flow_mission(drone) -> dict:
                            MissionItem.CameraAction.NONE, loiter, math.nan, 1.0, math.nan, math.nan,
                            MissionItem.VehicleAction.NONE)
 
-    plan = MissionPlan([item(north, 0.0, 1.0), item(north, north * 0.5, 0.5, 2.0), item(0.0, 0.0, 1.0)])
+    plan = MissionPlan([item(north, 0.0, 2.0), item(north, north * 0.5, 1.0, 2.0), item(0.0, 0.0, 2.0)])
     await drone.mission.set_return_to_launch_after_mission(True)
     await drone.mission.upload_mission(plan)
     back = await drone.mission.download_mission()
@@ -150,9 +150,9 @@ async def flow_goto_rtl(drone) -> dict:
     centre_lon = home.longitude_deg + 5.0 / (111_111.0 * math.cos(math.radians(home.latitude_deg)))
     await drone.action.do_orbit(5.0, 1.0, OrbitYawBehavior.HOLD_FRONT_TO_CIRCLE_CENTER, target_lat, centre_lon,
                                 home.absolute_altitude_m + 4.0)
-    await asyncio.sleep(15.0)  # to the circle and up to speed
+    await asyncio.sleep(6.0)  # to the circle (the goto point is on it) and up to speed
     radii, heights, modes = [], [], set()
-    end = time.monotonic() + 8.0
+    end = time.monotonic() + 6.0
     while time.monotonic() < end:
         p = await first(drone.telemetry.position())
         dn = (p.latitude_deg - target_lat) * 111_111.0

@@ -3,15 +3,13 @@ native binding), against `quadsitl up`.
 
 Each flow is written once (tests/mavsdk3_flows.py) and flown by both clients: MAVSDK 3 in its own venv
 (tests/mavsdk3_env.py) with its own mavsdk_server, MAVSDK 4 in this environment (tests/mavsdk4_flows.py), each a
-real client over real UDP to the gcs bridge; each prints what it saw and is judged here. The two clients fly at
-once, each against its own `quadsitl up` (the flights are realtime: flown one after the other they would take
-twice the wall time). Conditions are waited on with generous timeouts, nothing asserts on speed.
+real client over real UDP to the gcs bridge; each prints what it saw and is judged here. Realtime: conditions
+are waited on with generous timeouts, nothing asserts on speed.
 """
 
 import json
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
@@ -44,20 +42,16 @@ CLIENTS = ("mavsdk3", "mavsdk4")
 
 
 @pytest.fixture(scope="module")
-def ups(tmp_path_factory):
-    """One `quadsitl up` per client, for the module."""
-    made = {c: Up(tmp_path_factory.mktemp(c)) for c in CLIENTS}
-    yield made
-    for u in made.values():
-        if u.proc.poll() is None:
-            u.stop()
+def ups(up):
+    """The vehicle each client flies: the module's one `quadsitl up`, in turn. (Each on its own `up`, at once,
+    halved the wall time but starved this 2-core machine: two realtime stacks and two clients stalled a plant
+    100 ms, and the fc's IMU-loss failsafe ended a flight.)"""
+    return {c: up for c in CLIENTS}
 
 
 def fly_both(ups: dict, *flows: str) -> dict:
-    """The same flows by both clients at once, each on its own vehicle: {client: {flow: report}}."""
-    with ThreadPoolExecutor(len(CLIENTS)) as pool:
-        futures = {c: pool.submit(run_flows, ups[c], *flows, client=c) for c in CLIENTS}
-        return {c: f.result() for c, f in futures.items()}
+    """The same flows by each client in turn: {client: {flow: report}}."""
+    return {c: run_flows(ups[c], *flows, client=c) for c in CLIENTS}
 
 
 def test_info_params_and_telemetry(ups):
@@ -76,13 +70,13 @@ def test_mission_with_speeds_download_progress_and_return(ups):
     for client, r in fly_both(ups, "mission").items():
         m = r["mission"]
         assert m["uploaded"] == 3 and m["downloaded"] == 3, (client, m)
-        assert m["download_speeds"] == [1.0, 0.5, 1.0], (client, m)  # MAVSDK reads its DO_CHANGE_SPEED items back
+        assert m["download_speeds"] == [2.0, 1.0, 2.0], (client, m)  # MAVSDK reads its DO_CHANGE_SPEED items back
         assert m["progress"][-1] == [3, 3] and m["finished"], (client, m)
         # MAVSDK's speed_m_s is the speed after its item (it sends DO_CHANGE_SPEED after the waypoint), as PX4
         # flies it: the first leg at the default (10 m within MPC_ACC_HOR 3 and MPC_JERK_AUTO 4 peaks at 4 m/s),
-        # the second at item 0's 1 m/s, the third at item 1's 0.5 m/s
+        # the second at item 0's 2 m/s, the third at item 1's 1 m/s
         first, second, third = m["max_speed_per_leg"]
-        assert 3.6 < first < 4.3 and 0.9 < second < 1.08 and 0.45 < third < 0.55, (client, m["max_speed_per_leg"])
+        assert 3.6 < first < 4.3 and 1.8 < second < 2.1 and 0.9 < third < 1.08, (client, m["max_speed_per_leg"])
 
 
 def test_goto_orbit_and_return_to_launch(ups):
@@ -96,16 +90,13 @@ def test_goto_orbit_and_return_to_launch(ups):
 
 
 def test_gps_failure_injection_and_the_failsafe(tmp_path):
-    for c in CLIENTS:
-        (tmp_path / c).mkdir()
-    gps_only = {c: Up(tmp_path / c, "--set", "plant.sensors.odometry.enabled=false") for c in CLIENTS}
-    try:  # GPS the only position source
-        reports = fly_both(gps_only, "gps_failure")
-    finally:
-        for u in gps_only.values():
+    for client in CLIENTS:  # each on a fresh vehicle: the failure stays injected
+        (tmp_path / client).mkdir()
+        u = Up(tmp_path / client, "--set", "plant.sensors.odometry.enabled=false")  # GPS the only position source
+        try:
+            g = run_flows(u, "gps_failure", client=client)["gps_failure"]
+        finally:
             u.stop()
-    for client, r in reports.items():
-        g = r["gps_failure"]
         assert any("GPS" in t for t in g["texts"]), (client, g)
         assert "LAND" in g["modes"], (client, g)
 
