@@ -14,6 +14,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement (plant)")
     p.add_argument("--runs", type=int, default=3, help="flights to fly (fly); the median is the figure")
     p.add_argument("--count", type=int, default=1_000_000, help="fuzzed packets per target (fuzz; default 10^6)")
+    p.add_argument("--busy", type=int, default=0, metavar="N",
+                   help="fly: fly again beside N busy background processes and print both figures")
 
 
 def bench_scenario() -> dict:
@@ -96,29 +98,51 @@ def bench_plant(seconds: float) -> None:
     print(f"plant peak resident memory: {rss:.1f} MB")
 
 
-def bench_fly(runs: int) -> None:
+def bench_fly(runs: int, busy: int = 0) -> None:
     """The lockstep paper-case1 flight as `quadsitl fly` runs it (two processes over UDP, recording).
 
-    This machine is shared and noisy: the flight is flown `runs` times and the median is the figure.
+    This machine is shared and noisy: the flight is flown `runs` times and the median is the figure. With
+    `busy` N, the same flights are flown again beside N busy processes (a spinning Python loop each, as a
+    user's other programs would be), and both figures print in the one run with their ratio.
     """
     import statistics
+
+    idle = _fly_factors(runs, "idle")
+    w = idle[1]
+    loop = w.get("loop", {})
+    print(f"real-time factor: {statistics.median(idle[0]):.1f}x  (median of {len(idle[0])}; 250 Hz control, "
+          "1 kHz physics, plant and fc over UDP)")
+    print(f"fc compute per tick: p50 {loop.get('compute_p50_us', float('nan')):.0f} us, p99 {loop.get('compute_p99_us', float('nan')):.0f} us")
+    print(f"peak resident memory: plant {w['peak_rss_mb']['plant']:.1f} MB, fc {w['peak_rss_mb']['fc']:.1f} MB")
+    if busy <= 0:
+        return
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
+    try:
+        time.sleep(0.5)
+        loaded = _fly_factors(runs, f"{busy} busy")
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    a, b = statistics.median(idle[0]), statistics.median(loaded[0])
+    print(f"real-time factor with {busy} busy process{'es' if busy > 1 else ''}: {b:.1f}x  (idle {a:.1f}x in this "
+          f"run: {100.0 * b / a:.0f}% of it; {os.cpu_count()} cores)")
+
+
+def _fly_factors(runs: int, label: str) -> tuple[list[float], dict]:
     import tempfile
 
     from tools.fly import fly
 
-    factors = []
+    factors, w = [], {}
     for i in range(max(1, runs)):
         with tempfile.TemporaryDirectory() as tmp:
             run = fly("paper-case1", tmp, seed=0, figures=False, echo=lambda *_: None)
         w = run.metrics["wall"]
         factors.append(w["real_time_factor"])
-        print(f"run {i + 1}: {w['flight_sim_seconds']:.1f} s simulated in {w['seconds']:.2f} s of wall time "
+        print(f"run {i + 1} ({label}): {w['flight_sim_seconds']:.1f} s simulated in {w['seconds']:.2f} s of wall time "
               f"(first frame to landing): {w['real_time_factor']:.1f}x")
-    loop = w.get("loop", {})
-    print(f"real-time factor: {statistics.median(factors):.1f}x  (median of {len(factors)}; 250 Hz control, "
-          "1 kHz physics, plant and fc over UDP)")
-    print(f"fc compute per tick: p50 {loop.get('compute_p50_us', float('nan')):.0f} us, p99 {loop.get('compute_p99_us', float('nan')):.0f} us")
-    print(f"peak resident memory: plant {w['peak_rss_mb']['plant']:.1f} MB, fc {w['peak_rss_mb']['fc']:.1f} MB")
+    return factors, w
 
 
 def bench_sweep() -> None:
@@ -200,7 +224,7 @@ def main(args: argparse.Namespace) -> int:
     if args.what == "plant":
         bench_plant(args.seconds)
     elif args.what == "fly":
-        bench_fly(args.runs)
+        bench_fly(args.runs, args.busy)
     elif args.what == "loop":
         from tools.benchloop import bench_loop
 
