@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import asyncio
 import importlib
-import json
 import pathlib
 import sys
-import time
 
 PLUGINS = ("action", "failure", "geofence", "info", "mission", "mission_raw", "offboard", "param", "telemetry")
 
@@ -65,16 +63,7 @@ async def main(udp_port: int, flows: list[str]) -> None:
         system = await sdk.first_autopilot(timeout_s=20.0)
         if system is None:
             raise SystemExit("no autopilot within 20 s")
-        drone = Drone(system)
-        for name in flows:
-            started = time.monotonic()
-            try:
-                out = await mavsdk3_flows.FLOWS[name](drone)
-                out["error"] = ""
-            except Exception as exc:  # reported to the judge, which fails with it
-                out = {"error": f"{type(exc).__name__}: {exc}"}
-            out["flow"], out["wall_s"] = name, round(time.monotonic() - started, 2)
-            print(json.dumps(out), flush=True)
+        await mavsdk3_flows.fly_and_report(Drone(system), flows)
 
 
 if __name__ == "__main__":

@@ -14,8 +14,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement (plant)")
     p.add_argument("--runs", type=int, default=3, help="flights to fly (fly); the median is the figure")
     p.add_argument("--count", type=int, default=1_000_000, help="fuzzed packets per target (fuzz; default 10^6)")
-    p.add_argument("--busy", type=int, default=0, metavar="N",
-                   help="fly: fly again beside N busy background processes and print both figures")
+    p.add_argument("--busy", type=_busy_count, default=0, metavar="N",
+                   help="fly: fly again beside N busy background processes (0..64) and print both figures")
+
+
+def _busy_count(text: str) -> int:
+    """--busy: a whole number of busy processes, 0..64 (more is a fork bomb, not a measurement)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--busy {text!r}: not a whole number") from None
+    if not 0 <= n <= 64:
+        raise argparse.ArgumentTypeError(f"--busy {n}: outside 0..64")
+    return n
 
 
 def bench_scenario() -> dict:
