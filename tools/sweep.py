@@ -162,6 +162,8 @@ def sweep(scenario: str, axes: list[Axis], seeds: int = 1, workers: int = 2, sch
         cluster = None
         if scheduler:
             client = Client(scheduler)
+            if client.dashboard_link:  # the scheduler's own dashboard (a LocalCluster here runs without one)
+                print(f"quadsitl sweep: Dask dashboard at {client.dashboard_link}", flush=True)
         else:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
                                    silence_logs=40)
