@@ -175,7 +175,7 @@ def ramp(ref: Reference, v1: Vec, t0_s: float, lim: Limits) -> Path:
                                        for p, v, a, j, w in zip(ref.pos, ref.vel, ref.acc, ref.jerk, v1)))
         if piece.within(lim, math.inf, math.inf):  # (an acceleration under way may overshoot v1 a little)
             break
-        tau *= 1.1
+        tau *= 1.2
     return Path((piece,), piece.at_tau(tau).pos, tuple(v1))  # type: ignore[arg-type]
 
 
@@ -214,7 +214,7 @@ class TurningRamp:
                                                 for v, a, j, g in zip(vh, ah, jh, v_body)))
             if self._within(lim):
                 break
-            tau *= 1.1  # (a turn asking more than MPC_ACC_HOR on the circle itself is flown as it asks)
+            tau *= 1.2  # (a turn asking more than MPC_ACC_HOR on the circle itself is flown as it asks)
         self._t, self._pos = t0_s, tuple(ref.pos)
         self._vel = self._derivatives(t0_s)[0]
 
@@ -331,7 +331,7 @@ def septic(ref: Reference, end: Vec, t0_s: float, lim: Limits) -> Path:
                                      for p, v, a, j, q in zip(ref.pos, ref.vel, ref.acc, ref.jerk, end)))
         if piece.within(lim, vxy, vz):
             break
-        T *= 1.1
+        T *= 1.2
     return Path((piece,), tuple(end))  # type: ignore[arg-type]
 
 
