@@ -46,3 +46,35 @@ def spin_seconds(default: float = 0.0005) -> float:
         return max(0.0, float(os.environ.get("QUADSITL_SPIN_S", default)))
     except ValueError:
         return default
+
+
+class SpinBudget:
+    """The poll window a lockstep part may spin before it blocks: `spin_seconds()`, or 0 while the part
+    is confined to one core.
+
+    Polling pays only while the partner runs on another core: on a shared core the poller takes the
+    very time slice its partner needs (3.5x real time instead of 18x, measured). Whoever confines the
+    part (`quadsitl fly` does, when other programs load the machine: tools/cores.py) thus also turns
+    its polling off. The affinity is re-read at most every RECHECK_S of wall time.
+    """
+
+    RECHECK_S = 0.25
+
+    def __init__(self, spin_s: float | None = None) -> None:
+        self.spin_s = spin_seconds() if spin_s is None else spin_s
+        self._value = self.spin_s
+        self._next_check = 0.0
+
+    def seconds(self, now: float) -> float:
+        """The budget at monotonic time `now`."""
+        if now >= self._next_check:
+            self._next_check = now + self.RECHECK_S
+            self._value = 0.0 if self.spin_s <= 0.0 or _single_core() else self.spin_s
+        return self._value
+
+
+def _single_core() -> bool:
+    try:
+        return len(os.sched_getaffinity(0)) <= 1
+    except (AttributeError, OSError):  # not Linux: no affinity to read, keep polling
+        return False

@@ -18,7 +18,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from common.runtime import spin_seconds
+from common.runtime import SpinBudget
 from common.capture import CaptureWriter
 from common.fastmav import BadData, FastPacker, FastParser, Lazy, Skipped, Unknown, fast_type, is_bad, is_unknown
 from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink, param_int
@@ -35,7 +35,6 @@ from fc.wire import SimDecoder, actuator_controls
 log = logging.getLogger("quadsitl.fc")
 FAST_TYPES = frozenset([*(fast_type(n) for n in SimDecoder.FAST), Lazy])
 
-SPIN_S = spin_seconds()  # poll this long before blocking (docs/design.md: poll briefly, then block)
 BLOCK_S = 0.2
 WARN_EVERY_S = 5.0
 LINGER_S = 0.5  # keep answering this long (sim time) after the flight is done
@@ -435,6 +434,7 @@ class FcServer:
         answer = self.answerer(ticker.due)
         last_rx = time.monotonic()
         next_hello = last_rx + 1.0
+        spin = SpinBudget()  # poll briefly, then block (none while confined to one core)
         while not self.stop_requested and not self._finished():
             one = link.recv_one()
             got = [one] if one is not None else None
@@ -449,7 +449,7 @@ class FcServer:
                         pass
                     continue
                 now = time.monotonic()
-                if now - last_rx < SPIN_S:
+                if now - last_rx < spin.seconds(now):
                     continue
                 if not link.wait_readable(BLOCK_S):
                     if link.is_stream and self.parser.pending:  # a partial frame that never completes

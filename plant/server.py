@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.runtime import spin_seconds
+from common.runtime import SpinBudget
 from common.capture import CaptureWriter
 from common.fastmav import FastPacker, FastParser, is_bad, is_unknown
 from common.mav import FC_SYSTEM, PLANT_COMPONENT, PLANT_SYSTEM, mavlink
@@ -44,7 +44,6 @@ TRUTH_FIELDS = (
     "f_n", "f_e", "f_d", "m_x", "m_y", "m_z", "wind_n", "wind_e", "wind_d", "armed", "gamma_max",
 )
 
-SPIN_S = spin_seconds()  # poll this long before blocking (docs/design.md: poll briefly, then block)
 BLOCK_S = 0.2  # longest single block, so signals are noticed
 WARN_EVERY_S = 3.0
 FC_QUIET_S = 3.0
@@ -100,6 +99,7 @@ class PlantServer:
     ) -> None:
         self.sim = sim
         self.link = link
+        self._spin = SpinBudget()  # lockstep: poll briefly, then block (none while confined to one core)
         self.lockstep = lockstep
         self.speed = speed
         self.capture = capture
@@ -268,7 +268,7 @@ class PlantServer:
         """Lockstep: serve the link until the controls answering this frame arrive."""
         link = self.link
         start = time.monotonic()
-        spin_until = start + SPIN_S
+        spin_until = start + self._spin.seconds(start)
         next_warn = start + WARN_EVERY_S
         while self._pending_controls is None:
             if self.stop_requested:

@@ -138,6 +138,10 @@ def bench_fly(runs: int, busy: int = 0) -> None:
     a, b = statistics.median(idle[0]), statistics.median(loaded[0])
     print(f"real-time factor with {busy} busy process{'es' if busy > 1 else ''}: {b:.1f}x  (idle {a:.1f}x in this "
           f"run: {100.0 * b / a:.0f}% of it; {os.cpu_count()} cores)")
+    share = loaded[1].get("core_sharing")
+    if share:
+        print(f"  core sharing (tools/cores.py), last busy run: plant and fc on one core for {share['confined_s']:.2f} s "
+              f"of {loaded[1]['seconds']:.2f} s, {share['switches']} placement change(s)")
 
 
 def _fly_factors(runs: int, label: str) -> tuple[list[float], dict]:

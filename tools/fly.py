@@ -225,6 +225,9 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     # as they go, so a killed run keeps them (`quadsitl mcap RUN_DIR` rebuilds the MCAP).
     if realtime:
         _yield_cpu()
+    from tools.cores import CoreShare
+
+    cores = None if realtime else CoreShare.start([plant.pid, fc.pid])  # lockstep: one core when the machine is busy
     previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
     previous_int = signal.signal(signal.SIGINT, _raise_interrupt)
     start = time.monotonic()
@@ -238,7 +241,9 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
                 timed_out = True
                 break
             if not realtime:
-                time.sleep(0.1)  # lockstep: the recorder waits for the landing (see above)
+                time.sleep(0.05)  # lockstep: the recorder waits for the landing (see above)
+                if cores is not None:
+                    cores.poll(time.monotonic())
             elif recorder.poll() == 0:
                 time.sleep(0.02)
     except KeyboardInterrupt:
@@ -279,6 +284,9 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     wall_part["flight_sim_seconds"] = sim_s
     wall_part["real_time_factor"] = sim_s / wall if wall > 0 else math.nan
     wall_part["peak_rss_mb"] = rss
+    if cores is not None:
+        cores.stop(time.monotonic())
+        wall_part["core_sharing"] = cores.report()
     write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
     files = []
     if figures and truth.t_us.size and internals.t_us.size:
