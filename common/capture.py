@@ -121,6 +121,46 @@ class CaptureWriter:
             self._f = None
 
 
+class FloatCapture:
+    """A capture kept in memory, float channels only: what a sweep point needs for its metrics.
+
+    The parts write to it as to a CaptureWriter (raw datagrams are not kept), so the metrics of an
+    in-process flight come from the very samples a capture file would hold.
+    """
+
+    def __init__(self) -> None:
+        self._channels: dict[str, int] = {}
+        self._fields: dict[int, tuple[str, ...]] = {}
+        self._rows: dict[int, list] = {}
+        self.dropped = 0
+
+    def channel(self, name: str, kind: str = "mavlink", fields: tuple[str, ...] = ()) -> int:
+        cid = self._channels.setdefault(name, len(self._channels) + 1)
+        if kind == "floats":
+            self._fields[cid] = tuple(fields)
+            self._rows.setdefault(cid, [])
+        return cid
+
+    def raw(self, cid: int, time_us: int, payload: bytes) -> None:
+        return None
+
+    def floats(self, cid: int, time_us: int, values: Iterable[float]) -> None:
+        self._rows[cid].append((time_us, *values))
+
+    def records(self, name: str) -> tuple[tuple[str, ...], list[tuple]]:
+        """(fields, [(time_us, *values), ...]) of a float channel; no fields and no rows if never declared."""
+        cid = self._channels.get(name)
+        if cid is None or cid not in self._fields:
+            return (), []
+        return self._fields[cid], self._rows[cid]
+
+    def flush(self) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
 class CaptureReader:
     """Reads complete records from a capture that may still be growing (QSCAP2 or QSCAP1)."""
 

@@ -526,14 +526,15 @@ class FcServer:
             return None
         return (self.done_wall or time.monotonic()) - self.first_frame_wall
 
-    def close(self) -> None:
+    def close(self, say_flown: bool = True) -> None:
+        """Stop: the capture closed, the flight's length and wall time said on stdout (for `quadsitl fly`)."""
         self.decoder.fuse_deferred()
         self.counters.refused_readings = self.decoder.refused
         if self.capture is not None:
             self.capture.close()
             self.capture = None
         wall = self.flight_wall_s()
-        if wall is not None:  # read by `quadsitl fly` for the real-time factor
+        if wall is not None and say_flown:  # read by `quadsitl fly` for the real-time factor
             end_us = self.done_at_us if self.done_at_us is not None else self.decoder.clock_us
             try:
                 print(f"fc: flew {end_us * 1e-6:.3f} s of simulation in {wall:.3f} s of wall time", flush=True)

@@ -137,6 +137,38 @@ def test_same_seed_same_truth_and_metrics(short_run, tmp_path):
     assert ma == mb
 
 
+TIMING_FAULTS = ["plant.timing.loop_jitter=0.3", "plant.timing.latency_s=0.002", "plant.timing.latency_jitter_s=0.002",
+                 "fc.timing.missed_tick_probability=0.05"]
+
+
+def _truth_rows(mcap_path):
+    return [(t_ns, msg) for topic, t_ns, msg in read_mcap(mcap_path) if topic == "/plant/truth"]
+
+
+def test_in_process_flight_has_the_udp_flights_truth_and_metrics(tmp_path):
+    """`fly --in-process` and the two-process UDP `fly`: paper-case1 with timing faults on, the same seed;
+    the MCAPs' truth channels agree sample by sample and metrics.json agrees but for wall-clock figures."""
+    outs = {}
+    for how in ("udp", "in-process"):
+        outs[how] = tmp_path / how
+        res = quadsitl("fly", "paper-case1", "--seed", "7", "--out", str(outs[how]), "--no-figures",
+                       *sum((["--set", s] for s in TIMING_FAULTS), []), *(["--in-process"] if how != "udp" else []))
+        assert res.returncode == 0, res.stdout + res.stderr
+    a, b = (_truth_rows(outs[h] / "flight.mcap") for h in ("udp", "in-process"))
+    assert len(a) > 15_000 and a == b
+    ma, mb = (json.loads((outs[h] / "metrics.json").read_text()) for h in ("udp", "in-process"))
+    assert (ma["wall"]["processes"], mb["wall"]["processes"]) == (2, 1)
+    assert ma["loop"]["skipped"] > 100  # the missed ticks happened, in both
+    ma.pop("wall"), mb.pop("wall")
+    assert ma == mb
+    assert "flight done" in (outs["in-process"] / "flight.log").read_text()
+
+
+def test_in_process_refuses_realtime(tmp_path):
+    res = quadsitl("fly", "--in-process", "--realtime", "--out", str(tmp_path / "r"))
+    assert res.returncode == 2 and "lockstep only" in res.stderr
+
+
 def test_paper_gains_are_named_as_not_hurwitz(tmp_path):
     res = quadsitl("fly", "paper-gains", "--out", str(tmp_path / "g"), "--no-figures", *sum((["--set", s] for s in SHORT), []))
     assert res.returncode == 0

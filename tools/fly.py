@@ -39,6 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key, e.g. fc.params.SMC_RHO=0.4")
     p.add_argument("--timeout", type=float, default=900.0, help="give up after this many wall seconds")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--in-process", action="store_true",
+                   help="plant and fc in this one process over the in-memory link (lockstep; same outputs and truth)")
     p.add_argument("--no-mcap", action="store_true",
                    help="keep the parts' captures but skip flight.mcap (`quadsitl mcap RUN_DIR` builds it later)")
 
@@ -185,13 +187,34 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> tuple[int, float]:
     return proc.returncode, getattr(proc, "peak_rss_mb", math.nan)
 
 
+@dataclass
+class Flown:
+    """How the parts ended: exit codes, peak memory in MB, wall seconds from first frame to landing."""
+
+    fc_rc: int
+    plant_rc: int
+    rss: dict
+    wall_s: float
+    sim_s: float | None  # the fc's own account of the flight's simulated length; None: use the truth's
+    interrupted: bool
+    timed_out: bool
+    start: float  # monotonic time the parts started flying
+    cores: dict | None  # core sharing (tools/cores.py), when it watched
+    recorder: object = None  # realtime: the recorder that followed the captures live
+
+
 def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: bool = False,
         overrides: list[str] = (), timeout_s: float = 900.0, figures: bool = True, echo=print,
-        mcap: bool = True) -> FlightRun:
-    """Fly one scenario end to end; raises ConfigError for a bad scenario before starting anything."""
-    from tools.metrics import compute_metrics, load_floats, write_metrics
-    from tools.recorder import McapRecorder
+        mcap: bool = True, in_process: bool = False) -> FlightRun:
+    """Fly one scenario end to end; raises ConfigError for a bad scenario before starting anything.
 
+    `in_process`: the same plant and fc in this process, over the in-memory link (tools/inprocess.py);
+    the same outputs and, for the same scenario and seed, the same ground truth. Lockstep only.
+    """
+    from tools.metrics import compute_metrics, load_floats, write_metrics
+
+    if in_process and realtime:
+        raise ConfigError("--in-process flies lockstep only: realtime (and ground stations) need the two processes")
     scenario = read_scenario(scenario_arg, list(overrides))
     bound_L, rho, gain_line = validate(scenario)
     name = scenario.get("name", "scenario")
@@ -199,11 +222,70 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.yaml"
     scenario_file.write_text(yaml.safe_dump(scenario, sort_keys=False))
-    clock = ["--realtime"] if realtime else []
-    echo(f"flying {name} (seed {seed}, {'realtime' if realtime else 'lockstep'}) -> {out}")
+    echo(f"flying {name} (seed {seed}, {'realtime' if realtime else 'lockstep'}"
+         f"{', in one process' if in_process else ''}) -> {out}")
     if "NOT Hurwitz" in gain_line:
         echo(f"warning: {gain_line}: motion on s = 0 diverges")
 
+    if in_process:
+        flown = _fly_in_process(scenario_file, out, seed, timeout_s, echo)
+    else:
+        flown = _fly_processes(scenario_file, out, seed, realtime, timeout_s, echo)
+    recorder = _record(out, mcap or realtime, echo, flown.recorder)
+
+    truth = load_floats(out / "plant.cap", "plant/truth")
+    internals = load_floats(out / "fc.cap", "fc/internals")
+    loop = load_floats(out / "fc.cap", "fc/loop")
+    metrics = compute_metrics(truth, internals, loop, bound_L, rho)
+    metrics["scenario"] = name
+    metrics["seed"] = seed
+    metrics["clock"] = "realtime" if realtime else "lockstep"
+    metrics["gain_check"] = gain_line
+    wall = metrics.setdefault("wall", {})
+    sim_s = flown.sim_s if flown.sim_s is not None else metrics["sim_seconds"]
+    wall["seconds"] = flown.wall_s
+    wall["flight_sim_seconds"] = sim_s
+    wall["real_time_factor"] = sim_s / flown.wall_s if flown.wall_s > 0 else math.nan
+    wall["peak_rss_mb"] = flown.rss
+    wall["processes"] = 1 if in_process else 2
+    if flown.cores is not None:
+        wall["core_sharing"] = flown.cores
+    write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
+    files = []
+    if figures and truth.t_us.size and internals.t_us.size:
+        from tools.figures import make_figures
+
+        files = make_figures(truth, internals, out, name, bound_L)
+    rc = 130 if flown.interrupted else (0 if flown.fc_rc == 0 and flown.plant_rc == 0 and not flown.timed_out else 1)
+    if rc == 1:
+        logs = f"{out / 'flight.log'}" if in_process else f"{out / 'fc.log'}, {out / 'plant.log'}"
+        echo(f"a part failed (fc exit {flown.fc_rc}, plant exit {flown.plant_rc}); logs: {logs}")
+    wall["total_seconds"] = time.monotonic() - flown.start
+    write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
+    echo(summary(metrics, out, len(files), recorder.messages))
+    return FlightRun(out, metrics, gain_line, rc)
+
+
+def _record(out: Path, mcap: bool, echo, recorder=None):
+    """flight.mcap from the parts' captures (the recorder that followed them live, or a new one)."""
+    from tools.recorder import McapRecorder
+
+    recorder = recorder or McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"])
+    if mcap:
+        recorder.finish()
+        for problem in recorder.problems():  # a part killed mid-record, or a damaged capture
+            echo(f"note: {problem}")
+    else:
+        recorder.abandon()
+    return recorder
+
+
+def _fly_processes(scenario_file: Path, out: Path, seed: int, realtime: bool, timeout_s: float, echo) -> Flown:
+    """`quadsitl plant` and `quadsitl fc` as processes over UDP, each capturing what it sees, until the fc exits."""
+    from tools.cores import CoreShare
+    from tools.recorder import McapRecorder
+
+    clock = ["--realtime"] if realtime else []
     plant = _start(["plant", "--scenario", str(scenario_file), "--link", "udpin:127.0.0.1:0", "--seed", str(seed),
                     "--capture", str(out / "plant.cap"), *clock], out / "plant.log")
     line = _first_line(plant, 60.0)
@@ -215,7 +297,6 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     try:
         fc = _start(["fc", "--scenario", str(scenario_file), "--sim-link", f"udpout:127.0.0.1:{port}",
                      "--capture", str(out / "fc.cap"), "--exit-when-done", "--seed", str(seed), *clock], out / "fc.log")
-        recorder = McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"])
     except BaseException:
         _stop(plant)
         raise
@@ -223,10 +304,10 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     # captures once they are done (the same CPU time, after instead of in between). In realtime it
     # follows them live, on CPU time the parts leave idle. Either way the parts flush their captures
     # as they go, so a killed run keeps them (`quadsitl mcap RUN_DIR` rebuilds the MCAP).
+    live = None
     if realtime:
+        live = McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"])
         _yield_cpu()
-    from tools.cores import CoreShare
-
     cores = None if realtime else CoreShare.start([plant.pid, fc.pid])  # lockstep: one core when the machine is busy
     previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
     previous_int = signal.signal(signal.SIGINT, _raise_interrupt)
@@ -240,11 +321,11 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
                 echo(f"timeout after {timeout_s:g} s of wall time")
                 timed_out = True
                 break
-            if not realtime:
+            if live is None:
                 time.sleep(0.05)  # lockstep: the recorder waits for the landing (see above)
                 if cores is not None:
                     cores.poll(time.monotonic())
-            elif recorder.poll() == 0:
+            elif live.poll() == 0:
                 time.sleep(0.02)
     except KeyboardInterrupt:
         interrupted = True
@@ -254,52 +335,64 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
         _hold_interrupts()  # a Ctrl-C while stopping must not cut the stop (and the log) short
         fc_rc, fc_rss = _stop(fc)
         plant_rc, plant_rss = _stop(plant)
-        rss = {"plant": plant_rss, "fc": fc_rss}
         signal.signal(signal.SIGTERM, previous_term)
         signal.signal(signal.SIGINT, previous_int)
-        if realtime:
+        if cores is not None:
+            cores.stop(time.monotonic())
+        if live is not None:
             _restore_cpu()
-        if mcap or realtime:
-            recorder.finish()
-            for problem in recorder.problems():  # a part killed mid-record, or a damaged capture
-                echo(f"note: {problem}")
-        else:
-            recorder.abandon()
+    said = re.search(r"fc: flew ([0-9.]+) s of simulation in ([0-9.]+) s", fc.stdout.read() or "")
+    sim_s = None
+    if said:  # the fc's own account: first frame to landing, without process start-up
+        sim_s, wall = float(said.group(1)), float(said.group(2))
+    return Flown(fc_rc, plant_rc, {"plant": plant_rss, "fc": fc_rss}, wall, sim_s, interrupted, timed_out, start,
+                 cores.report() if cores is not None else None, live)
 
-    truth = load_floats(out / "plant.cap", "plant/truth")
-    internals = load_floats(out / "fc.cap", "fc/internals")
-    loop = load_floats(out / "fc.cap", "fc/loop")
-    metrics = compute_metrics(truth, internals, loop, bound_L, rho)
-    metrics["scenario"] = name
-    metrics["seed"] = seed
-    metrics["clock"] = "realtime" if realtime else "lockstep"
-    metrics["gain_check"] = gain_line
-    wall_part = metrics.setdefault("wall", {})
-    flown = re.search(r"fc: flew ([0-9.]+) s of simulation in ([0-9.]+) s", fc.stdout.read() or "")
-    if flown:  # the fc's own account: first frame to landing, without process start-up
-        sim_s, wall = float(flown.group(1)), float(flown.group(2))
-    else:
-        sim_s = metrics["sim_seconds"]
-    wall_part["seconds"] = wall
-    wall_part["flight_sim_seconds"] = sim_s
-    wall_part["real_time_factor"] = sim_s / wall if wall > 0 else math.nan
-    wall_part["peak_rss_mb"] = rss
-    if cores is not None:
-        cores.stop(time.monotonic())
-        wall_part["core_sharing"] = cores.report()
-    write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
-    files = []
-    if figures and truth.t_us.size and internals.t_us.size:
-        from tools.figures import make_figures
 
-        files = make_figures(truth, internals, out, name, bound_L)
-    rc = 130 if interrupted else (0 if fc_rc == 0 and plant_rc == 0 and not timed_out else 1)
-    if rc == 1:
-        echo(f"a part failed (fc exit {fc_rc}, plant exit {plant_rc}); logs: {out / 'fc.log'}, {out / 'plant.log'}")
-    metrics["wall"]["total_seconds"] = time.monotonic() - start
-    write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
-    echo(summary(metrics, out, len(files), recorder.messages))
-    return FlightRun(out, metrics, gain_line, rc)
+def _fly_in_process(scenario_file: Path, out: Path, seed: int, timeout_s: float, echo) -> Flown:
+    """The same parts in this process over the in-memory link, in lockstep; their log in out/flight.log."""
+    import resource
+
+    from common.capture import CaptureWriter
+    from tools.inprocess import InProcessFlight
+
+    scenario = read_scenario(str(scenario_file), [])  # as each part reads it
+    handler = logging.FileHandler(out / "flight.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    root = logging.getLogger("quadsitl")
+    quiet = [(h, h.level) for h in root.handlers]  # the parts' lines go to flight.log, as to fc.log and plant.log
+    for h, _ in quiet:
+        h.setLevel(max(h.level, logging.WARNING))
+    root.addHandler(handler)
+    start = time.monotonic()
+    interrupted = timed_out = False
+    fc_rc = 0
+    try:
+        flight = InProcessFlight.from_scenario(scenario, seed, plant_capture=CaptureWriter(out / "plant.cap"),
+                                               fc_capture=CaptureWriter(out / "fc.cap"), exit_when_done=True)
+        try:
+            timed_out = not flight.fly_to_end(timeout_s)
+            if timed_out:
+                echo(f"timeout after {timeout_s:g} s of wall time")
+        except KeyboardInterrupt:
+            interrupted = True
+            echo("interrupted: writing what there is")
+        except Exception:
+            log.exception("the in-process flight crashed at t=%.3f s", flight.plant.sim.time_s)
+            fc_rc = 1
+        finally:
+            f = flight.fc
+            wall = f.flight_wall_s() or (time.monotonic() - start)
+            end_us = f.done_at_us if f.done_at_us is not None else max(f.decoder.clock_us, 0)
+            f.close(say_flown=False)
+            flight.plant.close()
+    finally:
+        root.removeHandler(handler)
+        handler.close()
+        for h, level in quiet:
+            h.setLevel(level)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
+    return Flown(fc_rc, 0, {"process": rss}, wall, end_us * 1e-6, interrupted, timed_out, start, None)
 
 
 def summary(m: dict, out: Path, n_figures: int, n_messages: int) -> str:
@@ -328,7 +421,7 @@ def main(args: argparse.Namespace) -> int:
     setup_logging("fly")
     try:
         run = fly(args.scenario, Path(args.out) if args.out else None, args.seed, args.realtime, args.set,
-                  args.timeout, not args.no_figures, mcap=not args.no_mcap)
+                  args.timeout, not args.no_figures, mcap=not args.no_mcap, in_process=args.in_process)
     except ConfigError as exc:
         print(f"quadsitl fly: {exc}", file=sys.stderr)
         return 2

@@ -8,12 +8,14 @@ the fc dispatches it, ticks and answers, the plant applies the controls and inte
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 from common.mav import codec, mavlink
 from common.scenario import read_scenario
 from common.transport import MemoryLink
 from fc.core import make_flight_computer
+from fc.scheduler import LockstepTicker
 from fc.server import FcServer
 from plant.app import build_simulator
 from plant.server import PlantServer
@@ -27,20 +29,26 @@ class InProcessFlight:
     ground: MemoryLink | None = None  # the ground station's end of the fc's ground link, if asked for
 
     @classmethod
-    def from_scenario(cls, scenario: dict, seed: int = 0, ground: bool = False) -> "InProcessFlight":
+    def from_scenario(cls, scenario: dict, seed: int = 0, ground: bool = False, plant_capture=None,
+                      fc_capture=None, exit_when_done: bool = False) -> "InProcessFlight":
+        """The parts `quadsitl plant` and `quadsitl fc` build from this scenario and seed, linked in memory."""
         plant_end, fc_end = MemoryLink.pair()
         sim = build_simulator(None, scenario, seed)
-        plant = PlantServer(sim, plant_end)
+        plant = PlantServer(sim, plant_end, capture=plant_capture)
         gcs_end, fc_gcs_end = MemoryLink.pair() if ground else (None, None)
-        fc = FcServer(make_flight_computer(scenario), fc_end, fc_gcs_end, seed=seed)
-        return cls(plant, fc, gcs_end)
+        fc = FcServer(make_flight_computer(scenario), fc_end, fc_gcs_end, capture=fc_capture,
+                      exit_when_done=exit_when_done, seed=seed)
+        fc.ticker = LockstepTicker(fc.rate_hz)  # as FcServer._run_lockstep ticks
+        flight = cls(plant, fc, gcs_end)
+        flight._answer = fc.answerer(fc.ticker.due)
+        return flight
 
     def exchange(self, on_answer=None) -> None:
         """One lockstep frame; `on_answer(self)` runs after the fc answered, before the plant integrates."""
         p, f = self.plant, self.fc
         p._send_frame()
         for data in f.sim_link.recv():
-            f._dispatch(data, f.answerer(lambda t: True))
+            f._dispatch(data, self._answer)
         p._handle_incoming()
         if p._pending_controls is None:
             raise RuntimeError(f"no controls answered frame t={p.sim.time_us} us")
@@ -55,6 +63,22 @@ class InProcessFlight:
         """Fly until the scenario is done (landed) or max_sim_s; on_frame sees state and tick at one time."""
         while not self.fc.fc.commander.done and self.plant.sim.time_s < max_sim_s:
             self.exchange(on_frame)
+
+    def fly_to_end(self, timeout_s: float, clock=time.monotonic) -> bool:
+        """What `quadsitl fly` runs over UDP, in one process: frames until the fc is finished (landed, then
+        fc/server.py's LINGER_S), then the frame the plant shows before it is stopped; False on timeout_s."""
+        start = clock()
+        f = self.fc
+        f.sim_link.send(f.telemetry.heartbeat(f.status()))  # the fc's hello, as FcServer.run sends it
+        self.plant._handle_incoming()
+        frames = 0
+        while not f._finished():
+            self.exchange()
+            frames += 1
+            if frames % 1000 == 0 and clock() - start > timeout_s:
+                return False
+        self.plant._send_frame()
+        return True
 
 
 RATE = 250  # frames per simulated second (LOOP_RATE)

@@ -49,6 +49,13 @@ def load_floats(path: str | Path, channel: str) -> Series:
     return Series(np.array(t, dtype=np.int64), fields, np.array(rows, dtype=float).reshape(len(rows), len(fields)))
 
 
+def memory_floats(capture, channel: str) -> Series:
+    """A float channel of an in-memory capture (common/capture.py FloatCapture), as load_floats reads a file."""
+    fields, rows = capture.records(channel)
+    data = np.array(rows, dtype=float).reshape(len(rows), len(fields) + 1)
+    return Series(data[:, 0].astype(np.int64), fields, data[:, 1:])
+
+
 def _int(x: float) -> int | None:
     """A counter as an int; None if it is not finite (int(inf) would raise and lose metrics.json)."""
     return int(x) if math.isfinite(x) else None
