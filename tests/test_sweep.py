@@ -81,3 +81,92 @@ def test_summary_and_figures_from_rows(tmp_path):
     text = write_summary(result, [axis], "paper-case1").read_text()
     assert "| 0.4 | 2.0000 | diverged |" in text and "| 0.8 | 0.0900 | bounded |" in text
     assert "| 1.2 | 0.0200 | tracks |" in text and "seed 1: failed: boom" in text
+
+
+FAULTS = ["fc.timing.missed_tick_probability=0.05"]
+
+
+def test_in_process_and_process_isolation_give_the_same_rows(tmp_path):
+    """The default (each point inside its Dask worker) and `--isolation process` (a `quadsitl fly` per point):
+    the same rows, a refused value included; only the wall time differs. In-process writes no run folder."""
+    axes = [Axis.parse("smc.rho=-1,1.2"), Axis.parse("plant.timing.loop_jitter=0.3")]
+    rows = {}
+    for iso in ("in-process", "process"):
+        result = sweep("paper-case1", axes, workers=2, out=tmp_path / iso, extra=SHORT + FAULTS, timeout_s=300,
+                       isolation=iso)
+        assert result.ran == 2
+        rows[iso] = sorted(({k: v for k, v in r.items() if k != "wall_seconds"} for r in result.rows),
+                           key=lambda r: float(r["smc.rho"]))
+    assert rows["in-process"] == rows["process"]
+    ok, bad = rows["in-process"][1], rows["in-process"][0]
+    assert ok["status"] == "ok" and float(ok["tracking_rms_m"]) < 0.05 and float(ok["sim_seconds"]) > 20
+    assert bad["status"] == "failed" and "SMC_RHO" in bad["reason"]
+    assert not (tmp_path / "in-process" / "runs").exists() and (tmp_path / "process" / "runs").is_dir()
+
+
+def test_a_point_past_its_timeout_is_a_row(tmp_path):
+    from tools.sweep import run_point_in_process
+
+    row = run_point_in_process("paper-case1", ["smc.rho"], [1.2], 0, None, 0.05, [])
+    assert row["status"] == "timeout" and "no landing after 0.05 s" in row["reason"]
+
+
+def test_the_deadline_stops_a_python_loop_and_is_cancelled_when_the_block_ends():
+    import time
+
+    from tools.watchdog import PointTimeout, deadline
+
+    with pytest.raises(PointTimeout):
+        with deadline(0.2):
+            while True:
+                pass
+    with deadline(0.2):  # ends in time: nothing is raised later
+        pass
+    time.sleep(0.4)
+
+
+def test_the_deadline_ends_a_process_stuck_outside_python():
+    import subprocess
+    import sys
+
+    from tests.procs import ROOT
+    from tools.watchdog import WORKER_EXIT_CODE
+
+    code = "import time\nfrom tools.watchdog import deadline\nwith deadline(0.2, 0.3):\n    time.sleep(30)\n"
+    run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=20)
+    assert run.returncode == WORKER_EXIT_CODE and "ending this worker process" in run.stderr
+
+
+def test_a_point_that_kills_its_worker_is_retried_once_then_a_row(tmp_path):
+    """A point that takes its worker down (as a crash in C would): Dask starts a new worker and retries the
+    point once; the second death is a failed row, and the other points are flown."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    from tools.sweep import Point, _columns, _run_points
+
+    tries = tmp_path / "tries"
+    tries.mkdir()
+
+    def runner(scenario, keys, values, seed, out_dir, timeout_s, extra):
+        import os
+
+        if values[0] == 2.0:
+            (tries / f"{os.getpid()}").touch()
+            os._exit(3)
+        return {"smc.rho": values[0], "seed": seed, "status": "ok", "reason": ""}
+
+    axes = [Axis.parse("smc.rho=1,2,3")]
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=50)
+    try:
+        with Client(cluster) as client:
+            ran = _run_points(client, [Point((v,), 0) for v in (1.0, 2.0, 3.0)], axes, "paper-case1", tmp_path, 60,
+                              [], "in-process", False, tmp_path / "r.csv", _columns(axes), True, None, runner)
+    finally:
+        cluster.close()
+    rows = {float(r["smc.rho"]): r for r in read_rows(tmp_path / "r.csv")}
+    assert ran == 3 and rows[1.0]["status"] == rows[3.0]["status"] == "ok"
+    assert rows[2.0]["status"] == "failed" and "KilledWorker" in rows[2.0]["reason"]
+    assert len(list(tries.iterdir())) == 2  # the first try and one retry, each on its own worker process

@@ -51,6 +51,7 @@ class FlightRun:
     metrics: dict
     gain_line: str
     returncode: int
+    flown: "Flown | None" = None
 
 
 def reconcile_rates(scenario: dict) -> None:
@@ -201,6 +202,7 @@ class Flown:
     start: float  # monotonic time the parts started flying
     cores: dict | None  # core sharing (tools/cores.py), when it watched
     recorder: object = None  # realtime: the recorder that followed the captures live
+    error: str = ""  # in one process: why the flight stopped early, if it crashed
 
 
 def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: bool = False,
@@ -211,7 +213,7 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     `in_process`: the same plant and fc in this process, over the in-memory link (tools/inprocess.py);
     the same outputs and, for the same scenario and seed, the same ground truth. Lockstep only.
     """
-    from tools.metrics import compute_metrics, load_floats, write_metrics
+    from tools.metrics import load_floats, write_metrics
 
     if in_process and realtime:
         raise ConfigError("--in-process flies lockstep only: realtime (and ground stations) need the two processes")
@@ -228,7 +230,10 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
         echo(f"warning: {gain_line}: motion on s = 0 diverges")
 
     if in_process:
-        flown = _fly_in_process(scenario_file, out, seed, timeout_s, echo)
+        from common.capture import CaptureWriter
+
+        flown = _fly_in_process(read_scenario(str(scenario_file), []), out, seed, timeout_s, echo,
+                                (CaptureWriter(out / "plant.cap"), CaptureWriter(out / "fc.cap")))
     else:
         flown = _fly_processes(scenario_file, out, seed, realtime, timeout_s, echo)
     recorder = _record(out, mcap or realtime, echo, flown.recorder)
@@ -236,20 +241,8 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     truth = load_floats(out / "plant.cap", "plant/truth")
     internals = load_floats(out / "fc.cap", "fc/internals")
     loop = load_floats(out / "fc.cap", "fc/loop")
-    metrics = compute_metrics(truth, internals, loop, bound_L, rho)
-    metrics["scenario"] = name
-    metrics["seed"] = seed
-    metrics["clock"] = "realtime" if realtime else "lockstep"
-    metrics["gain_check"] = gain_line
-    wall = metrics.setdefault("wall", {})
-    sim_s = flown.sim_s if flown.sim_s is not None else metrics["sim_seconds"]
-    wall["seconds"] = flown.wall_s
-    wall["flight_sim_seconds"] = sim_s
-    wall["real_time_factor"] = sim_s / flown.wall_s if flown.wall_s > 0 else math.nan
-    wall["peak_rss_mb"] = flown.rss
-    wall["processes"] = 1 if in_process else 2
-    if flown.cores is not None:
-        wall["core_sharing"] = flown.cores
+    metrics = _metrics(truth, internals, loop, bound_L, rho, scenario, seed, realtime, gain_line, flown)
+    wall = metrics["wall"]
     write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
     files = []
     if figures and truth.t_us.size and internals.t_us.size:
@@ -263,7 +256,7 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     wall["total_seconds"] = time.monotonic() - flown.start
     write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
     echo(summary(metrics, out, len(files), recorder.messages))
-    return FlightRun(out, metrics, gain_line, rc)
+    return FlightRun(out, metrics, gain_line, rc, flown)
 
 
 def _record(out: Path, mcap: bool, echo, recorder=None):
@@ -349,27 +342,28 @@ def _fly_processes(scenario_file: Path, out: Path, seed: int, realtime: bool, ti
                  cores.report() if cores is not None else None, live)
 
 
-def _fly_in_process(scenario_file: Path, out: Path, seed: int, timeout_s: float, echo) -> Flown:
-    """The same parts in this process over the in-memory link, in lockstep; their log in out/flight.log."""
+def _fly_in_process(scenario: dict, out: Path | None, seed: int, timeout_s: float, echo, captures) -> Flown:
+    """The same parts in this process over the in-memory link, in lockstep, writing to `captures` (plant's,
+    fc's); their log in out/flight.log (with no `out`, in the caller's log only)."""
     import resource
 
-    from common.capture import CaptureWriter
     from tools.inprocess import InProcessFlight
 
-    scenario = read_scenario(str(scenario_file), [])  # as each part reads it
-    handler = logging.FileHandler(out / "flight.log")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
     root = logging.getLogger("quadsitl")
-    quiet = [(h, h.level) for h in root.handlers]  # the parts' lines go to flight.log, as to fc.log and plant.log
-    for h, _ in quiet:
-        h.setLevel(max(h.level, logging.WARNING))
-    root.addHandler(handler)
+    handler, quiet = None, []
+    if out is not None:
+        handler = logging.FileHandler(out / "flight.log")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+        quiet = [(h, h.level) for h in root.handlers]  # the parts' lines go to flight.log, as to fc.log and plant.log
+        for h, _ in quiet:
+            h.setLevel(max(h.level, logging.WARNING))
+        root.addHandler(handler)
     start = time.monotonic()
     interrupted = timed_out = False
-    fc_rc = 0
+    fc_rc, error = 0, ""
     try:
-        flight = InProcessFlight.from_scenario(scenario, seed, plant_capture=CaptureWriter(out / "plant.cap"),
-                                               fc_capture=CaptureWriter(out / "fc.cap"), exit_when_done=True)
+        flight = InProcessFlight.from_scenario(scenario, seed, plant_capture=captures[0], fc_capture=captures[1],
+                                               exit_when_done=True)
         try:
             timed_out = not flight.fly_to_end(timeout_s)
             if timed_out:
@@ -377,9 +371,9 @@ def _fly_in_process(scenario_file: Path, out: Path, seed: int, timeout_s: float,
         except KeyboardInterrupt:
             interrupted = True
             echo("interrupted: writing what there is")
-        except Exception:
+        except Exception as exc:
             log.exception("the in-process flight crashed at t=%.3f s", flight.plant.sim.time_s)
-            fc_rc = 1
+            fc_rc, error = 1, f"crashed at t={flight.plant.sim.time_s:.3f} s: {type(exc).__name__}: {exc}"
         finally:
             f = flight.fc
             wall = f.flight_wall_s() or (time.monotonic() - start)
@@ -387,12 +381,54 @@ def _fly_in_process(scenario_file: Path, out: Path, seed: int, timeout_s: float,
             f.close(say_flown=False)
             flight.plant.close()
     finally:
-        root.removeHandler(handler)
-        handler.close()
+        if handler is not None:
+            root.removeHandler(handler)
+            handler.close()
         for h, level in quiet:
             h.setLevel(level)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
-    return Flown(fc_rc, 0, {"process": rss}, wall, end_us * 1e-6, interrupted, timed_out, start, None)
+    # the simulated length as the fc process says it (to the ms), so both ways report the same figure
+    return Flown(fc_rc, 0, {"process": rss}, wall, round(end_us * 1e-6, 3), interrupted, timed_out, start, None,
+                 error=error)
+
+
+def flight_metrics(scenario_arg: str, overrides: list[str] = (), seed: int = 0,
+                   timeout_s: float = 900.0) -> tuple[dict, Flown]:
+    """An in-process lockstep flight that writes nothing: metrics.json's content from the flight's own
+    arrays (common/capture.py FloatCapture), and how it ended. For sweep points; ConfigError as `fly`."""
+    from common.capture import FloatCapture
+    from tools.metrics import memory_floats
+
+    scenario = read_scenario(scenario_arg, list(overrides))
+    bound_L, rho, gain_line = validate(scenario)
+    scenario = yaml.safe_load(yaml.safe_dump(scenario, sort_keys=False))  # as the parts read it from a run folder
+    plant_cap, fc_cap = FloatCapture(), FloatCapture()
+    flown = _fly_in_process(scenario, None, seed, timeout_s, lambda *_: None, (plant_cap, fc_cap))
+    metrics = _metrics(memory_floats(plant_cap, "plant/truth"), memory_floats(fc_cap, "fc/internals"),
+                       memory_floats(fc_cap, "fc/loop"), bound_L, rho, scenario, seed, False, gain_line, flown)
+    return metrics, flown
+
+
+def _metrics(truth, internals, loop, bound_L: float, rho: float, scenario: dict, seed: int, realtime: bool,
+             gain_line: str, flown: Flown) -> dict:
+    """metrics.json's content: tools/metrics.py's figures, what was flown, and the wall-clock account."""
+    from tools.metrics import compute_metrics
+
+    metrics = compute_metrics(truth, internals, loop, bound_L, rho)
+    metrics["scenario"] = scenario.get("name", "scenario")
+    metrics["seed"] = seed
+    metrics["clock"] = "realtime" if realtime else "lockstep"
+    metrics["gain_check"] = gain_line
+    wall = metrics.setdefault("wall", {})
+    sim_s = flown.sim_s if flown.sim_s is not None else metrics["sim_seconds"]
+    wall["seconds"] = flown.wall_s
+    wall["flight_sim_seconds"] = sim_s
+    wall["real_time_factor"] = sim_s / flown.wall_s if flown.wall_s > 0 else math.nan
+    wall["peak_rss_mb"] = flown.rss
+    wall["processes"] = 2 if "plant" in flown.rss else 1
+    if flown.cores is not None:
+        wall["core_sharing"] = flown.cores
+    return metrics
 
 
 def summary(m: dict, out: Path, n_figures: int, n_messages: int) -> str:

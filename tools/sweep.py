@@ -83,12 +83,30 @@ class Point:
         return "_".join(f"{a.key}={v:g}" for a, v in zip(axes, self.values)) + f"_seed={self.seed}"
 
 
+def _sets(keys: list[str], values: list[float], extra: list[str]) -> list[str]:
+    return [o for k, v in zip(keys, values) for o in overrides_for(k, v)] + list(extra)
+
+
+def _row_with(row: dict, m: dict, start: float) -> dict:
+    """A results row's figures from a flight's metrics (metrics.json's content)."""
+    row.update(
+        tracking_rms_m=m["tracking_rms_m"]["horizontal"], tracking_max_m=m["tracking_max_m"]["horizontal"],
+        final_error_m=m["final_error_m"], diverged=bool(m["diverged"]),
+        s_rms=math.hypot(m["s_rms"]["x"], m["s_rms"]["y"]) / math.sqrt(2.0),  # how hard the switching works
+        max_tilt_deg=math.degrees(m["max_tilt_rad"]), sim_seconds=m["wall"].get("flight_sim_seconds", m["sim_seconds"]),
+        wall_seconds=time.monotonic() - start,
+    )
+    return row
+
+
 def run_point(scenario: str, keys: list[str], values: list[float], seed: int, out_dir: str,
               timeout_s: float, extra: list[str]) -> dict:
-    """One flight as `quadsitl fly` (a subprocess, on whichever worker runs it); its results row."""
-    sets = [o for k, v in zip(keys, values) for o in overrides_for(k, v)] + list(extra)
+    """One flight as `quadsitl fly` (a subprocess, on whichever worker runs it); its results row.
+
+    `--isolation process`: a point that crashes or hangs the interpreter costs only its subprocess.
+    """
     cmd = [sys.executable, "-m", "tools.cli", "fly", scenario, "--out", out_dir, "--seed", str(seed), "--no-figures", "--no-mcap",
-           "--timeout", str(timeout_s), *sum((["--set", s] for s in sets), [])]
+           "--timeout", str(timeout_s), *sum((["--set", s] for s in _sets(keys, values, extra)), [])]
     row: dict = {k: v for k, v in zip(keys, values)}
     row.update(seed=seed, status="ok", reason="")
     start = time.monotonic()
@@ -101,18 +119,52 @@ def run_point(scenario: str, keys: list[str], values: list[float], seed: int, ou
     metrics_file = Path(out_dir) / "metrics.json"
     if run.returncode != 0 or not metrics_file.exists():
         lines = [x for x in (run.stderr + run.stdout).strip().splitlines() if x.strip()]
-        row.update(status="failed", reason=(lines[-1] if lines else f"fly exited {run.returncode}")[:300])
+        reason = lines[-1].removeprefix("quadsitl fly: ") if lines else f"fly exited {run.returncode}"
+        row.update(status="failed", reason=reason[:300])
         if not metrics_file.exists():
             return row
-    m = read_metrics(metrics_file)  # null (a run with no finite figure) comes back as NaN
-    row.update(
-        tracking_rms_m=m["tracking_rms_m"]["horizontal"], tracking_max_m=m["tracking_max_m"]["horizontal"],
-        final_error_m=m["final_error_m"], diverged=bool(m["diverged"]),
-        s_rms=math.hypot(m["s_rms"]["x"], m["s_rms"]["y"]) / math.sqrt(2.0),  # how hard the switching works
-        max_tilt_deg=math.degrees(m["max_tilt_rad"]), sim_seconds=m["wall"].get("flight_sim_seconds", m["sim_seconds"]),
-        wall_seconds=time.monotonic() - start,
-    )
-    return row
+    if "timeout after" in run.stdout:
+        row.update(status="timeout", reason=f"no landing after {timeout_s:g} s of wall time")
+    return _row_with(row, read_metrics(metrics_file), start)  # null (no finite figure) comes back as NaN
+
+
+def run_point_in_process(scenario: str, keys: list[str], values: list[float], seed: int, out_dir: str | None,
+                         timeout_s: float, extra: list[str]) -> dict:
+    """One flight in the worker's own process (tools/fly.py flight_metrics); its results row.
+
+    Nothing is written unless `out_dir` is given (then the run folder `fly --in-process` writes). A point
+    that raises is a failed row with the reason; one that runs past `timeout_s` is stopped (tools/watchdog.py)
+    and is a timeout row; one stuck where Python cannot stop it ends its worker, which Dask retries once.
+    """
+    from common.config import ConfigError
+    from tools.fly import fly, flight_metrics
+    from tools.watchdog import PointTimeout, deadline
+
+    row: dict = {k: v for k, v in zip(keys, values)}
+    row.update(seed=seed, status="ok", reason="")
+    start = time.monotonic()
+    try:
+        with deadline(timeout_s + 30.0):
+            if out_dir is None:
+                m, flown = flight_metrics(scenario, _sets(keys, values, extra), seed, timeout_s)
+            else:
+                run = fly(scenario, Path(out_dir), seed, overrides=_sets(keys, values, extra), timeout_s=timeout_s,
+                          figures=False, echo=lambda *_: None, mcap=False, in_process=True)
+                m, flown = run.metrics, run.flown
+    except ConfigError as exc:
+        row.update(status="failed", reason=str(exc)[:300])
+        return row
+    except PointTimeout:
+        row.update(status="timeout", reason=f"stopped after {timeout_s + 30:g} s of wall time")
+        return row
+    except Exception as exc:  # a bug in the flight's set-up: the row says which
+        row.update(status="failed", reason=f"{type(exc).__name__}: {exc}"[:300])
+        return row
+    if flown.error:
+        row.update(status="failed", reason=flown.error[:300])
+    elif flown.timed_out:
+        row.update(status="timeout", reason=f"no landing after {timeout_s:g} s of wall time")
+    return _row_with(row, m, start)
 
 
 @dataclass
@@ -141,10 +193,23 @@ def _key(row: dict, axes: list[Axis]) -> tuple:
     return tuple(round(float(row[a.key]), 9) for a in axes) + (int(row["seed"]),)
 
 
+ISOLATIONS = ("in-process", "process")
+
+
 def sweep(scenario: str, axes: list[Axis], seeds: int = 1, workers: int = 2, scheduler: str | None = None,
-          out: str | Path = "sweep", timeout_s: float = 600.0, extra: list[str] = (), progress=None) -> SweepResult:
-    """Run every point of the grid that results.csv in `out` lacks; write CSV, heatmaps and summary."""
-    from distributed import Client, LocalCluster, as_completed
+          out: str | Path = "sweep", timeout_s: float = 600.0, extra: list[str] = (), progress=None,
+          isolation: str = "in-process", captures: bool = False) -> SweepResult:
+    """Run every point of the grid that results.csv in `out` lacks; write CSV, heatmaps and summary.
+
+    isolation "in-process": each point flies inside its Dask worker (tools/fly.py flight_metrics), writing
+    nothing unless `captures` (then each point's run folder, as `fly --in-process` writes it); "process":
+    each point is a `quadsitl fly` subprocess (two more processes over UDP, run folder always kept).
+    """
+    import dask
+    from distributed import Client, LocalCluster
+
+    if isolation not in ISOLATIONS:
+        raise ValueError(f"isolation {isolation!r}: one of {', '.join(ISOLATIONS)}")
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -165,42 +230,75 @@ def sweep(scenario: str, axes: list[Axis], seeds: int = 1, workers: int = 2, sch
             if client.dashboard_link:  # the scheduler's own dashboard (a LocalCluster here runs without one)
                 print(f"quadsitl sweep: Dask dashboard at {client.dashboard_link}", flush=True)
         else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=40)
+            with dask.config.set({"distributed.scheduler.allowed-failures": 1}):  # a point that kills its worker: 1 retry
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                       silence_logs=40)
             client = Client(cluster)
         try:
-            keys = [a.key for a in axes]
-            futures = {client.submit(run_point, scenario, keys, list(p.values), p.seed,
-                                     str((out / "runs" / p.name(axes)).resolve()), timeout_s, list(extra),
-                                     pure=False): p for p in todo}
-            start = time.monotonic()
-            failed = 0
-            with csv_path.open("a", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
-                if new_file:
-                    writer.writeheader()
-                for future in as_completed(futures):
-                    p = futures[future]
-                    try:
-                        row = future.result()
-                    except Exception as exc:  # the worker itself failed: still a row, with the reason
-                        row = {**{a.key: v for a, v in zip(axes, p.values)}, "seed": p.seed, "status": "failed",
-                               "reason": f"{type(exc).__name__}: {exc}"[:300]}
-                    writer.writerow(row)
-                    f.flush()
-                    rows.append({k: str(v) for k, v in row.items()})
-                    ran += 1
-                    failed += row["status"] != "ok"
-                    if progress is not None:
-                        progress(ran, len(todo), failed, time.monotonic() - start, min(len(todo) - ran, workers))
+            ran = _run_points(client, todo, axes, scenario, out, timeout_s, list(extra), isolation, captures,
+                              csv_path, columns, new_file, progress)
         finally:
             client.close()
             if cluster is not None:
                 cluster.close()
+    rows = read_rows(csv_path)  # the report reads the rows back: the loop keeps none
     result = SweepResult(out, rows, ran=ran)
     result.figures = heatmaps(result, axes)  # (one key: a line plot instead)
     write_summary(result, axes, scenario)
     return result
+
+
+def _run_points(client, todo: list[Point], axes: list[Axis], scenario: str, out: Path, timeout_s: float,
+                extra: list[str], isolation: str, captures: bool, csv_path: Path, columns: list[str], new_file: bool,
+                progress, runner=None) -> int:
+    """Fly `todo` on the cluster, each row appended to the CSV as its point finishes; how many ran.
+
+    At most a window of points is submitted at a time (4 per worker thread, at least 8), and each result
+    is released once written, so a sweep of any size holds a bounded number of points in the client.
+    """
+    from distributed import as_completed
+
+    keys = [a.key for a in axes]
+    runner = runner or (run_point if isolation == "process" else run_point_in_process)
+    keep = isolation == "process" or captures
+    window = max(8, 4 * sum(client.nthreads().values()))
+    waiting = iter(todo)
+    running: dict = {}
+    done = as_completed()
+
+    def submit_next() -> None:
+        p = next(waiting, None)
+        if p is not None:
+            future = client.submit(runner, scenario, keys, list(p.values), p.seed,
+                                   str((out / "runs" / p.name(axes)).resolve()) if keep else None, timeout_s, extra,
+                                   pure=False)
+            running[future.key] = p
+            done.add(future)
+
+    for _ in range(window):
+        submit_next()
+    start = time.monotonic()
+    ran = failed = 0
+    with csv_path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        if new_file:
+            writer.writeheader()
+        for future in done:
+            p = running.pop(future.key)
+            try:
+                row = future.result()
+            except Exception as exc:  # the worker itself failed (died twice): still a row, with the reason
+                row = {**{a.key: v for a, v in zip(axes, p.values)}, "seed": p.seed, "status": "failed",
+                       "reason": f"{type(exc).__name__}: {exc}"[:300]}
+            future.release()  # nothing of a finished point stays in the client or on the cluster
+            writer.writerow(row)
+            f.flush()
+            ran += 1
+            failed += row["status"] != "ok"
+            submit_next()
+            if progress is not None:
+                progress(ran, len(todo), failed, time.monotonic() - start, len(running))
+    return ran
 
 
 def _grid(result: SweepResult, axes: list[Axis], i: int, j: int):
@@ -374,6 +472,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="folder (default runs/sweep-<scenario>-<time>); rerun to resume")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override for every point")
     p.add_argument("--timeout", type=float, default=600.0, help="wall seconds a point may take (default 600)")
+    p.add_argument("--isolation", choices=ISOLATIONS, default="in-process",
+                   help="in-process (default): each point flies inside its Dask worker, nothing written but the rows; "
+                        "process: each point is a `quadsitl fly` subprocess (crash isolation, run folders kept)")
+    p.add_argument("--captures", action="store_true", help="in-process: keep each point's captures in runs/<point>/")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -401,7 +503,8 @@ def main(args: argparse.Namespace) -> int:
         sys.stderr.flush()
 
     try:
-        result = sweep(args.scenario, axes, args.seeds, args.workers, args.scheduler, out, args.timeout, args.set, bar)
+        result = sweep(args.scenario, axes, args.seeds, args.workers, args.scheduler, out, args.timeout, args.set, bar,
+                       isolation=args.isolation, captures=args.captures)
     except KeyboardInterrupt:
         print(f"\nquadsitl sweep: interrupted; rerun with --out {out} to resume", file=sys.stderr)
         return 130
