@@ -14,6 +14,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement (plant)")
     p.add_argument("--runs", type=int, default=3, help="flights to fly (fly); the median is the figure")
     p.add_argument("--count", type=int, default=1_000_000, help="fuzzed packets per target (fuzz; default 10^6)")
+    p.add_argument("--in-process", action="store_true",
+                   help="fly: the flight in this one process over the in-memory link; prints the time per frame")
     p.add_argument("--busy", type=_busy_count, default=0, metavar="N",
                    help="fly: fly again beside N busy background processes (0..64) and print both figures")
 
@@ -144,6 +146,30 @@ def bench_fly(runs: int, busy: int = 0) -> None:
               f"of {loaded[1]['seconds']:.2f} s, {share['switches']} placement change(s)")
 
 
+def bench_fly_in_process(runs: int) -> None:
+    """`fly --in-process` (captures written, as a user runs it) and a sweep point (nothing written), each
+    `runs` times; the median wall time per 4 ms frame, first frame to landing."""
+    import statistics
+    import tempfile
+
+    from tools.fly import flight_metrics, fly
+
+    for label, once in (
+        ("fly --in-process (captures written)", lambda tmp: fly("paper-case1", tmp, seed=0, figures=False, mcap=False,
+                                                                 echo=lambda *_: None, in_process=True).metrics),
+        ("a sweep point (nothing written)", lambda tmp: flight_metrics("paper-case1", [], 0)[0]),
+    ):
+        per_frame, factors = [], []
+        for _ in range(max(1, runs)):
+            with tempfile.TemporaryDirectory() as tmp:
+                w = once(tmp)["wall"]
+            frames = w["flight_sim_seconds"] * 250.0  # LOOP_RATE: one frame per tick
+            per_frame.append(w["seconds"] / frames * 1e6)
+            factors.append(w["real_time_factor"])
+        print(f"in-process flight per frame: {statistics.median(per_frame):.0f} us "
+              f"({label}; {statistics.median(factors):.1f}x real time; median of {len(per_frame)})")
+
+
 def _fly_factors(runs: int, label: str) -> tuple[list[float], dict]:
     import tempfile
 
@@ -160,26 +186,27 @@ def _fly_factors(runs: int, label: str) -> tuple[list[float], dict]:
     return factors, w
 
 
-def bench_sweep() -> None:
-    """Sweep throughput on a fixed small grid (4 points of a 26 s flight), with 1 worker, then 2, same run."""
+def bench_sweep(workers: int = 2) -> None:
+    """Sweep throughput on a fixed grid (8 points of a 26 s flight) with 2 workers, in-process then process
+    isolation in the same run; cluster start-up included, as a user waits for it."""
     import tempfile
 
     from tools.sweep import Axis, sweep
 
     short = ["flight.trajectory.type=cubic", "flight.trajectory.duration_s=15", "flight.trajectory.to_ned_m=[20, 5, 0]",
              "flight.takeoff_duration_s=3", "flight.hold_before_s=1", "flight.hold_after_s=1", "flight.land_duration_s=3"]
-    axes = [Axis.parse("smc.rho=0.8,1.2"), Axis.parse("plant.timing.loop_jitter=0,0.3")]
+    axes = [Axis.parse("smc.rho=0.8,1.2"), Axis.parse("plant.timing.loop_jitter=0,0.1,0.2,0.3")]
     rates = {}
-    for workers in (1, 2):
+    for isolation in ("in-process", "process"):
         with tempfile.TemporaryDirectory() as tmp:
             start = time.monotonic()
-            result = sweep("paper-case1", axes, workers=workers, out=tmp, extra=short)
+            result = sweep("paper-case1", axes, workers=workers, out=tmp, extra=short, isolation=isolation)
             wall = time.monotonic() - start
         sim = sum(float(r["sim_seconds"]) for r in result.rows if r.get("sim_seconds"))
-        rates[workers] = sim / wall
-        print(f"{workers} worker(s): {len(result.rows)} flights, {sim:.0f} simulated s in {wall:.1f} s of wall time "
-              f"(cluster start included): {rates[workers]:.1f} simulated s per wall s")
-    print(f"sweep throughput, 2 workers / 1 worker: {rates[2] / rates[1]:.2f}x (floor 1.7x)")
+        rates[isolation] = sim / wall
+        print(f"sweep throughput: {rates[isolation]:.1f} simulated s per wall s ({isolation}, {workers} workers: "
+              f"{len(result.rows)} flights, {sim:.0f} simulated s in {wall:.1f} s of wall time, cluster start included)")
+    print(f"in-process / process isolation: {rates['in-process'] / rates['process']:.2f}x")
 
 
 FUZZ_TARGETS = (
@@ -239,7 +266,10 @@ def main(args: argparse.Namespace) -> int:
     if args.what == "plant":
         bench_plant(args.seconds)
     elif args.what == "fly":
-        bench_fly(args.runs, args.busy)
+        if args.in_process:
+            bench_fly_in_process(args.runs)
+        else:
+            bench_fly(args.runs, args.busy)
     elif args.what == "loop":
         from tools.benchloop import bench_loop
 
