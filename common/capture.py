@@ -128,6 +128,8 @@ class FloatCapture:
     in-process flight come from the very samples a capture file would hold.
     """
 
+    keeps_raw = False  # a part with no other reader of its ground telemetry need not build it
+
     def __init__(self) -> None:
         self._channels: dict[str, int] = {}
         self._fields: dict[int, tuple[str, ...]] = {}

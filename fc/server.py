@@ -373,6 +373,8 @@ class FcServer:
         names = self.telemetry.due(sched_us)
         if not names:
             return
+        if self.gcs_link is None and not getattr(self.capture, "keeps_raw", True):
+            names = [n for n in names if n in ("HEARTBEAT", "NAMED_VALUE_FLOAT")]  # nobody would read the rest
         est = self.fc.state()
         status = self.status()
         ctl = self.last.control if self.last else None

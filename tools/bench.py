@@ -142,8 +142,8 @@ def bench_fly(runs: int, busy: int = 0) -> None:
           f"run: {100.0 * b / a:.0f}% of it; {os.cpu_count()} cores)")
     share = loaded[1].get("core_sharing")
     if share:
-        print(f"  core sharing (tools/cores.py), last busy run: plant and fc on one core for {share['confined_s']:.2f} s "
-              f"of {loaded[1]['seconds']:.2f} s, {share['switches']} placement change(s)")
+        print(f"  core sharing (tools/cores.py), last busy run: plant and fc shared one core for {share['confined_s']:.2f} s "
+              f"(start-up and stop included), {share['switches']} placement change(s)")
 
 
 def bench_fly_in_process(runs: int) -> None:
