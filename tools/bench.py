@@ -14,6 +14,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement (plant)")
     p.add_argument("--runs", type=int, default=3, help="flights to fly (fly); the median is the figure")
     p.add_argument("--count", type=int, default=1_000_000, help="fuzzed packets per target (fuzz; default 10^6)")
+    p.add_argument("--points", type=int, default=0, metavar="N",
+                   help="sweep: instead of the throughput figures, N short points and the client's memory as rows land")
     p.add_argument("--in-process", action="store_true",
                    help="fly: the flight in this one process over the in-memory link; prints the time per frame")
     p.add_argument("--busy", type=_busy_count, default=0, metavar="N",
@@ -209,6 +211,42 @@ def bench_sweep(workers: int = 2) -> None:
     print(f"in-process / process isolation: {rates['in-process'] / rates['process']:.2f}x")
 
 
+def bench_sweep_memory(points: int, workers: int = 2) -> None:
+    """A sweep of `points` short in-process flights: the client's resident memory as rows come in, to show
+    it stays flat (rows streamed to CSV, results released, a bounded window of points submitted)."""
+    import tempfile
+
+    from tools.sweep import Axis, sweep
+
+    tiny = ["flight.trajectory.type=cubic", "flight.trajectory.duration_s=1", "flight.trajectory.to_ned_m=[0.5, 0, 0]",
+            "flight.takeoff_duration_s=1", "flight.hold_before_s=0", "flight.hold_after_s=0", "flight.land_duration_s=1",
+            "flight.arm_delay_s=0.2", "flight.altitude_m=1"]
+    seen: dict[int, float] = {}
+    marks = {max(1, points // 10), points // 2, points}
+
+    def progress(done: int, total: int, failed: int, elapsed: float, running: int) -> None:
+        if done in marks:
+            seen[done] = _rss_mb()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.monotonic()
+        result = sweep("paper-case1", [Axis.parse(f"smc.rho=1.0:1.5:{points}")], workers=workers, out=tmp,
+                       extra=tiny, progress=progress)
+        wall = time.monotonic() - start
+        ok = sum(r["status"] == "ok" for r in result.rows)
+    print(f"sweep of {points} points ({ok} flown, {workers} workers, in-process): {wall:.1f} s, "
+          f"{points / wall:.1f} points per wall s")
+    print("client resident memory: " + ", ".join(f"{mb:.0f} MB after {n} rows" for n, mb in sorted(seen.items())))
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
 FUZZ_TARGETS = (
     ("ground udp", ["ground", "--start", "--link", "udp"]),
     ("ground tcp", ["ground", "--start", "--link", "tcp"]),
@@ -275,7 +313,10 @@ def main(args: argparse.Namespace) -> int:
 
         return bench_loop()
     elif args.what == "sweep":
-        bench_sweep()
+        if args.points:
+            bench_sweep_memory(args.points)
+        else:
+            bench_sweep()
     elif args.what == "fuzz":
         return bench_fuzz(args.count)
     elif args.what == "moves":

@@ -201,7 +201,6 @@ class Flown:
     timed_out: bool
     start: float  # monotonic time the parts started flying
     cores: dict | None  # core sharing (tools/cores.py), when it watched
-    recorder: object = None  # realtime: the recorder that followed the captures live
     error: str = ""  # in one process: why the flight stopped early, if it crashed
 
 
@@ -229,14 +228,22 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     if "NOT Hurwitz" in gain_line:
         echo(f"warning: {gain_line}: motion on s = 0 diverges")
 
-    if in_process:
-        from common.capture import CaptureWriter
+    from tools.recorder import McapRecorder
 
-        flown = _fly_in_process(read_scenario(str(scenario_file), []), out, seed, timeout_s, echo,
-                                (CaptureWriter(out / "plant.cap"), CaptureWriter(out / "fc.cap")))
-    else:
-        flown = _fly_processes(scenario_file, out, seed, realtime, timeout_s, echo)
-    recorder = _record(out, mcap or realtime, echo, flown.recorder)
+    # the MCAP is opened at once (a killed run leaves a readable start; `quadsitl mcap` rebuilds the rest)
+    recorder = McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"])
+    try:
+        if in_process:
+            from common.capture import CaptureWriter
+
+            flown = _fly_in_process(read_scenario(str(scenario_file), []), out, seed, timeout_s, echo,
+                                    (CaptureWriter(out / "plant.cap"), CaptureWriter(out / "fc.cap")))
+        else:
+            flown = _fly_processes(scenario_file, out, seed, realtime, timeout_s, echo, recorder)
+    except BaseException:  # the parts never flew (FlightError): no MCAP to keep
+        recorder.abandon()
+        raise
+    _record(recorder, mcap or realtime, echo)
 
     truth = load_floats(out / "plant.cap", "plant/truth")
     internals = load_floats(out / "fc.cap", "fc/internals")
@@ -259,24 +266,21 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     return FlightRun(out, metrics, gain_line, rc, flown)
 
 
-def _record(out: Path, mcap: bool, echo, recorder=None):
-    """flight.mcap from the parts' captures (the recorder that followed them live, or a new one)."""
-    from tools.recorder import McapRecorder
-
-    recorder = recorder or McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"])
+def _record(recorder, mcap: bool, echo) -> None:
+    """flight.mcap finished from the parts' captures (or dropped: `--no-mcap`)."""
     if mcap:
         recorder.finish()
         for problem in recorder.problems():  # a part killed mid-record, or a damaged capture
             echo(f"note: {problem}")
     else:
         recorder.abandon()
-    return recorder
 
 
-def _fly_processes(scenario_file: Path, out: Path, seed: int, realtime: bool, timeout_s: float, echo) -> Flown:
-    """`quadsitl plant` and `quadsitl fc` as processes over UDP, each capturing what it sees, until the fc exits."""
+def _fly_processes(scenario_file: Path, out: Path, seed: int, realtime: bool, timeout_s: float, echo,
+                   recorder) -> Flown:
+    """`quadsitl plant` and `quadsitl fc` as processes over UDP, each capturing what it sees, until the fc exits;
+    in realtime `recorder` follows the captures live."""
     from tools.cores import CoreShare
-    from tools.recorder import McapRecorder
 
     clock = ["--realtime"] if realtime else []
     plant = _start(["plant", "--scenario", str(scenario_file), "--link", "udpin:127.0.0.1:0", "--seed", str(seed),
@@ -297,9 +301,8 @@ def _fly_processes(scenario_file: Path, out: Path, seed: int, realtime: bool, ti
     # captures once they are done (the same CPU time, after instead of in between). In realtime it
     # follows them live, on CPU time the parts leave idle. Either way the parts flush their captures
     # as they go, so a killed run keeps them (`quadsitl mcap RUN_DIR` rebuilds the MCAP).
-    live = None
+    live = recorder if realtime else None
     if realtime:
-        live = McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"])
         _yield_cpu()
     cores = None if realtime else CoreShare.start([plant.pid, fc.pid])  # lockstep: one core when the machine is busy
     previous_term = signal.signal(signal.SIGTERM, _raise_interrupt)
@@ -339,7 +342,7 @@ def _fly_processes(scenario_file: Path, out: Path, seed: int, realtime: bool, ti
     if said:  # the fc's own account: first frame to landing, without process start-up
         sim_s, wall = float(said.group(1)), float(said.group(2))
     return Flown(fc_rc, plant_rc, {"plant": plant_rss, "fc": fc_rss}, wall, sim_s, interrupted, timed_out, start,
-                 cores.report() if cores is not None else None, live)
+                 cores.report() if cores is not None else None)
 
 
 def _fly_in_process(scenario: dict, out: Path | None, seed: int, timeout_s: float, echo, captures) -> Flown:
