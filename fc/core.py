@@ -163,7 +163,7 @@ class FlightComputer:
                 ctrl = self.controller.attitude(est, sp.attitude, self.mixer.f_max * self.mixer.n, gains)
             else:
                 ctrl = self.controller.update(est, sp.ref, sp.yaw_rad, sp.yaw_rate_rad_s)
-            controls = self.mixer.mix(ctrl.thrust_n, ctrl.torque_frd_nm).controls
+            controls = self.mixer.mix(ctrl.thrust_n, ctrl.torque_frd_nm, self.params["MIX_MODE"]).controls
         level = self.battery.state.level
         if self.battery.step(t_us, controls, sp.armed).level != level:
             self.commander.battery_level(self.battery.state.level, t)

@@ -1,9 +1,18 @@
-"""The mixer: (collective thrust, body torques) -> PX4 rotor-speed fractions, with thrust priority.
+"""The mixer: (collective thrust, body torques) -> PX4 rotor-speed fractions, two ways to saturate.
 
-It inverts the rotor geometry (the allocation matrix of the fc's vehicle model) and saturates in
-PX4's order of priority: collective thrust first, then roll and pitch torque (scaled down together
-so the tilt direction is kept), then yaw torque. Rotor thrusts become speed fractions
-controls[i] = sqrt(f_i / k) / w_max, the PX4 / jMAVSim / Gazebo convention.
+It inverts the rotor geometry (the allocation matrix of the fc's vehicle model). When the rotors
+cannot give everything asked, parameter MIX_MODE chooses what gives way:
+
+- 0, thrust priority (the default): collective thrust is kept, then roll and pitch torque (scaled down
+  together so the tilt direction is kept), then yaw torque. The paper's altitude loop computes the
+  collective its PD needs, and this keeps it.
+- 1, PX4's airmode off (its default, MC_AIRMODE = 0, ControlAllocationSequentialDesaturation's
+  mixAirmodeDisabled): collective thrust is only ever lowered to make room for roll and pitch, then
+  roll and pitch are reduced, then yaw is fitted with 15 % headroom above full thrust and the
+  collective lowered again if needed. Attitude authority is kept at the cost of altitude.
+
+Rotor thrusts become speed fractions controls[i] = sqrt(f_i / k) / w_max, the PX4 / jMAVSim / Gazebo
+convention.
 """
 
 from __future__ import annotations
@@ -23,9 +32,42 @@ class MixerOutput(NamedTuple):
     torque_scale_yaw: float
 
 
+THRUST_PRIORITY = 0
+REDUCE_THRUST = 1  # PX4's airmode off
+YAW_HEADROOM = 0.15  # PX4's mixYaw: yaw may use this much of the range above full thrust, then thrust gives way
+
+
+def desaturation_gain(direction: list[float], sp: list[float], lo: float, hi: float) -> float:
+    """PX4's computeDesaturationGain: the move along `direction` that brings the outputs back in [lo, hi]
+    (the most negative and the most positive move needed, summed)."""
+    k_min = k_max = 0.0
+    for d, v in zip(direction, sp):
+        if abs(d) < 1e-12:
+            continue
+        if v < lo:
+            k = (lo - v) / d
+            k_min, k_max = min(k_min, k), max(k_max, k)
+        if v > hi:
+            k = (hi - v) / d
+            k_min, k_max = min(k_min, k), max(k_max, k)
+    return k_min + k_max
+
+
+def desaturate(sp: list[float], direction: list[float], lo: float, hi: float, only_lower: bool = False) -> list[float]:
+    """PX4's desaturateActuators: move along `direction` by the desaturation gain, then by half the gain
+    still needed (`only_lower`: never a positive move, i.e. never more thrust along a thrust direction)."""
+    gain = desaturation_gain(direction, sp, lo, hi)
+    if only_lower and gain > 0.0:
+        return sp
+    sp = [v + gain * d for v, d in zip(sp, direction)]
+    gain = 0.5 * desaturation_gain(direction, sp, lo, hi)
+    return [v + gain * d for v, d in zip(sp, direction)]
+
+
 class Mixer:
     def __init__(self, vehicle: Vehicle) -> None:
         a = vehicle.allocation_matrix()  # 4 x n: f -> (T, Mx, My, Mz)
+        self._alloc = a
         b = np.linalg.pinv(a)  # n x 4
         self.n = a.shape[1]
         self._col_t = b[:, 0].tolist()
@@ -51,7 +93,10 @@ class Mixer:
                 k = min(k, max(0.0, (lo - b) / e))
         return k
 
-    def mix(self, thrust_n: float, torque_frd_nm: tuple[float, float, float]) -> MixerOutput:
+    def mix(self, thrust_n: float, torque_frd_nm: tuple[float, float, float], mode: int = THRUST_PRIORITY) -> MixerOutput:
+        """Rotor-speed fractions for a collective thrust [N] and body FRD torque [N m]; `mode` is MIX_MODE."""
+        if mode == REDUCE_THRUST:
+            return self._mix_reduce_thrust(thrust_n, torque_frd_nm)
         lo, hi = self.f_min, self.f_max
         t = min(max(thrust_n, lo * self.n), hi * self.n)
         mx, my, mz = torque_frd_nm
@@ -73,6 +118,32 @@ class Mixer:
             total += f
             controls.append(sqrt(f * inv))
         return MixerOutput(controls, total, k_rp, k_y)
+
+    def _mix_reduce_thrust(self, thrust_n: float, torque_frd_nm: tuple[float, float, float]) -> MixerOutput:
+        """PX4's mixAirmodeDisabled, in rotor thrusts: lower the collective for roll and pitch, then yaw."""
+        lo, hi = self.f_min, self.f_max
+        t = min(max(thrust_n, lo * self.n), hi * self.n)
+        mx, my, mz = torque_frd_nm
+        sp = [t * ct + mx * cx + my * cy for ct, (cx, cy) in zip(self._col_t, self._col_xy)]
+        sp = desaturate(sp, self._col_t, lo, hi, only_lower=True)
+        sp = desaturate(sp, self._col_x, lo, hi)
+        sp = desaturate(sp, self._col_y, lo, hi)
+        sp = [v + mz * cz for v, cz in zip(sp, self._col_z)]
+        sp = desaturate(sp, self._col_z, lo, hi + (hi - lo) * YAW_HEADROOM)
+        sp = desaturate(sp, self._col_t, lo, hi, only_lower=True)
+        inv = self._inv_full
+        fs = [lo if f < lo else hi if f > hi else f for f in sp]
+        controls = [math.sqrt(f * inv) for f in fs]
+        # how much of the roll/pitch and yaw torque asked was produced (1: all of it)
+        got = self._torque_of(fs)
+        asked_rp = math.hypot(mx, my)
+        k_rp = min(1.0, math.hypot(got[0], got[1]) / asked_rp) if asked_rp > 0.0 else 1.0
+        k_y = min(1.0, max(0.0, got[2] / mz)) if mz != 0.0 else 1.0
+        return MixerOutput(controls, sum(fs), k_rp, k_y)
+
+    def _torque_of(self, thrusts: list[float]) -> tuple[float, float, float]:
+        """Body FRD torque [N m] of rotor thrusts [N] (the allocation matrix's moment rows)."""
+        return tuple(float(v) for v in (self._alloc[1:] @ np.array(thrusts)))
 
     def thrust_of(self, controls: list[float]) -> list[float]:
         """Rotor thrusts [N] of speed fractions (the inverse map, for tests and telemetry)."""

@@ -15,6 +15,8 @@ from fc.pd import yaw_accel
 from fc.smc import SlidingModeAxis
 from fc.trajectory import Cubic
 from plant.dynamics import BodyInputs, RigidBody, initial_state
+from common.config import ConfigError
+from common.scenario import read_scenario
 from common.vehicle import load_vehicle
 
 
@@ -119,6 +121,49 @@ def test_mixer_round_trip_and_thrust_priority(vehicle):
     # yaw is the first to give way
     yaw = mixer.mix(11.0, (0.0, 0.0, 5.0))
     assert yaw.torque_scale_yaw < 1.0 and yaw.thrust_n == pytest.approx(11.0, rel=1e-9)
+
+
+@pytest.mark.parametrize("vehicle", ["paper-plus", "px4-quad-x"])
+def test_mixer_modes_under_saturation(vehicle):
+    """Near full thrust a roll demand the rotors cannot add on top: thrust priority keeps the collective and
+    cuts the roll torque; PX4's airmode off (MIX_MODE 1) lowers the collective and gives the roll torque."""
+    from fc.mixer import REDUCE_THRUST, THRUST_PRIORITY
+
+    v = load_vehicle(vehicle)
+    mixer = Mixer(v)
+    a = v.allocation_matrix()
+    arm = max(abs(r.position_frd_m[1]) for r in v.rotors)
+    full = mixer.f_max * mixer.n
+    ask_t, ask_roll = 0.9 * full, 0.5 * mixer.f_max * arm  # feasible only with less collective
+    produced = {}
+    for mode in (THRUST_PRIORITY, REDUCE_THRUST):
+        out = mixer.mix(ask_t, (ask_roll, 0.0, 0.0), mode)
+        assert all(0.0 <= u <= 1.0 for u in out.controls)
+        produced[mode] = a @ np.array(mixer.thrust_of(out.controls))
+    keep, lower = produced[THRUST_PRIORITY], produced[REDUCE_THRUST]
+    assert keep[0] == pytest.approx(ask_t, rel=1e-9) and keep[1] < 0.95 * ask_roll  # thrust kept, roll cut
+    assert lower[1] == pytest.approx(ask_roll, rel=1e-6) and lower[0] < ask_t - 0.1  # roll kept, thrust lowered
+    assert lower[2] == pytest.approx(0.0, abs=1e-9) and lower[3] == pytest.approx(0.0, abs=1e-9)
+    # airmode off never raises the collective: at low thrust a big roll demand is cut, not lifted
+    low = mixer.mix(0.05 * full, (ask_roll, 0.0, 0.0), REDUCE_THRUST)
+    got = a @ np.array(mixer.thrust_of(low.controls))
+    assert got[0] <= 0.05 * full + 1e-9 and got[1] < ask_roll and low.torque_scale_rp < 1.0
+    # unsaturated, the two modes are the same mix
+    easy = (11.0, (0.05, -0.08, 0.01))
+    assert mixer.mix(*easy, REDUCE_THRUST).controls == pytest.approx(mixer.mix(*easy).controls, abs=1e-12)
+    # yaw gets room above full thrust, then the collective gives way (PX4's mixYaw)
+    yaw = mixer.mix(0.95 * full, (0.0, 0.0, 0.5), REDUCE_THRUST)
+    got = a @ np.array(mixer.thrust_of(yaw.controls))
+    assert got[3] > 0.0 and got[0] < 0.95 * full and all(u <= 1.0 for u in yaw.controls)
+
+
+def test_mix_mode_parameter_reaches_the_mixer():
+    from fc.core import make_flight_computer
+
+    fc = make_flight_computer(read_scenario("paper-case1", ["fc.params.MIX_MODE=1"]))
+    assert fc.params["MIX_MODE"] == 1
+    with pytest.raises(ConfigError, match="MIX_MODE"):
+        make_flight_computer(read_scenario("paper-case1", ["fc.params.MIX_MODE=2"]))
 
 
 def test_input_change_eq13_gives_the_commanded_euler_accelerations():

@@ -87,7 +87,15 @@ def short_run(tmp_path_factory):
 
 def test_fly_writes_a_readable_mcap_metrics_and_figures(short_run):
     out, res = short_run
-    assert "horizontal RMS" in res.stdout and "Hurwitz" in res.stdout
+    assert "Hurwitz" in res.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    tr = m["tracking"]
+    line = next(x for x in res.stdout.splitlines() if "tracking error" in x)
+    for figure in (tr["transient"]["peak_m"]["horizontal"], tr["steady"]["rms_m"]["horizontal"],
+                   tr["whole"]["rms_m"]["horizontal"]):  # the summary line reads them from metrics.json
+        assert f"{figure:.4f} m" in line
+    assert tr["transient"]["peak_m"]["horizontal"] > tr["steady"]["peak_m"]["horizontal"]  # the cubic's start
+    assert m["chattering"]["switching_rate_hz"]["x"] > 1.0 and m["chattering"]["actuator_activity_per_s"] > 0.0
     topics = {}
     for topic, t_ns, msg in read_mcap(out / "flight.mcap"):
         topics.setdefault(topic, []).append((t_ns, msg))

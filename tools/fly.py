@@ -435,22 +435,35 @@ def _metrics(truth, internals, loop, bound_L: float, rho: float, scenario: dict,
 
 
 def summary(m: dict, out: Path, n_figures: int, n_messages: int) -> str:
-    rms, mx = m["tracking_rms_m"], m["tracking_max_m"]
     w = m.get("wall", {})
     d = m["disturbance"]
+    tr = m.get("tracking", {})
+    whole, transient, steady = (tr.get(k, {}) for k in ("whole", "transient", "steady"))
+    nan = float("nan")
+
+    def h(win: dict, kind: str) -> float:
+        return (win.get(kind) or {}).get("horizontal", nan)
+
+    rms = m["tracking_rms_m"]
+    ch = m.get("chattering", {})
+    sw = ch.get("switching_rate_hz", {})
     return "\n".join([
-        f"{m['scenario']}: {w.get('flight_sim_seconds', m['sim_seconds']):.1f} s simulated in {w.get('seconds', float('nan')):.2f} s "
-        f"({w.get('real_time_factor', float('nan')):.1f}x real time, {m['clock']})",
+        f"{m['scenario']}: {w.get('flight_sim_seconds', m['sim_seconds']):.1f} s simulated in {w.get('seconds', nan):.2f} s "
+        f"({w.get('real_time_factor', nan):.1f}x real time, {m['clock']})",
         f"  {m['gain_check']}",
-        f"  tracking error t = {m['window']['from_trajectory_s']:g}..{m['window']['to_trajectory_s']:.0f} s of the trajectory: "
-        f"horizontal RMS {rms['horizontal']:.4f} m, max {mx['horizontal']:.4f} m (x {rms['x']:.4f}, y {rms['y']:.4f}, z {rms['z']:.4f} m RMS)",
+        f"  tracking error, horizontal: transient (t = 0..{m['window']['from_trajectory_s']:g} s) peak {h(transient, 'peak_m'):.4f} m; "
+        f"steady (t = {m['window']['from_trajectory_s']:g}..{m['window']['to_trajectory_s']:.0f} s) RMS {h(steady, 'rms_m'):.4f} m, "
+        f"max {h(steady, 'peak_m'):.4f} m; whole trajectory RMS {h(whole, 'rms_m'):.4f} m",
+        f"  steady per axis: x {rms['x']:.4f}, y {rms['y']:.4f}, z {rms['z']:.4f} m RMS; "
+        f"switching {sw.get('x', nan):.1f} / {sw.get('y', nan):.1f} sign changes per s (x / y), "
+        f"actuator activity {ch.get('actuator_activity_per_s', nan):.3f} /s",
         f"  final error {m['final_error_m']:.4f} m; diverged: {'yes' if m['diverged'] else 'no'}; "
         f"max tilt {math.degrees(m['max_tilt_rad']):.1f} deg",
         f"  disturbance |gamma| <= {d['max_abs_gamma_applied']:.3f} (L = {d['bound_L']:g}), rho = {d['rho']:g}: "
         f"{'rho > L' if d['rho_exceeds_L'] else 'rho <= L'}",
         (f"  wrote {out / 'flight.mcap'} ({n_messages} messages), " if n_messages else "  wrote captures (no MCAP), ")
         + f"metrics.json, {n_figures} figures "
-        f"({w.get('total_seconds', float('nan')):.1f} s in all)",
+        f"({w.get('total_seconds', nan):.1f} s in all)",
     ])
 
 

@@ -1,5 +1,9 @@
 """Flight metrics from a run's captures: tracking error of the true position against the reference.
 
+The error is reported over three windows of the trajectory: the whole of it, the transient (its first
+SKIP_FIRST_S: the paper's cubic starts from rest with r''(0) = 2a, and the error peaks there) and the
+steady part after it (the paper's figures). `tracking_rms_m` / `tracking_max_m` are the steady window's.
+
 The plant's ground truth (full precision, at each frame time) and the fc's reference (its internals,
 at each tick) are joined on simulation time. Wall-clock figures live under "wall" so that everything
 else is identical between two lockstep runs with the same seed.
@@ -20,7 +24,7 @@ import numpy as np
 
 from common.capture import CaptureReader
 
-SKIP_FIRST_S = 10.0  # the paper's figures settle within the first seconds; the RMS starts at t = 10 s
+SKIP_FIRST_S = 10.0  # the transient window: the paper's figures settle within the first seconds
 DIVERGED_M = 1.0
 
 
@@ -107,6 +111,45 @@ def joined(truth: Series, internals: Series) -> tuple[np.ndarray, np.ndarray, np
     return common, ti, ii
 
 
+def _window(ex: np.ndarray, ey: np.ndarray, ez: np.ndarray, eh: np.ndarray, traj_t: np.ndarray,
+            sel: np.ndarray) -> dict:
+    """Tracking error over the samples `sel` picks: where it runs, its RMS and its peak, per axis."""
+    w = np.nonzero(sel)[0]
+
+    def peak(x: np.ndarray) -> float:
+        return float(np.max(np.abs(x[w]))) if w.size else math.nan
+
+    return {
+        "from_trajectory_s": float(traj_t[w[0]]) if w.size else math.nan,
+        "to_trajectory_s": float(traj_t[w[-1]]) if w.size else math.nan,
+        "samples": int(w.size),
+        "rms_m": {"x": _rms(ex[w]), "y": _rms(ey[w]), "z": _rms(ez[w]), "horizontal": _rms(eh[w])},
+        "peak_m": {"x": peak(ex), "y": peak(ey), "z": peak(ez), "horizontal": peak(eh)},
+    }
+
+
+def chattering(internals: Series, ii: np.ndarray, sel: np.ndarray) -> dict:
+    """How hard the switching works over the samples `sel` picks, to compare sign, saturation and tanh:
+    sign changes of each axis's switching term sw(s) per second, and the mean rate of change of the
+    rotor controls (mean over rotors of |du/dt|, controls as fractions of full speed, per second)."""
+    w = ii[np.nonzero(sel)[0]]
+    t = internals.t_us[w] * 1e-6
+    span = float(t[-1] - t[0]) if t.size > 1 else 0.0
+    out = {"switching_rate_hz": {}, "actuator_activity_per_s": math.nan}
+    for axis in ("x", "y"):
+        sw = np.sign(internals[f"sw_{axis}"][w])
+        sw = sw[np.isfinite(sw) & (sw != 0.0)]
+        flips = int(np.count_nonzero(sw[1:] != sw[:-1])) if sw.size > 1 else 0
+        out["switching_rate_hz"][axis] = flips / span if span > 0.0 else math.nan
+    if t.size > 1:
+        u = np.stack([internals[f"u{k}"][w] for k in range(4)], axis=1)
+        dt = np.diff(t)
+        rates = np.abs(np.diff(u, axis=0)) / dt[:, None]
+        ok = np.isfinite(rates).all(axis=1) & (dt > 0.0)
+        out["actuator_activity_per_s"] = float(np.mean(rates[ok])) if ok.any() else math.nan
+    return out
+
+
 def compute_metrics(truth: Series, internals: Series, loop: Series | None, bound_L: float, rho: float) -> dict:
     """The numbers of metrics.json (deterministic part)."""
     t_us, ti, ii = joined(truth, internals)
@@ -131,8 +174,15 @@ def compute_metrics(truth: Series, internals: Series, loop: Series | None, bound
     late = _rms(eh[w[half:]]) if w.size else math.nan
     growing = bool(w.size and late > 2.0 * early and late > 0.05)
     m = {
+        # tracking_rms_m and tracking_max_m are the steady window's; `tracking` has all three windows
         "window": {"from_trajectory_s": skip, "to_trajectory_s": float(traj_t[w[-1]]) if w.size else math.nan,
                    "samples": int(w.size)},
+        "tracking": {
+            "whole": _window(ex, ey, ez, eh, traj_t, on_traj),
+            "transient": _window(ex, ey, ez, eh, traj_t, on_traj & (traj_t < skip)),
+            "steady": _window(ex, ey, ez, eh, traj_t, window),
+        },
+        "chattering": chattering(internals, ii, on_traj),
         "tracking_rms_m": {"x": _rms(ex[w]), "y": _rms(ey[w]), "z": _rms(ez[w]), "horizontal": _rms(eh[w])},
         "tracking_max_m": {
             "x": float(np.max(np.abs(ex[w]))) if w.size else math.nan,

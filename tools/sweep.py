@@ -38,8 +38,8 @@ ALIASES = {
     "smc.k2": ["fc.params.SMC_K2={v}"], "smc.k3": ["fc.params.SMC_K3={v}"],
     "disturbance.L": ["plant.disturbances.0.bound_L={v}", "plant.disturbances.0.offset={offset}"],
 }
-METRIC_COLUMNS = ("tracking_rms_m", "tracking_max_m", "final_error_m", "diverged", "s_rms", "max_tilt_deg",
-                  "sim_seconds", "wall_seconds")
+METRIC_COLUMNS = ("tracking_rms_m", "tracking_max_m", "transient_peak_m", "whole_rms_m", "final_error_m", "diverged",
+                  "s_rms", "switching_rate_hz", "actuator_activity_per_s", "max_tilt_deg", "sim_seconds", "wall_seconds")
 
 
 @dataclass(frozen=True)
@@ -89,10 +89,14 @@ def _sets(keys: list[str], values: list[float], extra: list[str]) -> list[str]:
 
 def _row_with(row: dict, m: dict, start: float) -> dict:
     """A results row's figures from a flight's metrics (metrics.json's content)."""
+    tr, ch = m["tracking"], m["chattering"]
     row.update(
         tracking_rms_m=m["tracking_rms_m"]["horizontal"], tracking_max_m=m["tracking_max_m"]["horizontal"],
+        transient_peak_m=tr["transient"]["peak_m"]["horizontal"], whole_rms_m=tr["whole"]["rms_m"]["horizontal"],
         final_error_m=m["final_error_m"], diverged=bool(m["diverged"]),
         s_rms=math.hypot(m["s_rms"]["x"], m["s_rms"]["y"]) / math.sqrt(2.0),  # how hard the switching works
+        switching_rate_hz=0.5 * (ch["switching_rate_hz"]["x"] + ch["switching_rate_hz"]["y"]),
+        actuator_activity_per_s=ch["actuator_activity_per_s"],
         max_tilt_deg=math.degrees(m["max_tilt_rad"]), sim_seconds=m["wall"].get("flight_sim_seconds", m["sim_seconds"]),
         wall_seconds=time.monotonic() - start,
     )
@@ -222,6 +226,9 @@ def sweep(scenario: str, axes: list[Axis], seeds: int = 1, workers: int = 2, sch
     todo = [p for p in points if tuple(round(v, 9) for v in p.values) + (p.seed,) not in done]
     columns = _columns(axes)
     new_file = not csv_path.exists()
+    if not new_file:  # resuming: rows go on under the file's own header (one written by an older version too)
+        with csv_path.open(newline="") as f:
+            columns = next(csv.reader(f), None) or columns
     ran = 0
     if todo:
         cluster = None

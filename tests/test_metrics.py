@@ -1,0 +1,68 @@
+"""metrics.json's figures from known signals: the three tracking windows and the chattering figures."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fc.core import INTERNAL_FIELDS
+from plant.server import TRUTH_FIELDS
+from tools.metrics import Series, compute_metrics
+
+TRAJ_PHASE = 4.0  # fc.flight.PHASES.index("trajectory")
+
+
+def flight(n=6000, dt_us=10_000):
+    """60 s of trajectory at 100 Hz: the error is 0.10 m north for the first 10 s, 0.02 m east after."""
+    t_us = np.arange(n, dtype=np.int64) * dt_us
+    traj_t = t_us * 1e-6
+    truth = np.zeros((n, len(TRUTH_FIELDS)))
+    internals = np.zeros((n, len(INTERNAL_FIELDS)))
+    col = {f: i for i, f in enumerate(TRUTH_FIELDS)}
+    icol = {f: i for i, f in enumerate(INTERNAL_FIELDS)}
+    truth[:, col["q_w"]] = 1.0
+    early = traj_t < 10.0
+    truth[early, col["p_n"]] = 0.10
+    truth[~early, col["p_e"]] = 0.02
+    internals[:, icol["phase"]] = TRAJ_PHASE
+    internals[:, icol["traj_t"]] = traj_t
+    # sw_x flips sign every sample (100 per s); sw_y every 10th (10 per s), with a zero that is not a flip
+    internals[:, icol["sw_x"]] = np.where(np.arange(n) % 2 == 0, 1.2, -1.2)
+    internals[:, icol["sw_y"]] = np.where((np.arange(n) // 10) % 2 == 0, 0.5, -0.5)
+    internals[5, icol["sw_y"]] = 0.0
+    # u0 ramps at 0.01 per s, u1 at -0.03 per s; u2, u3 constant: mean |du/dt| = 0.01
+    internals[:, icol["u0"]] = 0.5 + 0.01 * traj_t
+    internals[:, icol["u1"]] = 0.5 - 0.03 * traj_t
+    internals[:, icol["u2"]] = internals[:, icol["u3"]] = 0.5
+    return Series(t_us, TRUTH_FIELDS, truth), Series(t_us, INTERNAL_FIELDS, internals)
+
+
+def test_three_windows_whole_transient_and_steady():
+    m = compute_metrics(*flight(), None, 1.0, 1.2)
+    tr = m["tracking"]
+    assert tr["transient"]["peak_m"]["horizontal"] == pytest.approx(0.10)
+    assert tr["transient"]["rms_m"]["x"] == pytest.approx(0.10) and tr["transient"]["to_trajectory_s"] < 10.0
+    assert tr["steady"]["rms_m"]["horizontal"] == pytest.approx(0.02)
+    assert tr["steady"]["from_trajectory_s"] == pytest.approx(10.0)
+    whole = math.sqrt((1000 * 0.10**2 + 5000 * 0.02**2) / 6000)
+    assert tr["whole"]["rms_m"]["horizontal"] == pytest.approx(whole)
+    assert tr["whole"]["peak_m"]["horizontal"] == pytest.approx(0.10)
+    # the headline keys stay the steady window's
+    assert m["tracking_rms_m"]["horizontal"] == pytest.approx(0.02)
+    assert m["tracking_max_m"]["horizontal"] == pytest.approx(0.02)
+
+
+def test_chattering_counts_sign_changes_and_actuator_rates():
+    ch = compute_metrics(*flight(), None, 1.0, 1.2)["chattering"]
+    span = 59.99
+    assert ch["switching_rate_hz"]["x"] == pytest.approx(5999 / span)
+    assert ch["switching_rate_hz"]["y"] == pytest.approx(599 / span)  # the zero at sample 5 is skipped, not counted
+    assert ch["actuator_activity_per_s"] == pytest.approx(0.01)
+
+
+def test_no_trajectory_gives_nan_not_an_error():
+    truth, internals = flight(100)
+    internals.values[:, INTERNAL_FIELDS.index("phase")] = 0.0
+    m = compute_metrics(truth, internals, None, 1.0, 1.2)
+    assert m["tracking"]["whole"]["samples"] == 0 and math.isnan(m["tracking"]["whole"]["rms_m"]["horizontal"])
+    assert math.isnan(m["chattering"]["switching_rate_hz"]["x"]) and math.isnan(m["chattering"]["actuator_activity_per_s"])
