@@ -10,6 +10,8 @@ YAML file's comments.
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -113,6 +115,41 @@ def shipped_vehicles() -> tuple[str, ...]:
 
 
 BUILTIN_VEHICLES = shipped_vehicles()
+
+
+@dataclass(frozen=True)
+class VehicleScale:
+    """Factors on a vehicle file's values. As `fc.model`: the fc's model of the vehicle is not the vehicle
+    (its mass, inertia and rotor coefficients are off, as a real model's are); as `plant.vehicle_scale`:
+    the vehicle flown is not its file (motors slower than the datasheet, say)."""
+
+    mass_scale: float = spec(1.0, gt=0.0, le=10.0, doc="mass")
+    inertia_scale: float = spec(1.0, gt=0.0, le=10.0, doc="inertia tensor (principal moments and products)")
+    thrust_coefficient_scale: float = spec(1.0, gt=0.0, le=10.0, doc="rotor thrust coefficient k_f")
+    torque_coefficient_scale: float = spec(1.0, ge=0.0, le=10.0, doc="rotor reaction torque coefficient k_m")
+    motor_time_constant_scale: float = spec(1.0, gt=0.0, le=100.0, doc="motor lag, speeding up and slowing down")
+
+    @property
+    def identity(self) -> bool:
+        return all(getattr(self, f.name) == 1.0 for f in dataclasses.fields(self))
+
+    def apply(self, v: "Vehicle", where: str) -> "Vehicle":
+        """The vehicle with these factors applied; ConfigError naming `where` if the result cannot fly."""
+        if self.identity:
+            return v
+        i = self.inertia_scale
+        try:
+            return dataclasses.replace(
+                v, name=f"{v.name} (scaled by {where})", mass_kg=v.mass_kg * self.mass_scale,
+                inertia_kgm2=tuple(x * i for x in v.inertia_kgm2),
+                inertia_products_kgm2=tuple(x * i for x in v.inertia_products_kgm2),
+                thrust_coefficient_n_per_rad2_s2=v.thrust_coefficient_n_per_rad2_s2 * self.thrust_coefficient_scale,
+                torque_coefficient_nm_per_rad2_s2=v.torque_coefficient_nm_per_rad2_s2 * self.torque_coefficient_scale,
+                motor_time_constant_up_s=v.motor_time_constant_up_s * self.motor_time_constant_scale,
+                motor_time_constant_down_s=v.motor_time_constant_down_s * self.motor_time_constant_scale,
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {v.name} scaled so is not a vehicle that flies: {exc}") from None
 
 
 def load_vehicle(name_or_path: str | Path, key: str = "vehicle") -> Vehicle:

@@ -9,6 +9,7 @@ realtime, in fc/app.py) owns time; this class only receives it.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -19,14 +20,15 @@ from common.geodesy import Home, Origin
 from fc.controller import AttitudeGains, ControlOutput, PaperController
 from fc.estimator import Estimate, Estimator, EstimatorConfig
 from fc.battery import Battery
-from fc.commander import LANDED_ON_GROUND, Commander
+from fc.commander import LANDED_IN_AIR, LANDED_ON_GROUND, Commander
 from fc.flight import PHASES, FlightConfig, Setpoint
 from fc.gains import GainCheck, check_sliding_gains
 from fc.health import Health, HealthReport
 from fc.mixer import Mixer
+from fc.thrust_effectiveness import ThrustEffectiveness
 from fc.params import ParameterStore
 from fc.simsensors import SimulatedSensorsConfig
-from common.vehicle import Vehicle, load_vehicle
+from common.vehicle import Vehicle, VehicleScale, load_vehicle
 
 log = logging.getLogger("quadsitl.fc")
 
@@ -60,6 +62,14 @@ class FcConfig:
                                        "first good fix the plant sends (GPS or HIL_STATE_QUATERNION), as PX4 does")
     timing: FcTimingConfig = spec(default_factory=FcTimingConfig)
     simulated_sensors: SimulatedSensorsConfig = spec(default_factory=SimulatedSensorsConfig)
+    model: VehicleScale = spec(default_factory=VehicleScale, doc="the fc's model against its vehicle file: e.g. "
+                                                                   "mass_scale 1.2 for a model 20 % heavier than the vehicle")
+
+    def __post_init__(self) -> None:
+        if self.model.motor_time_constant_scale != 1.0:
+            raise ConfigError("fc.model.motor_time_constant_scale: the fc's model has no motor lag (the paper's motors "
+                              "answer at once); make the plant's motors slower with "
+                              "plant.vehicle_scale.motor_time_constant_scale")
 
 
 def build_fc_config(section) -> FcConfig:
@@ -68,7 +78,7 @@ def build_fc_config(section) -> FcConfig:
     if params is not None and not isinstance(params, dict):
         raise ConfigError("fc.params: must be a mapping of NAME: value")
     cfg = build(FcConfig, data, "fc")
-    return FcConfig(cfg.vehicle, params, cfg.home, cfg.timing, cfg.simulated_sensors)
+    return dataclasses.replace(cfg, params=params)
 
 
 class TickResult(NamedTuple):
@@ -96,6 +106,9 @@ class FlightComputer:
             gps_pos_noise_m=params["EST_GPS_P_NOISE"], gps_vel_noise_m_s=params["EST_GPS_V_NOISE"],
         ))
         self.mixer = Mixer(vehicle)
+        self.thrust_gain = ThrustEffectiveness()  # MPC_USE_HTE: the vehicle's thrust against the model's
+        self._produced_thrust_n: float | None = None  # the model's collective of the last tick's mix
+        self._hte_t_us = -1
         inertia = [float(v) for v in vehicle.inertia_matrix.ravel()]
         self.controller = PaperController(vehicle.mass_kg, inertia, params.controller_gains())
         self.commander = Commander(flight, params, plan=flight.auto_start)
@@ -163,11 +176,30 @@ class FlightComputer:
                 ctrl = self.controller.attitude(est, sp.attitude, self.mixer.f_max * self.mixer.n, gains)
             else:
                 ctrl = self.controller.update(est, sp.ref, sp.yaw_rad, sp.yaw_rate_rad_s)
-            controls = self.mixer.mix(ctrl.thrust_n, ctrl.torque_frd_nm, self.params["MIX_MODE"]).controls
+            thrust = ctrl.thrust_n
+            if self.params["MPC_USE_HTE"]:
+                self._learn_thrust(t_us)
+                thrust /= self.thrust_gain.r  # what the vehicle makes is then what the model meant
+            mixed = self.mixer.mix(thrust, ctrl.torque_frd_nm, self.params["MIX_MODE"])
+            controls = mixed.controls
+            self._produced_thrust_n = mixed.thrust_n
+        if not sp.armed:
+            self._produced_thrust_n = None
         level = self.battery.state.level
         if self.battery.step(t_us, controls, sp.armed).level != level:
             self.commander.battery_level(self.battery.state.level, t)
         return TickResult(controls, sp.armed, sp, ctrl, est, nav)
+
+
+    def _learn_thrust(self, t_us: int) -> None:
+        """The accelerometer's specific force against what the last tick's collective should have made
+        (fc/thrust_effectiveness.py); airborne only."""
+        accel = self.estimator.accel_frd
+        last, self._hte_t_us = self._hte_t_us, t_us
+        if (accel is None or self._produced_thrust_n is None or last < 0
+                or self.commander.landed_state != LANDED_IN_AIR):
+            return
+        self.thrust_gain.update(-accel[2], self._produced_thrust_n / self.vehicle.mass_kg, (t_us - last) * 1e-6)
 
 
 def internals_of(tick: TickResult) -> tuple[float, ...]:
@@ -193,13 +225,15 @@ def internals_of(tick: TickResult) -> tuple[float, ...]:
 
 def fc_vehicle(scenario: dict, vehicle_arg: str | None = None) -> Vehicle:
     """The fc's vehicle model: `--vehicle`, else the scenario's `fc.vehicle`, else its top-level `vehicle`
-    (the plant's), else paper-plus. A refusal names the key it came from."""
+    (the plant's), else paper-plus; then scaled by `fc.model`. A refusal names the key it came from."""
     fc_cfg = build_fc_config(scenario.get("fc"))
     if vehicle_arg:
-        return load_vehicle(vehicle_arg, "--vehicle")
-    if fc_cfg.vehicle:
-        return load_vehicle(fc_cfg.vehicle, "fc.vehicle")
-    return load_vehicle(scenario.get("vehicle") or "paper-plus", "vehicle")
+        vehicle = load_vehicle(vehicle_arg, "--vehicle")
+    elif fc_cfg.vehicle:
+        vehicle = load_vehicle(fc_cfg.vehicle, "fc.vehicle")
+    else:
+        vehicle = load_vehicle(scenario.get("vehicle") or "paper-plus", "vehicle")
+    return fc_cfg.model.apply(vehicle, "fc.model")
 
 
 def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> FlightComputer:

@@ -212,6 +212,7 @@ class Estimator:
     def __init__(self, cfg: EstimatorConfig) -> None:
         self.cfg = cfg
         self.dt = 1.0 / cfg.imu_rate_hz
+        self.accel_frd: tuple[float, float, float] | None = None
         steps_pose = max(1, int(round(cfg.imu_rate_hz / cfg.pose_rate_hz)))
         steps_gps = max(1, int(round(cfg.imu_rate_hz / cfg.gps_rate_hz)))
         steps_baro = max(1, int(round(cfg.imu_rate_hz / cfg.baro_rate_hz)))
@@ -290,6 +291,7 @@ class Estimator:
         gb = self.gyro_bias
         wx, wy, wz = r.gyro_frd[0] - gb[0], r.gyro_frd[1] - gb[1], r.gyro_frd[2] - gb[2]
         self.rates = (wx, wy, wz)
+        self.accel_frd = r.accel_frd  # the latest specific force (fc/thrust_effectiveness.py reads it)
         qw, qx, qy, qz = self.quat
         if dt > 0.0:  # q <- q * exp(w dt / 2), written out (this runs at the IMU rate)
             angle = math.sqrt(wx * wx + wy * wy + wz * wz) * dt

@@ -42,7 +42,8 @@ def build_simulator(vehicle_arg: str | None, scenario: dict, seed: int) -> Simul
     """The Simulator a scenario describes (vehicle from --config, else the scenario's, else paper-plus)."""
     vehicle = (load_vehicle(vehicle_arg, "--config") if vehicle_arg
                else load_vehicle(scenario.get("vehicle") or "paper-plus", "vehicle"))
-    return Simulator(vehicle, build_plant_config(scenario.get("plant")), seed)
+    cfg = build_plant_config(scenario.get("plant"))
+    return Simulator(cfg.vehicle_scale.apply(vehicle, "plant.vehicle_scale"), cfg, seed)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -7,6 +7,7 @@ from typing import Any, Literal
 
 from common.config import ConfigError, build, spec
 from common.geodesy import Home
+from common.vehicle import VehicleScale
 from plant.disturbance import DisturbanceConfig, build_disturbance
 from plant.failures import FailureConfig, build_failures
 from plant.sensors import SensorSuiteConfig
@@ -63,6 +64,8 @@ class PlantConfig:
     link_impairments: LinkImpairmentConfig = spec(default_factory=LinkImpairmentConfig)
     realtime: RealtimeConfig = spec(default_factory=RealtimeConfig)
     timing: TimingConfig = spec(default_factory=TimingConfig)
+    vehicle_scale: VehicleScale = spec(default_factory=VehicleScale, doc="the vehicle flown against its file: e.g. "
+                                                                          "motor_time_constant_scale 2 for motors twice as slow")
     disturbances: tuple[Any, ...] = field(default=())  # built by build_plant_config
     failures: tuple[FailureConfig, ...] = field(default=())  # injected failures (plant/failures.py), likewise
 

@@ -221,3 +221,23 @@ def test_switching_functions():
     axis = SlidingModeAxis(3.0, 6.5, 4.5, 1.2, "saturation", 0.5)
     out = axis.update(0.1, 0.0, 0.0, 0.0)
     assert out.s == pytest.approx(0.3) and out.switching == pytest.approx(-1.2 * 0.6)
+
+
+def test_thrust_effectiveness_learns_the_models_error_and_ignores_what_it_cannot_judge():
+    from fc.thrust_effectiveness import ThrustEffectiveness
+
+    rng = np.random.default_rng(5)
+    hte = ThrustEffectiveness()
+    true_r = 1.2 / 0.9  # a model 20 % heavier than the vehicle, with 10 % less thrust per rotor speed
+    for _ in range(1000):  # 4 s at 250 Hz, hover with the accelerometer's noise
+        predicted = 9.81 + rng.normal(0.0, 0.5)
+        hte.update(true_r * predicted + rng.normal(0.0, 0.07), predicted, 0.004)
+    assert hte.r == pytest.approx(true_r, abs=0.005)
+    r = hte.r
+    hte.update(50.0, 0.2, 0.004)  # almost no thrust asked (on the ground, or falling): not judged
+    hte.update(float("nan"), 9.81, 0.004)
+    hte.update(9.81, 9.81, 0.0)
+    assert hte.r == r
+    for _ in range(2000):
+        hte.update(40.0, 9.81, 0.004)  # nonsense readings cannot drive it past a factor 2
+    assert hte.r == 2.0

@@ -84,7 +84,9 @@ def test_parameter_protocol(flying):
 
     ground.send(ground.mav.param_set_encode(1, 1, b"SMC_RHO", 0.8, mavlink.MAV_PARAM_TYPE_REAL32))
     got = answer("SMC_RHO")
-    assert got[-1].param_value == pytest.approx(0.8)
+    # the echo (a STATUSTEXT of the same tick may come after it in the same read)
+    assert [m.param_value for m in got if m.get_type() == "PARAM_VALUE" and m.param_id == "SMC_RHO"][-1] == \
+        pytest.approx(0.8)
     assert json.loads(params_file.read_text()) == {"SMC_RHO": pytest.approx(0.8)}  # persisted: only what was set
     ground.send(ground.mav.param_set_encode(1, 1, b"SMC_RHO", math.nan, mavlink.MAV_PARAM_TYPE_REAL32))
     got = answer("SMC_RHO")

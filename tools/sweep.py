@@ -8,7 +8,9 @@ interrupted sweep resumes from the rows it has: a point with a row (done or fail
 
 Keys are scenario keys as `fly --set` takes them, or these short names:
 `smc.rho` (SMC_RHO), `smc.phi` (SMC_PHI), `smc.switch` (SMC_SWITCH), `smc.k1..k3`,
-`disturbance.L` (the paper disturbance's bound, with its flat at 0.6 L as in the paper's Fig. 3).
+`disturbance.L` (the paper disturbance's bound, with its flat at 0.6 L as in the paper's Fig. 3),
+`model.mass`, `model.inertia`, `model.kf`, `model.km` (the fc's model against the vehicle: fc.model.*_scale),
+`plant.motor_lag` (the plant's motor lag against its file).
 
 Python API, for tests: `sweep(scenario, [Axis.parse("smc.rho=0.4,1.2")], ...) -> SweepResult`.
 """
@@ -37,6 +39,9 @@ ALIASES = {
     "smc.switch": ["fc.params.SMC_SWITCH={v}"], "smc.k1": ["fc.params.SMC_K1={v}"],
     "smc.k2": ["fc.params.SMC_K2={v}"], "smc.k3": ["fc.params.SMC_K3={v}"],
     "disturbance.L": ["plant.disturbances.0.bound_L={v}", "plant.disturbances.0.offset={offset}"],
+    "model.mass": ["fc.model.mass_scale={v}"], "model.inertia": ["fc.model.inertia_scale={v}"],
+    "model.kf": ["fc.model.thrust_coefficient_scale={v}"], "model.km": ["fc.model.torque_coefficient_scale={v}"],
+    "plant.motor_lag": ["plant.vehicle_scale.motor_time_constant_scale={v}"],
 }
 METRIC_COLUMNS = ("tracking_rms_m", "tracking_max_m", "transient_peak_m", "whole_rms_m", "final_error_m", "diverged",
                   "s_rms", "switching_rate_hz", "actuator_activity_per_s", "max_tilt_deg", "sim_seconds", "wall_seconds")
