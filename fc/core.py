@@ -104,6 +104,7 @@ class FlightComputer:
         self.estimator = Estimator(EstimatorConfig(
             imu_rate_hz=250.0, att_gain=params["EST_ATT_GAIN"], mag_declination_rad=math.radians(params["EST_MAG_DECL"]),
             gps_pos_noise_m=params["EST_GPS_P_NOISE"], gps_vel_noise_m_s=params["EST_GPS_V_NOISE"],
+            gyro_cutoff_hz=params["IMU_GYRO_CUTOFF"],
         ))
         self.mixer = Mixer(vehicle)
         self.thrust_gain = ThrustEffectiveness()  # MPC_USE_HTE: the vehicle's thrust against the model's

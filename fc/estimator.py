@@ -26,6 +26,19 @@ Design (the fc uses this estimate by default; `EST_SOURCE = 1` feeds ground trut
   agrees with itself and so never resets anything. A reading stamped more than `max_lead_s` after
   the newest IMU sample is refused: one future stamp must not make a source look fresh for good.
 
+- **The controller's rates** are the gyro less its bias, low-passed (fc/rate_filter.py, IMU_GYRO_CUTOFF);
+  propagation integrates the raw gyro.
+
+Where Case I's error comes from (paper-case1, seed 0, steady horizontal RMS, each source switched alone;
+`quadsitl fly paper-case1 --set ...`): the controller on the true state and the true rates flies 0.81 cm.
+Fed the true state but the gyro's rates (EST_SOURCE = 1, as PX4 takes rates from the gyro), 2.25 cm: the
+gyro's noise, through the rates the SMC's jerk error e4 is built from, costs 1.4 cm. This estimator instead
+of the true state, 2.31 cm: position, velocity and attitude estimation together cost 0.06 cm (pose latency
+compensation, the rewind and replay of stored accelerations, the attitude error against an IMU-step
+attitude and the NED accelerometer-bias model cannot cost more than that between them). Low-passing the
+controller's rates: 10 Hz 1.75 cm, 15 Hz 1.56, 20 Hz 1.51, 30 Hz 1.53, 40 Hz (PX4's default) 1.60, 60 Hz 1.75;
+the filter's lag wins below 20 Hz.
+
 Inputs are typed samples (`ImuReading`, `PoseReading`, ...) that the wire layer makes from MAVLink;
 nothing here knows about sockets or clocks.
 """
@@ -48,6 +61,7 @@ from common.rotation import (
     quat_normalize,
     rotate_body_to_ned,
 )
+from fc.rate_filter import RateFilter
 
 GRAVITY_M_S2 = 9.81
 HISTORY_S = 0.5
@@ -140,6 +154,7 @@ class Estimate(NamedTuple):
 @dataclass(frozen=True)
 class EstimatorConfig:
     imu_rate_hz: float = 250.0
+    gyro_cutoff_hz: float = 0.0  # low-pass on the rates the controller sees (IMU_GYRO_CUTOFF; 0: none)
     accel_noise_m_s2: float = 0.07  # per IMU sample, as the filter assumes it
     accel_bias_walk: float = 0.006  # m/s^2/sqrt(s)
     pose_rate_hz: float = 100.0
@@ -212,6 +227,7 @@ class Estimator:
     def __init__(self, cfg: EstimatorConfig) -> None:
         self.cfg = cfg
         self.dt = 1.0 / cfg.imu_rate_hz
+        self.rate_filter = RateFilter(cfg.imu_rate_hz, cfg.gyro_cutoff_hz)
         self.accel_frd: tuple[float, float, float] | None = None
         steps_pose = max(1, int(round(cfg.imu_rate_hz / cfg.pose_rate_hz)))
         steps_gps = max(1, int(round(cfg.imu_rate_hz / cfg.gps_rate_hz)))
@@ -290,7 +306,7 @@ class Estimator:
             dt = min(dt, 0.05)
         gb = self.gyro_bias
         wx, wy, wz = r.gyro_frd[0] - gb[0], r.gyro_frd[1] - gb[1], r.gyro_frd[2] - gb[2]
-        self.rates = (wx, wy, wz)
+        self.rates = self.rate_filter.apply((wx, wy, wz))  # the controller's rates; propagation uses the raw ones
         self.accel_frd = r.accel_frd  # the latest specific force (fc/thrust_effectiveness.py reads it)
         qw, qx, qy, qz = self.quat
         if dt > 0.0:  # q <- q * exp(w dt / 2), written out (this runs at the IMU rate)

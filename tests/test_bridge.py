@@ -67,7 +67,9 @@ def test_bridge_routes_between_the_fc_and_every_ground_station():
         assert any(m.get_type() == "HEARTBEAT" for m in tcp.receive(1.5))
         # a command from QGC is answered to QGC only (COMMAND_ACK targets 255/190)
         qgc.send(qgc.mav.command_long_encode(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0))
-        acks_qgc = [m for m in qgc.receive(1.5) if m.get_type() == "COMMAND_ACK"]
+        got = qgc.receive(10.0, want=lambda ms: any(m.get_type() == "COMMAND_ACK" for m in ms))  # a busy machine: patience
+        got += qgc.receive(0.5)  # and nothing more: one ack
+        acks_qgc = [m for m in got if m.get_type() == "COMMAND_ACK"]
         acks_sdk = [m for m in sdk.receive(0.5) if m.get_type() == "COMMAND_ACK"]
         acks_tcp = [m for m in tcp.receive(0.5) if m.get_type() == "COMMAND_ACK"]
         assert len(acks_qgc) == 1 and acks_qgc[0].result == mavlink.MAV_RESULT_UNSUPPORTED

@@ -152,3 +152,26 @@ def test_gps_aided_tilt_removes_an_attitude_error_the_accelerometer_cannot_see()
     assert final_roll(**{**off, "gps_tilt_gain": EstimatorConfig().gps_tilt_gain}) < 1.0
     assert final_roll(**{**off, "gps_bias_tilt_gain": EstimatorConfig().gps_bias_tilt_gain}) < 0.1
     assert final_roll() < 0.1
+
+
+def test_rate_low_pass_is_a_butterworth_at_its_cutoff():
+    """PX4's LowPassFilter2p: unity at DC, -3 dB at the cutoff, -12 dB per octave beyond; settled from the
+    first sample; 0 Hz passes through; a NaN sample does not poison it."""
+    import math
+
+    from fc.rate_filter import LowPass2p, RateFilter
+
+    def gain(freq_hz: float, fs: float = 250.0, fc: float = 20.0) -> float:
+        f = LowPass2p(fs, fc)
+        xs = [math.sin(2 * math.pi * freq_hz * k / fs) for k in range(4000)]
+        ys = [f.apply(x) for x in xs]
+        return max(abs(y) for y in ys[2000:])
+
+    assert gain(0.5) == pytest.approx(1.0, abs=0.01)
+    assert gain(20.0) == pytest.approx(1 / math.sqrt(2), abs=0.02)
+    assert gain(60.0) < 0.15
+    f = LowPass2p(250.0, 20.0)
+    assert f.apply(0.7) == pytest.approx(0.7) and f.apply(0.7) == pytest.approx(0.7)
+    assert math.isnan(f.apply(math.nan))  # a NaN is passed on, not kept in the filter's state
+    assert f.apply(0.3) == pytest.approx(0.3)  # restarted, settled, on the next finite sample
+    assert LowPass2p(250.0, 0.0).apply(1.5) == 1.5 and RateFilter(250.0, 0.0).apply((1.0, 2.0, 3.0)) == (1.0, 2.0, 3.0)
