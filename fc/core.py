@@ -25,6 +25,7 @@ from fc.flight import PHASES, FlightConfig, Setpoint
 from fc.gains import GainCheck, check_sliding_gains
 from fc.health import Health, HealthReport
 from fc.mixer import Mixer
+from fc.rate_observer import RateObserver
 from fc.thrust_effectiveness import ThrustEffectiveness
 from fc.params import ParameterStore
 from fc.simsensors import SimulatedSensorsConfig
@@ -102,10 +103,12 @@ class FlightComputer:
         self.params = params
         self.home = home
         self.estimator = Estimator(EstimatorConfig(
-            imu_rate_hz=250.0, att_gain=params["EST_ATT_GAIN"], mag_declination_rad=math.radians(params["EST_MAG_DECL"]),
+            imu_rate_hz=params["EST_IMU_RATE"], att_gain=params["EST_ATT_GAIN"], mag_declination_rad=math.radians(params["EST_MAG_DECL"]),
             gps_pos_noise_m=params["EST_GPS_P_NOISE"], gps_vel_noise_m_s=params["EST_GPS_V_NOISE"],
             gyro_cutoff_hz=params["IMU_GYRO_CUTOFF"],
         ))
+        if params["EST_RATE_OBS"]:
+            self.estimator.rate_observer = RateObserver(tuple(vehicle.inertia_kgm2), vehicle.motor_time_constant_up_s)
         self.mixer = Mixer(vehicle)
         self.thrust_gain = ThrustEffectiveness()  # MPC_USE_HTE: the vehicle's thrust against the model's
         self._produced_thrust_n: float | None = None  # the model's collective of the last tick's mix
@@ -182,10 +185,14 @@ class FlightComputer:
                 self._learn_thrust(t_us)
                 thrust /= self.thrust_gain.r  # what the vehicle makes is then what the model meant
             mixed = self.mixer.mix(thrust, ctrl.torque_frd_nm, self.params["MIX_MODE"])
+            if self.estimator.rate_observer is not None:
+                self.estimator.rate_observer.torque_cmd = ctrl.torque_frd_nm
             controls = mixed.controls
             self._produced_thrust_n = mixed.thrust_n
         if not sp.armed:
             self._produced_thrust_n = None
+            if self.estimator.rate_observer is not None:
+                self.estimator.rate_observer.torque_cmd = (0.0, 0.0, 0.0)
         level = self.battery.state.level
         if self.battery.step(t_us, controls, sp.armed).level != level:
             self.commander.battery_level(self.battery.state.level, t)
@@ -247,6 +254,13 @@ def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> Flig
     vehicle = fc_vehicle(scenario, vehicle_arg)
     params = ParameterStore(fc_cfg.params)
     home = Origin(fc_cfg.home, fixed=True) if fc_cfg.home is not None else Origin()
+    if "EST_IMU_RATE" not in (fc_cfg.params or {}):  # the scenario's IMU (as the vehicle, the plant's by default)
+        imu_hz = (((scenario.get("plant") or {}).get("sensors") or {}).get("imu") or {}).get("rate_hz")
+        if imu_hz is not None:
+            try:
+                params.set("EST_IMU_RATE", imu_hz)
+            except ConfigError as exc:
+                raise ConfigError(f"plant.sensors.imu.rate_hz, as the fc's EST_IMU_RATE: {exc}") from None
     fc = FlightComputer(vehicle, params, flight, home, fc_cfg.timing, fc_cfg.simulated_sensors)
     if "MPC_THR_HOVER" not in (fc_cfg.params or {}):  # the model's hover thrust, unless the scenario says otherwise
         hover = vehicle.mass_kg * 9.81 / (fc.mixer.f_max * fc.mixer.n)

@@ -26,18 +26,20 @@ Design (the fc uses this estimate by default; `EST_SOURCE = 1` feeds ground trut
   agrees with itself and so never resets anything. A reading stamped more than `max_lead_s` after
   the newest IMU sample is refused: one future stamp must not make a source look fresh for good.
 
-- **The controller's rates** are the gyro less its bias, low-passed (fc/rate_filter.py, IMU_GYRO_CUTOFF);
-  propagation integrates the raw gyro.
+- **The controller's rates** are the gyro less its bias, raw, low-passed (fc/rate_filter.py,
+  IMU_GYRO_CUTOFF) or observed from the gyro and the commanded torque (fc/rate_observer.py,
+  EST_RATE_OBS = 1, as the paper scenarios fly); propagation integrates the raw gyro.
 
 Where Case I's error comes from (paper-case1, seed 0, steady horizontal RMS, each source switched alone;
 `quadsitl fly paper-case1 --set ...`): the controller on the true state and the true rates flies 0.81 cm.
 Fed the true state but the gyro's rates (EST_SOURCE = 1, as PX4 takes rates from the gyro), 2.25 cm: the
 gyro's noise, through the rates the SMC's jerk error e4 is built from, costs 1.4 cm. This estimator instead
-of the true state, 2.31 cm: position, velocity and attitude estimation together cost 0.06 cm (pose latency
-compensation, the rewind and replay of stored accelerations, the attitude error against an IMU-step
-attitude and the NED accelerometer-bias model cannot cost more than that between them). Low-passing the
-controller's rates: 10 Hz 1.75 cm, 15 Hz 1.56, 20 Hz 1.51, 30 Hz 1.53, 40 Hz (PX4's default) 1.60, 60 Hz 1.75;
-the filter's lag wins below 20 Hz.
+of the true state, 2.31 cm: position, velocity and attitude estimation together cost 0.06 cm, so pose
+latency compensation, the rewind and replay of stored accelerations, the attitude error taken against an
+IMU-step attitude and the NED accelerometer-bias model cannot cost more than that between them (they were
+not switched one by one). Low-passing the controller's rates: 10 Hz 1.75 cm, 15 Hz 1.56, 20 Hz 1.51,
+30 Hz 1.53, 40 Hz (PX4's default) 1.60, 60 Hz 1.75: the filter's lag wins below 20 Hz. The rate observer
+(no lag, the noise filtered through the model): 0.73 cm (0.66 cm at seed 7); with the true state 0.88 cm.
 
 Inputs are typed samples (`ImuReading`, `PoseReading`, ...) that the wire layer makes from MAVLink;
 nothing here knows about sockets or clocks.
@@ -228,6 +230,7 @@ class Estimator:
         self.cfg = cfg
         self.dt = 1.0 / cfg.imu_rate_hz
         self.rate_filter = RateFilter(cfg.imu_rate_hz, cfg.gyro_cutoff_hz)
+        self.rate_observer = None  # fc/rate_observer.py, set by the fc when EST_RATE_OBS = 1
         self.accel_frd: tuple[float, float, float] | None = None
         steps_pose = max(1, int(round(cfg.imu_rate_hz / cfg.pose_rate_hz)))
         steps_gps = max(1, int(round(cfg.imu_rate_hz / cfg.gps_rate_hz)))
@@ -306,7 +309,10 @@ class Estimator:
             dt = min(dt, 0.05)
         gb = self.gyro_bias
         wx, wy, wz = r.gyro_frd[0] - gb[0], r.gyro_frd[1] - gb[1], r.gyro_frd[2] - gb[2]
-        self.rates = self.rate_filter.apply((wx, wy, wz))  # the controller's rates; propagation uses the raw ones
+        if self.rate_observer is not None:  # the controller's rates; propagation uses the raw ones
+            self.rates = self.rate_observer.update((wx, wy, wz), dt)
+        else:
+            self.rates = self.rate_filter.apply((wx, wy, wz))
         self.accel_frd = r.accel_frd  # the latest specific force (fc/thrust_effectiveness.py reads it)
         qw, qx, qy, qz = self.quat
         if dt > 0.0:  # q <- q * exp(w dt / 2), written out (this runs at the IMU rate)

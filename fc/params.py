@@ -39,8 +39,12 @@ PARAMS: tuple[Param, ...] = (
     Param("SMC_K3", "float", round(_K3, 6), 0.0, 1000.0, "1/s", "sliding surface gain on the acceleration error"),
     Param("SMC_RHO", "float", 1.2, 0.0, 100.0, "m/s^4", "switching gain rho (Table I: 1.2); needs rho > L"),
     Param("SMC_SWITCH", "int", 0, 0, 2, "", "switching function: 0 sign (the paper's), 1 saturation, 2 tanh"),
+    Param("EST_IMU_RATE", "float", 250.0, 10.0, 8000.0, "Hz", "the IMU rate the estimator's gains and the rate "
+          "filter are designed for, read at start (default: the scenario's plant.sensors.imu.rate_hz)"),
     Param("IMU_GYRO_CUTOFF", "float", 0.0, 0.0, 1000.0, "Hz", "low-pass cutoff of the body rates the controller "
           "sees (PX4's; fc/rate_filter.py), read at start; 0: unfiltered"),
+    Param("EST_RATE_OBS", "int", 0, 0, 1, "", "the controller's rates from the gyro and the commanded torque "
+          "(fc/rate_observer.py) instead of the low-passed gyro; read at start"),
     Param("MPC_USE_HTE", "int", 0, 0, 1, "", "learn the thrust the vehicle makes against the model's in flight "
           "(PX4's hover-thrust estimation, fc/thrust_effectiveness.py); 0: the paper's eq. 17 as it stands"),
     Param("MIX_MODE", "int", 0, 0, 1, "", "mixer saturation: 0 thrust priority (collective kept), "

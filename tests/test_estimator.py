@@ -175,3 +175,49 @@ def test_rate_low_pass_is_a_butterworth_at_its_cutoff():
     assert math.isnan(f.apply(math.nan))  # a NaN is passed on, not kept in the filter's state
     assert f.apply(0.3) == pytest.approx(0.3)  # restarted, settled, on the next finite sample
     assert LowPass2p(250.0, 0.0).apply(1.5) == 1.5 and RateFilter(250.0, 0.0).apply((1.0, 2.0, 3.0)) == (1.0, 2.0, 3.0)
+
+
+def test_the_estimator_is_designed_for_the_scenarios_imu_rate():
+    from common.config import ConfigError
+    from common.scenario import read_scenario
+    from fc.core import make_flight_computer
+
+    assert make_flight_computer(read_scenario("paper-case1")).estimator.dt == pytest.approx(1 / 250)
+    fc = make_flight_computer(read_scenario("paper-case1", ["plant.sensors.imu.rate_hz=500"]))
+    assert fc.params["EST_IMU_RATE"] == 500 and fc.estimator.dt == pytest.approx(1 / 500)
+    ours = make_flight_computer(read_scenario("paper-case1", ["plant.sensors.imu.rate_hz=500", "fc.params.EST_IMU_RATE=400"]))
+    assert ours.estimator.dt == pytest.approx(1 / 400)  # the fc's own setting wins
+    with pytest.raises(ConfigError, match="plant.sensors.imu.rate_hz"):
+        make_flight_computer(read_scenario("paper-case1", ["plant.sensors.imu.rate_hz=9000"]))
+
+
+def test_rate_observer_beats_the_gyro_noise_and_learns_an_unexplained_acceleration():
+    """A body turning under a known torque (through a 25 ms motor lag) plus an unknown angular acceleration:
+    the observer's rates are far less noisy than the gyro, without lag, and it learns the unknown part."""
+    import math
+
+    import numpy as np
+
+    from fc.rate_observer import RateObserver
+
+    rng = np.random.default_rng(2)
+    j, tau_m, dt, sigma = (0.03, 0.03, 0.05), 0.025, 0.004, 0.0054
+    obs = RateObserver(j, tau_m, gyro_noise_rad_s=sigma)
+    w, torque, unknown = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], (0.08, -0.05, 0.0)
+    err_obs, err_gyro = [], []
+    for k in range(2500):  # 10 s
+        cmd = (0.002 * math.sin(0.8 * k * dt), 0.001 * math.cos(1.3 * k * dt), 0.0)
+        for i in range(3):  # the truth: the same lag, plus what the observer is not told
+            torque[i] += (1.0 - math.exp(-dt / tau_m)) * (cmd[i] - torque[i])
+            w[i] += (torque[i] / j[i] + unknown[i]) * dt
+        gyro = tuple(x + rng.normal(0.0, sigma) for x in w)
+        obs.torque_cmd = cmd  # what was commanded for the interval this sample ends
+        est = obs.update(gyro, dt)
+        if k > 1000:
+            err_obs.append(est[0] - w[0])
+            err_gyro.append(gyro[0] - w[0])
+    assert np.std(err_obs) < 0.4 * np.std(err_gyro)
+    assert abs(np.mean(err_obs)) < 0.2 * sigma  # no lag: the error has no steady part
+    assert obs.accel[0] == pytest.approx(0.08, abs=0.03) and obs.accel[1] == pytest.approx(-0.05, abs=0.03)
+    before = tuple(obs.rate)
+    assert obs.update((math.nan, 0.0, 0.0), dt) == before  # a bad sample changes nothing

@@ -13,7 +13,7 @@ fc:
   model: {mass_scale: 1.2, inertia_scale: 1.3, thrust_coefficient_scale: 0.9}
   params:
     SMC_RHO: 1.2
-    IMU_GYRO_CUTOFF: 20   # the gyro low-passed for the controller, as an autopilot does (fc/estimator.py: 2.3 -> 1.5 cm)
+    EST_RATE_OBS: 1   # the controller's rates from the gyro and the commanded torque (fc/rate_observer.py; fc/estimator.py: 2.3 -> 0.7 cm)
 flight:
   altitude_m: 5.0
   yaw_deg: 0.0
