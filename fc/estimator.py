@@ -28,10 +28,11 @@ Design (the fc uses this estimate by default; `EST_SOURCE = 1` feeds ground trut
 
 - **The controller's rates** are the gyro less its bias, raw, low-passed (fc/rate_filter.py,
   IMU_GYRO_CUTOFF) or observed from the gyro and the commanded torque (fc/rate_observer.py,
-  EST_RATE_OBS = 1, as the paper scenarios fly); propagation integrates the raw gyro.
+  EST_RATE_OBS = 1; the paper scenarios fly the 20 Hz low-pass); propagation integrates the raw gyro.
 
 Where Case I's error comes from (paper-case1, seed 0, steady horizontal RMS, each source switched alone;
-`quadsitl fly paper-case1 --set ...`): the controller on the true state and the true rates flies 0.81 cm.
+`quadsitl fly paper-case1 --set ...`): the controller on the true state and the true rates flies 0.81 cm
+(measured with the fc patched to take the truth's rates; no key offers that).
 Fed the true state but the gyro's rates (EST_SOURCE = 1, as PX4 takes rates from the gyro), 2.25 cm: the
 gyro's noise, through the rates the SMC's jerk error e4 is built from, costs 1.4 cm. This estimator instead
 of the true state, 2.31 cm: position, velocity and attitude estimation together cost 0.06 cm, so pose
@@ -39,7 +40,9 @@ latency compensation, the rewind and replay of stored accelerations, the attitud
 IMU-step attitude and the NED accelerometer-bias model cannot cost more than that between them (they were
 not switched one by one). Low-passing the controller's rates: 10 Hz 1.75 cm, 15 Hz 1.56, 20 Hz 1.51,
 30 Hz 1.53, 40 Hz (PX4's default) 1.60, 60 Hz 1.75: the filter's lag wins below 20 Hz. The rate observer
-(no lag, the noise filtered through the model): 0.73 cm (0.66 cm at seed 7); with the true state 0.88 cm.
+(no lag, the noise filtered through the model): 0.73 cm (0.66 cm at seed 7); fed the true state instead of
+this estimate, 0.88 cm: with rates this clean the estimate costs nothing measurable (seed to seed the figure
+moves by more).
 
 Inputs are typed samples (`ImuReading`, `PoseReading`, ...) that the wire layer makes from MAVLink;
 nothing here knows about sockets or clocks.

@@ -249,8 +249,12 @@ async def flow_offboard(drone) -> dict:
 
     # position + velocity 50 m ahead for 3 s, then Hold: it stops near where it was, not at the reference
     await drone.offboard.set_position_velocity_ned(PositionNedYaw(50.0, 0.0, -3.0, 0.0), VelocityNedYaw(3.0, 0.0, 0.0, 0.0))
-    await asyncio.sleep(3.0)
-    at_hold = await pv()
+
+    async def at_speed():  # under way (not a fixed sleep: a busy machine may take longer to get there)
+        p = await pv()
+        return p if math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) > 2.6 else None
+
+    at_hold = await wait_for("under way at 2.6 m/s", at_speed, 20.0)
     await drone.action.hold()
 
     async def stopped():

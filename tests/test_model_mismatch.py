@@ -38,8 +38,8 @@ def test_a_bad_scale_is_refused_with_its_key(override, message):
 
 
 def test_paper_mismatch_without_and_with_the_thrust_learnt_in_flight():
-    bare, _ = flight_metrics("paper-mismatch", [], 0)
-    learnt, _ = flight_metrics("paper-mismatch", ["fc.params.MPC_USE_HTE=1"], 0)
+    bare, _ = flight_metrics("paper-mismatch", ["fc.params.MPC_USE_HTE=0"], 0)
+    learnt, _ = flight_metrics("paper-mismatch", [], 0)  # the scenario learns the thrust
     # eq. 17 with the model's mass and thrust: the vehicle climbs by 1.33 of what the PD asks, which has no
     # integral, and settles well above its reference; the horizontal model's G is off by as much
     assert bare["tracking_rms_m"]["z"] > 0.3 and bare["tracking_rms_m"]["horizontal"] > 0.05

@@ -1,6 +1,8 @@
 # The paper's Case I flown with a wrong model: the fc's model of the vehicle is 20 % heavier, has 30 %
 # more inertia and 10 % less thrust per rotor speed than the vehicle it flies, whose motors are twice
-# as slow as its file says (the fc models none). The paper's claim is robustness: rho > L should still track.
+# as slow as its file says (the fc models none). The fc learns the thrust the vehicle makes in flight, as
+# PX4 does (MPC_USE_HTE); the paper's law alone (--set fc.params.MPC_USE_HTE=0) settles 0.6 m above its
+# reference with 8.2 cm of horizontal error: its robustness is to the disturbance, not to a wrong model.
 name: paper-mismatch
 description: "Case I with the fc's model off: mass +20 %, inertia +30 %, thrust coefficient -10 %, motor lag x2"
 vehicle: paper-plus
@@ -13,7 +15,8 @@ fc:
   model: {mass_scale: 1.2, inertia_scale: 1.3, thrust_coefficient_scale: 0.9}
   params:
     SMC_RHO: 1.2
-    EST_RATE_OBS: 1   # the controller's rates from the gyro and the commanded torque (fc/rate_observer.py; fc/estimator.py: 2.3 -> 0.7 cm)
+    MPC_USE_HTE: 1   # the thrust learnt in flight (fc/thrust_effectiveness.py)
+    IMU_GYRO_CUTOFF: 20   # the gyro low-passed for the controller, as an autopilot does (fc/estimator.py: 2.3 -> 1.5 cm)
 flight:
   altitude_m: 5.0
   yaw_deg: 0.0
