@@ -102,6 +102,10 @@ class FlightComputer:
         self.vehicle = vehicle
         self.params = params
         self.home = home
+        cutoff, imu_hz = params["IMU_GYRO_CUTOFF"], params["EST_IMU_RATE"]
+        if cutoff >= 0.5 * imu_hz:  # a digital low-pass cannot cut above half its sample rate
+            raise ConfigError(f"fc.params.IMU_GYRO_CUTOFF: {cutoff:g} Hz is not below half the IMU rate "
+                              f"(EST_IMU_RATE {imu_hz:g} Hz); 0 turns the filter off")
         self.estimator = Estimator(EstimatorConfig(
             imu_rate_hz=params["EST_IMU_RATE"], att_gain=params["EST_ATT_GAIN"], mag_declination_rad=math.radians(params["EST_MAG_DECL"]),
             gps_pos_noise_m=params["EST_GPS_P_NOISE"], gps_vel_noise_m_s=params["EST_GPS_V_NOISE"],
@@ -197,7 +201,6 @@ class FlightComputer:
         if self.battery.step(t_us, controls, sp.armed).level != level:
             self.commander.battery_level(self.battery.state.level, t)
         return TickResult(controls, sp.armed, sp, ctrl, est, nav)
-
 
     def _learn_thrust(self, t_us: int) -> None:
         """The accelerometer's specific force against what the last tick's collective should have made

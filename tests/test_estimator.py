@@ -189,6 +189,8 @@ def test_the_estimator_is_designed_for_the_scenarios_imu_rate():
     assert ours.estimator.dt == pytest.approx(1 / 400)  # the fc's own setting wins
     with pytest.raises(ConfigError, match="plant.sensors.imu.rate_hz"):
         make_flight_computer(read_scenario("paper-case1", ["plant.sensors.imu.rate_hz=9000"]))
+    with pytest.raises(ConfigError, match="IMU_GYRO_CUTOFF: 200 Hz is not below half the IMU rate"):
+        make_flight_computer(read_scenario("paper-case1", ["fc.params.IMU_GYRO_CUTOFF=200"]))
 
 
 def test_rate_observer_beats_the_gyro_noise_and_learns_an_unexplained_acceleration():

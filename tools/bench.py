@@ -14,7 +14,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per measurement (plant)")
     p.add_argument("--runs", type=int, default=3, help="flights to fly (fly); the median is the figure")
     p.add_argument("--count", type=int, default=1_000_000, help="fuzzed packets per target (fuzz; default 10^6)")
-    p.add_argument("--points", type=int, default=0, metavar="N",
+    p.add_argument("--points", type=_points, default=0, metavar="N",
                    help="sweep: instead of the throughput figures, N short points and the client's memory as rows land")
     p.add_argument("--in-process", action="store_true",
                    help="fly: the flight in this one process over the in-memory link; prints the time per frame")
@@ -30,6 +30,17 @@ def _busy_count(text: str) -> int:
         raise argparse.ArgumentTypeError(f"--busy {text!r}: not a whole number") from None
     if not 0 <= n <= 64:
         raise argparse.ArgumentTypeError(f"--busy {n}: outside 0..64")
+    return n
+
+
+def _points(text: str) -> int:
+    """--points: 0 (the throughput bench) or a sweep of 1..100000 points."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--points {text!r}: not a whole number") from None
+    if not 0 <= n <= 100_000:
+        raise argparse.ArgumentTypeError(f"--points {n}: outside 0..100000")
     return n
 
 

@@ -27,6 +27,7 @@ class InProcessFlight:
     fc: FcServer
 
     ground: MemoryLink | None = None  # the ground station's end of the fc's ground link, if asked for
+    _answer: object = None  # what answers each frame (FcServer.answerer on a LockstepTicker), set by from_scenario
 
     @classmethod
     def from_scenario(cls, scenario: dict, seed: int = 0, ground: bool = False, plant_capture=None,
