@@ -22,26 +22,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fly: fly again beside N busy background processes (0..64) and print both figures")
 
 
-def _busy_count(text: str) -> int:
-    """--busy: a whole number of busy processes, 0..64 (more is a fork bomb, not a measurement)."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--busy {text!r}: not a whole number") from None
-    if not 0 <= n <= 64:
-        raise argparse.ArgumentTypeError(f"--busy {n}: outside 0..64")
-    return n
+def _whole(flag: str, lo: int, hi: int):
+    """An argparse type: a whole number in lo..hi for `flag`, refused with its name otherwise."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: not a whole number") from None
+        if not lo <= n <= hi:
+            raise argparse.ArgumentTypeError(f"{flag} {n}: outside {lo}..{hi}")
+        return n
+    return parse
 
 
-def _points(text: str) -> int:
-    """--points: 0 (the throughput bench) or a sweep of 1..100000 points."""
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--points {text!r}: not a whole number") from None
-    if not 0 <= n <= 100_000:
-        raise argparse.ArgumentTypeError(f"--points {n}: outside 0..100000")
-    return n
+_busy_count = _whole("--busy", 0, 64)  # more busy processes is a fork bomb, not a measurement
+_points = _whole("--points", 0, 100_000)  # 0: the throughput bench
 
 
 def bench_scenario() -> dict:
