@@ -28,21 +28,32 @@ Design (the fc uses this estimate by default; `EST_SOURCE = 1` feeds ground trut
 
 - **The controller's rates** are the gyro less its bias, raw, low-passed (fc/rate_filter.py,
   IMU_GYRO_CUTOFF) or observed from the gyro and the commanded torque (fc/rate_observer.py,
-  EST_RATE_OBS = 1; the paper scenarios fly the 20 Hz low-pass); propagation integrates the raw gyro.
+  EST_RATE_OBS = 1, as the paper scenarios fly); propagation integrates the raw gyro.
 
-Where Case I's error comes from (paper-case1, seed 0, steady horizontal RMS, each source switched alone;
-`quadsitl fly paper-case1 --set ...`): the controller on the true state and the true rates flies 0.81 cm
-(measured with the fc patched to take the truth's rates; no key offers that).
-Fed the true state but the gyro's rates (EST_SOURCE = 1, as PX4 takes rates from the gyro), 2.25 cm: the
-gyro's noise, through the rates the SMC's jerk error e4 is built from, costs 1.4 cm. This estimator instead
-of the true state, 2.31 cm: position, velocity and attitude estimation together cost 0.06 cm, so pose
-latency compensation, the rewind and replay of stored accelerations, the attitude error taken against an
-IMU-step attitude and the NED accelerometer-bias model cannot cost more than that between them (they were
-not switched one by one). Low-passing the controller's rates: 10 Hz 1.75 cm, 15 Hz 1.56, 20 Hz 1.51,
-30 Hz 1.53, 40 Hz (PX4's default) 1.60, 60 Hz 1.75: the filter's lag wins below 20 Hz. The rate observer
-(no lag, the noise filtered through the model): 0.73 cm (0.66 cm at seed 7); fed the true state instead of
-this estimate, 0.88 cm: with rates this clean the estimate costs nothing measurable (seed to seed the figure
-moves by more).
+Where Case I's error comes from (paper-case1, steady horizontal RMS; `quadsitl fly paper-case1 --set ...`).
+The controller on the true state and the true rates flies 0.81 cm at seed 0 (measured with the fc patched
+to take the truth's rates; no key offers that). The rates are what cost most: on the raw gyro
+(EST_RATE_OBS = 0) 2.31 cm, fed the true state but the gyro's rates (EST_SOURCE = 1, as PX4 takes rates from
+the gyro) 2.25 cm: the gyro's noise, through the rates the SMC's jerk error e4 is built from, costs 1.4 cm.
+Low-passing them trades that noise for lag: 10 Hz 1.75 cm, 15 Hz 1.56, 20 Hz 1.51, 30 Hz 1.53, 40 Hz (PX4's
+default) 1.60, 60 Hz 1.75. The rate observer has no lag and filters the noise through the model: 0.73 cm.
+
+The estimator's own suspects, each switched alone with the observer's rates (seeds 0-4, mean steady RMS;
+the baseline is 0.644 cm, per seed 0.726 0.731 0.588 0.600 0.573; `python -m tools.estimator_suspects`
+patches the methods named and prints these figures):
+- pose latency compensation (`on_pose` fusing at the sample time): fused at arrival instead, 4.57 cm. It
+  is what keeps 5-7 ms of motion-capture latency from costing centimetres; kept.
+- replay with the stored NED accelerations (`_fuse`) rather than ones recomputed from the attitudes the
+  pose correction just rotated: recomputed, 0.647 cm (each correction is EST_ATT_GAIN = 0.05 of a small
+  error); kept as is.
+- the attitude error against the stored IMU-step attitude up to 4 ms before the pose's sample time:
+  interpolated to the sample time, 0.643 cm; kept.
+- the accelerometer bias as NED states: held fixed in body axes instead (rotated with the attitude each
+  IMU step), 0.645 cm (Case I tilts under 4 degrees and holds its heading); kept.
+- tuning: the pose noise the gains assume x0.3 0.715 cm, x3 0.757 cm; EST_ATT_GAIN 0.02 0.641 cm, 0.2
+  1.071 cm (0.05 is kept). Fed the true state instead of this estimate (EST_SOURCE = 1): 0.815 cm, so with
+  clean rates the estimate costs nothing measurable. (That the true state with the observer's rates flies
+  worse than the estimate, at every seed, is not traced: the estimate may agree better with the rates.)
 
 Inputs are typed samples (`ImuReading`, `PoseReading`, ...) that the wire layer makes from MAVLink;
 nothing here knows about sockets or clocks.

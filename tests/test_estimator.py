@@ -223,3 +223,14 @@ def test_rate_observer_beats_the_gyro_noise_and_learns_an_unexplained_accelerati
     assert obs.accel[0] == pytest.approx(0.08, abs=0.03) and obs.accel[1] == pytest.approx(-0.05, abs=0.03)
     before = tuple(obs.rate)
     assert obs.update((math.nan, 0.0, 0.0), dt) == before  # a bad sample changes nothing
+
+
+def test_case_one_with_the_estimator_is_within_its_floor_and_near_the_truth_fed_figure():
+    """Issue 13's floor: paper-case1's steady RMS on this estimator <= 1.2 cm, within 1.25x of the same
+    flight fed the true state (lockstep, seed 0: deterministic, whatever the machine's load)."""
+    from tools.fly import flight_metrics
+
+    estimated, _ = flight_metrics("paper-case1", [], 0)
+    truth_fed, _ = flight_metrics("paper-case1", ["fc.params.EST_SOURCE=1"], 0)
+    rms, rms_truth = estimated["tracking_rms_m"]["horizontal"], truth_fed["tracking_rms_m"]["horizontal"]
+    assert rms <= 0.012 and rms <= 1.25 * rms_truth, (rms, rms_truth)

@@ -13,7 +13,7 @@ plant:
 fc:
   params:
     SMC_RHO: 1.2   # Table I; the sliding gains k1..k3 are the Hurwitz defaults (poles -1, -1.5, -2)
-    IMU_GYRO_CUTOFF: 20   # the gyro low-passed for the controller, as an autopilot does (fc/estimator.py: 2.3 -> 1.5 cm)
+    EST_RATE_OBS: 1   # the controller's rates observed from the gyro and the commanded torque (fc/rate_observer.py)
 flight:
   altitude_m: 5.0
   yaw_deg: 0.0   # the paper drives the yaw displacement to zero (Section IV-A)

@@ -12,7 +12,7 @@ plant:
 fc:
   params:
     SMC_K1: 0.8
-    IMU_GYRO_CUTOFF: 20   # the gyro low-passed for the controller, as an autopilot does (fc/estimator.py: 2.3 -> 1.5 cm)
+    EST_RATE_OBS: 1   # the controller's rates observed from the gyro and the commanded torque (fc/rate_observer.py)
     SMC_K2: 0.8
     SMC_K3: 0.8
     SMC_RHO: 1.2

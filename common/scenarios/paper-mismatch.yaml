@@ -2,7 +2,7 @@
 # more inertia and 10 % less thrust per rotor speed than the vehicle it flies, whose motors are twice
 # as slow as its file says (the fc models none). The fc learns the thrust the vehicle makes in flight, as
 # PX4 does (MPC_USE_HTE); the paper's law alone (--set fc.params.MPC_USE_HTE=0) settles 0.6 m above its
-# reference with 8.2 cm of horizontal error: its robustness is to the disturbance, not to a wrong model.
+# reference with 7.9 cm of horizontal error: its robustness is to the disturbance, not to a wrong model.
 name: paper-mismatch
 description: "Case I with the fc's model off: mass +20 %, inertia +30 %, thrust coefficient -10 %, motor lag x2"
 vehicle: paper-plus
@@ -16,7 +16,7 @@ fc:
   params:
     SMC_RHO: 1.2
     MPC_USE_HTE: 1   # the thrust learnt in flight (fc/thrust_effectiveness.py)
-    IMU_GYRO_CUTOFF: 20   # the gyro low-passed for the controller, as an autopilot does (fc/estimator.py: 2.3 -> 1.5 cm)
+    EST_RATE_OBS: 1   # the controller's rates observed from the gyro and the commanded torque (fc/rate_observer.py)
 flight:
   altitude_m: 5.0
   yaw_deg: 0.0
