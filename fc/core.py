@@ -17,21 +17,27 @@ from typing import NamedTuple
 
 from common.config import ConfigError, build, spec
 from common.geodesy import Home, Origin
+from common.rotation import euler_from_quat
 from fc.controller import AttitudeGains, ControlOutput, PaperController
+from fc.controllers import controller_class, make_controller
+from fc.controllers.interface import Command, ControllerModel, FlatReference, GainVerdict, finite, read_command
 from fc.estimator import Estimate, Estimator, EstimatorConfig
 from fc.battery import Battery
 from fc.commander import LANDED_IN_AIR, LANDED_ON_GROUND, Commander
 from fc.flight import PHASES, FlightConfig, Setpoint
-from fc.gains import GainCheck, check_sliding_gains
+from fc.gains import GainCheck
 from fc.health import Health, HealthReport
 from fc.mixer import Mixer
 from fc.rate_observer import RateObserver
 from fc.thrust_effectiveness import ThrustEffectiveness
 from fc.params import ParameterStore
 from fc.simsensors import SimulatedSensorsConfig
+from fc.smc import SmcOutput
 from common.vehicle import Vehicle, VehicleScale, load_vehicle
 
 log = logging.getLogger("quadsitl.fc")
+NAN_SMC = SmcOutput(math.nan, math.nan, math.nan)  # the internals of a controller that has no sliding surface
+NAN4 = (math.nan,) * 4
 
 INTERNAL_FIELDS = (
     "phase", "traj_t",
@@ -65,6 +71,8 @@ class FcConfig:
     simulated_sensors: SimulatedSensorsConfig = spec(default_factory=SimulatedSensorsConfig)
     model: VehicleScale = spec(default_factory=VehicleScale, doc="the fc's model against its vehicle file: e.g. "
                                                                    "mass_scale 1.2 for a model 20 % heavier than the vehicle")
+    controller: str = spec("smc", doc="the position controller: smc (the paper's), px4-pid, se3, or a user's "
+                                      "package.module:Class / file.py:Class (fc/controllers/interface.py)")
 
     def __post_init__(self) -> None:
         if self.model.motor_time_constant_scale != 1.0:
@@ -98,7 +106,8 @@ class TickResult(NamedTuple):
 
 class FlightComputer:
     def __init__(self, vehicle: Vehicle, params: ParameterStore, flight: FlightConfig, home: Origin,
-                 timing: FcTimingConfig | None = None, simulated_sensors: SimulatedSensorsConfig | None = None) -> None:
+                 timing: FcTimingConfig | None = None, simulated_sensors: SimulatedSensorsConfig | None = None,
+                 controller: str = "smc") -> None:
         self.vehicle = vehicle
         self.params = params
         self.home = home
@@ -118,7 +127,14 @@ class FlightComputer:
         self._produced_thrust_n: float | None = None  # the model's collective of the last tick's mix
         self._hte_t_us = -1
         inertia = [float(v) for v in vehicle.inertia_matrix.ravel()]
-        self.controller = PaperController(vehicle.mass_kg, inertia, params.controller_gains())
+        # offboard attitude and rates (SET_ATTITUDE_TARGET) fly the same PD whatever the position controller
+        self.attitude_law = PaperController(vehicle.mass_kg, inertia, params.controller_gains())
+        self.controller_name = controller
+        log.info("position controller: %s", controller)
+        self.controller = make_controller(controller, self.controller_model(), params)
+        self._controller_faults = 0
+        self._last_ctrl_us = -1
+        self._last_ctrl: ControlOutput | None = None
         self.commander = Commander(flight, params, plan=flight.auto_start)
         self.health = Health(self.estimator, self.commander.events)  # its texts go out with the commander's
         self.truth_msg = None  # the latest HIL_STATE_QUATERNION, for EST_SOURCE = 1
@@ -127,15 +143,30 @@ class FlightComputer:
         self.battery = Battery(params, vehicle)
         self.gain_check: GainCheck = self.apply_params()
 
-    def apply_params(self) -> GainCheck:
-        """Push the parameters into the controller (start-up and every change) and check the gains."""
-        g = self.params.controller_gains()
-        self.controller.set_gains(g)
-        check = check_sliding_gains(g.k1, g.k2, g.k3)
-        if check.hurwitz:
-            log.info("%s", check.describe())
+    def controller_model(self) -> ControllerModel:
+        """The fc's vehicle model as a controller sees it (mass, inertia, thrust and torque ranges)."""
+        a, f_max = self.vehicle.allocation_matrix(), self.mixer.f_max
+        return ControllerModel(
+            mass_kg=self.vehicle.mass_kg, inertia_kgm2=tuple(float(v) for v in self.vehicle.inertia_matrix.ravel()),
+            max_thrust_n=f_max * self.mixer.n,
+            max_torque_frd_nm=tuple(float(sum(abs(v) for v in a[row])) * 0.5 * f_max for row in (1, 2, 3)),
+            hover_thrust=self.vehicle.mass_kg * 9.81 / (f_max * self.mixer.n))
+
+    def apply_params(self) -> GainCheck | GainVerdict:
+        """Push the parameters into the controllers (start-up and every change) and check the gains."""
+        self.attitude_law.set_gains(self.params.controller_gains())
+        if hasattr(self.controller, "set_params"):
+            self.controller.set_params(self.params)
+        if hasattr(self.controller, "gain_check"):
+            check = self.controller.gain_check()
         else:
+            check = GainVerdict(True, f"{self.controller_name}: no gain check")
+        if check.ok:
+            log.info("%s", check.describe())
+        elif isinstance(check, GainCheck):
             log.warning("%s: motion on s = 0 diverges", check.describe())
+        else:
+            log.warning("%s", check.describe())
         self.gain_check = check
         return check
 
@@ -181,9 +212,10 @@ class FlightComputer:
         else:
             if sp.attitude is not None:  # offboard attitude or rates
                 gains = AttitudeGains(self.params["OFFB_ATT_KP"], self.params["OFFB_ATT_KD"])
-                ctrl = self.controller.attitude(est, sp.attitude, self.mixer.f_max * self.mixer.n, gains)
+                ctrl = self.attitude_law.attitude(est, sp.attitude, self.mixer.f_max * self.mixer.n, gains)
+                self._last_ctrl_us = -1  # the position controller starts afresh when it takes over again
             else:
-                ctrl = self.controller.update(est, sp.ref, sp.yaw_rad, sp.yaw_rate_rad_s)
+                ctrl = self._position_control(est, sp, t_us)
             thrust = ctrl.thrust_n
             if self.params["MPC_USE_HTE"]:
                 self._learn_thrust(t_us)
@@ -194,6 +226,7 @@ class FlightComputer:
             controls = mixed.controls
             self._produced_thrust_n = mixed.thrust_n
         if not sp.armed:
+            self._last_ctrl_us = -1  # the next flight starts its controller afresh
             self._produced_thrust_n = None
             if self.estimator.rate_observer is not None:
                 self.estimator.rate_observer.torque_cmd = (0.0, 0.0, 0.0)
@@ -201,6 +234,39 @@ class FlightComputer:
         if self.battery.step(t_us, controls, sp.armed).level != level:
             self.commander.battery_level(self.battery.state.level, t)
         return TickResult(controls, sp.armed, sp, ctrl, est, nav)
+
+    def _position_control(self, est: Estimate, sp: Setpoint, t_us: int) -> ControlOutput:
+        """The chosen controller's tick, as the ControlOutput the fc logs (a user's answer checked first: one
+        that raises or answers nonsense flies the last good command, and is logged)."""
+        period = 1.0 / self.params["LOOP_RATE"]
+        if self._last_ctrl_us < 0:  # armed now (or after attitude offboard): integrators from zero
+            dt_s = period
+            if hasattr(self.controller, "reset"):
+                self.controller.reset()
+        else:  # a missed tick doubles it; never more than 10 periods (integrators must not leap)
+            dt_s = min(max((t_us - self._last_ctrl_us) * 1e-6, 0.0), 10.0 * period)
+        self._last_ctrl_us = t_us
+        ref = FlatReference.of(sp.ref, sp.yaw_rad, sp.yaw_rate_rad_s)
+        try:
+            out = self.controller.update(est, ref, dt_s)
+            if isinstance(out, ControlOutput):
+                return out
+            cmd = read_command(out, type(self.controller).__name__)
+            if not finite(cmd):
+                raise ValueError(f"non-finite command {cmd[:2]}")
+        except Exception as exc:  # a user's controller must not take the fc down mid-flight
+            self._controller_faults += 1
+            if self._controller_faults == 1 or self._controller_faults % 250 == 0:
+                log.error("%s: tick %d failed (%d so far): %s: %s; the last good command stands", self.controller_name,
+                          t_us, self._controller_faults, type(exc).__name__, exc)
+            if self._last_ctrl is not None:
+                return self._last_ctrl
+            cmd = Command(self.vehicle.mass_kg * 9.81, (0.0, 0.0, 0.0), {})
+        roll, pitch, yaw = euler_from_quat(est.quat)
+        ctrl = ControlOutput(cmd.thrust_n, cmd.torque_frd_nm, math.nan, (math.nan,) * 3, NAN_SMC, NAN_SMC, NAN4, NAN4,
+                             bool(cmd.internals.get("tilt_limited", 0.0)), (roll, pitch, yaw))
+        self._last_ctrl = ctrl
+        return ctrl
 
     def _learn_thrust(self, t_us: int) -> None:
         """The accelerometer's specific force against what the last tick's collective should have made
@@ -255,7 +321,7 @@ def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> Flig
     fc_cfg = build_fc_config(scenario.get("fc"))
     flight = build(FlightConfig, scenario.get("flight") or {}, "flight")
     vehicle = fc_vehicle(scenario, vehicle_arg)
-    params = ParameterStore(fc_cfg.params)
+    params = ParameterStore(fc_cfg.params, extra=getattr(controller_class(fc_cfg.controller), "PARAMS", ()))
     home = Origin(fc_cfg.home, fixed=True) if fc_cfg.home is not None else Origin()
     if "EST_IMU_RATE" not in (fc_cfg.params or {}):  # the scenario's IMU (as the vehicle, the plant's by default)
         imu_hz = (((scenario.get("plant") or {}).get("sensors") or {}).get("imu") or {}).get("rate_hz")
@@ -264,8 +330,8 @@ def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> Flig
                 params.set("EST_IMU_RATE", imu_hz)
             except ConfigError as exc:
                 raise ConfigError(f"plant.sensors.imu.rate_hz, as the fc's EST_IMU_RATE: {exc}") from None
-    fc = FlightComputer(vehicle, params, flight, home, fc_cfg.timing, fc_cfg.simulated_sensors)
     if "MPC_THR_HOVER" not in (fc_cfg.params or {}):  # the model's hover thrust, unless the scenario says otherwise
-        hover = vehicle.mass_kg * 9.81 / (fc.mixer.f_max * fc.mixer.n)
-        params.set("MPC_THR_HOVER", min(max(round(hover, 4), 0.1), 0.8))
-    return fc
+        # set before the controllers read their parameters (px4-pid scales its thrust by it)
+        full_n = vehicle.thrust_coefficient_n_per_rad2_s2 * vehicle.max_rotor_speed_rad_s ** 2 * len(vehicle.rotors)
+        params.set("MPC_THR_HOVER", min(max(round(vehicle.mass_kg * 9.81 / full_n, 4), 0.1), 0.8))
+    return FlightComputer(vehicle, params, flight, home, fc_cfg.timing, fc_cfg.simulated_sensors, fc_cfg.controller)

@@ -20,6 +20,15 @@ class GainCheck:
     reason: str
     polynomial: str
 
+    @property
+    def ok(self) -> bool:
+        """The controller interface's name for the verdict (fc/controllers/interface.py GainVerdict)."""
+        return self.hurwitz
+
+    @property
+    def warning(self) -> str:
+        return f"gains not Hurwitz: {self.polynomial}"
+
     def describe(self) -> str:
         """One line naming the polynomial, its roots and the verdict."""
         roots = ", ".join(_fmt_root(r) for r in self.roots)

@@ -95,6 +95,53 @@ PARAMS: tuple[Param, ...] = (
     Param("NAV_DLL_ACT", "int", 0, 0, 3, "", "data-link loss while flying: 0 nothing, 1 Hold, 2 Return, 3 Land"),
     Param("COM_POS_FS_DELAY", "float", 1.0, 1.0, 100.0, "s", "position (or altitude) estimate invalid this long in the air: Land (or Descend)"),
     Param("SYS_FAILURE_EN", "int", 0, 0, 1, "", "MAV_CMD_INJECT_FAILURE: 0 refused, 1 forwarded to the simulator"),
+    # fc.controller: px4-pid (fc/controllers/px4_pid.py): PX4's names and defaults
+    Param("MPC_XY_P", "float", 0.95, 0.0, 2.0, "1/s", "px4-pid: horizontal position error -> velocity"),
+    Param("MPC_Z_P", "float", 1.0, 0.1, 1.5, "1/s", "px4-pid: vertical position error -> velocity"),
+    Param("MPC_XY_VEL_P_ACC", "float", 1.8, 1.2, 5.0, "1/s", "px4-pid: horizontal velocity error -> acceleration"),
+    Param("MPC_XY_VEL_I_ACC", "float", 0.4, 0.0, 60.0, "1/s^2", "px4-pid: horizontal velocity integral gain"),
+    Param("MPC_XY_VEL_D_ACC", "float", 0.2, 0.1, 2.0, "", "px4-pid: horizontal velocity derivative gain"),
+    Param("MPC_Z_VEL_P_ACC", "float", 4.0, 2.0, 15.0, "1/s", "px4-pid: vertical velocity error -> acceleration"),
+    Param("MPC_Z_VEL_I_ACC", "float", 2.0, 0.2, 3.0, "1/s^2", "px4-pid: vertical velocity integral gain"),
+    Param("MPC_Z_VEL_D_ACC", "float", 0.0, 0.0, 2.0, "", "px4-pid: vertical velocity derivative gain"),
+    Param("MPC_VELD_LP", "float", 5.0, 0.0, 10.0, "Hz", "px4-pid: low-pass of the velocity derivative (D term)"),
+    Param("MPC_TILTMAX_AIR", "float", 45.0, 20.0, 89.0, "deg", "px4-pid: tilt limit"),
+    Param("MPC_THR_MIN", "float", 0.12, 0.05, 0.5, "", "px4-pid: lowest collective, a fraction of the rotors' maximum"),
+    Param("MPC_THR_MAX", "float", 1.0, 0.0, 1.0, "", "px4-pid: highest collective, a fraction of the rotors' maximum"),
+    Param("MC_ROLL_P", "float", 6.5, 0.0, 12.0, "1/s", "px4-pid: roll angle error -> roll rate"),
+    Param("MC_PITCH_P", "float", 6.5, 0.0, 12.0, "1/s", "px4-pid: pitch angle error -> pitch rate"),
+    Param("MC_YAW_P", "float", 2.8, 0.0, 5.0, "1/s", "px4-pid: yaw angle error -> yaw rate"),
+    Param("MC_YAW_WEIGHT", "float", 0.4, 0.0, 1.0, "", "px4-pid: yaw's weight in the attitude error (tilt first)"),
+    Param("MC_ROLLRATE_P", "float", 0.15, 0.01, 0.5, "", "px4-pid: roll rate P (normalized torque per rad/s)"),
+    Param("MC_ROLLRATE_I", "float", 0.2, 0.0, 10.0, "", "px4-pid: roll rate I"),
+    Param("MC_ROLLRATE_D", "float", 0.003, 0.0, 0.01, "", "px4-pid: roll rate D"),
+    Param("MC_ROLLRATE_FF", "float", 0.0, 0.0, 1.0, "", "px4-pid: roll rate feed-forward"),
+    Param("MC_ROLLRATE_K", "float", 1.0, 0.01, 5.0, "", "px4-pid: roll rate controller gain (scales P, I, D)"),
+    Param("MC_PITCHRATE_P", "float", 0.15, 0.01, 0.6, "", "px4-pid: pitch rate P"),
+    Param("MC_PITCHRATE_I", "float", 0.2, 0.0, 10.0, "", "px4-pid: pitch rate I"),
+    Param("MC_PITCHRATE_D", "float", 0.003, 0.0, 0.01, "", "px4-pid: pitch rate D"),
+    Param("MC_PITCHRATE_FF", "float", 0.0, 0.0, 1.0, "", "px4-pid: pitch rate feed-forward"),
+    Param("MC_PITCHRATE_K", "float", 1.0, 0.01, 5.0, "", "px4-pid: pitch rate controller gain"),
+    Param("MC_YAWRATE_P", "float", 0.2, 0.0, 0.6, "", "px4-pid: yaw rate P"),
+    Param("MC_YAWRATE_I", "float", 0.1, 0.0, 10.0, "", "px4-pid: yaw rate I"),
+    Param("MC_YAWRATE_D", "float", 0.0, 0.0, 0.01, "", "px4-pid: yaw rate D"),
+    Param("MC_YAWRATE_FF", "float", 0.0, 0.0, 1.0, "", "px4-pid: yaw rate feed-forward"),
+    Param("MC_YAWRATE_K", "float", 1.0, 0.01, 5.0, "", "px4-pid: yaw rate controller gain"),
+    Param("MC_RR_INT_LIM", "float", 0.3, 0.0, 1.0, "", "px4-pid: roll rate integral limit"),
+    Param("MC_PR_INT_LIM", "float", 0.3, 0.0, 1.0, "", "px4-pid: pitch rate integral limit"),
+    Param("MC_YR_INT_LIM", "float", 0.3, 0.0, 1.0, "", "px4-pid: yaw rate integral limit"),
+    Param("MC_ROLLRATE_MAX", "float", 220.0, 0.0, 1800.0, "deg/s", "px4-pid: roll rate limit"),
+    Param("MC_PITCHRATE_MAX", "float", 220.0, 0.0, 1800.0, "deg/s", "px4-pid: pitch rate limit"),
+    Param("MC_YAWRATE_MAX", "float", 200.0, 0.0, 1800.0, "deg/s", "px4-pid: yaw rate limit"),
+    Param("IMU_DGYRO_CUTOFF", "float", 30.0, 0.0, 1000.0, "Hz", "px4-pid: low-pass of the rates' derivative (D term)"),
+    # fc.controller: se3 (fc/controllers/se3.py): RotorPy's SE3Control defaults, per unit mass and inertia
+    Param("SE3_KX_XY", "float", 6.5, 0.0, 500.0, "1/s^2", "se3: horizontal position gain kx"),
+    Param("SE3_KX_Z", "float", 15.0, 0.0, 500.0, "1/s^2", "se3: vertical position gain kx"),
+    Param("SE3_KV_XY", "float", 4.0, 0.0, 100.0, "1/s", "se3: horizontal velocity gain kv"),
+    Param("SE3_KV_Z", "float", 9.0, 0.0, 100.0, "1/s", "se3: vertical velocity gain kv"),
+    Param("SE3_KR", "float", 544.0, 0.0, 10000.0, "1/s^2", "se3: attitude gain kR"),
+    Param("SE3_KW", "float", 46.64, 0.0, 1000.0, "1/s", "se3: body-rate gain kW"),
+    Param("SE3_TILT_MAX", "float", 45.0, 5.0, 89.0, "deg", "se3: tilt limit (not Lee's or RotorPy's: an autopilot needs one)"),
     # the simulated battery (fc/battery.py): PX4's names where PX4 has one
     Param("BAT1_CAPACITY", "float", 5000.0, 100.0, 100000.0, "mAh", "battery capacity"),
     Param("BAT1_N_CELLS", "int", 4, 1, 14, "", "cells in series"),
@@ -116,8 +163,18 @@ BY_NAME = {p.name: p for p in PARAMS}
 class ParameterStore:
     """Current parameter values; changes are checked against the declared schema."""
 
-    def __init__(self, overrides: dict[str, Any] | None = None, where: str = "fc.params") -> None:
-        self.values: dict[str, float] = {p.name: p.default for p in PARAMS}
+    def __init__(self, overrides: dict[str, Any] | None = None, where: str = "fc.params",
+                 extra: tuple[Param, ...] = ()) -> None:
+        """`extra`: a user controller's own parameters (its class's PARAMS), after the fc's."""
+        self.schema: tuple[Param, ...] = PARAMS + tuple(extra)
+        self.by_name: dict[str, Param] = dict(BY_NAME)
+        for p in extra:
+            if p.name in self.by_name:
+                raise ConfigError(f"fc.controller: parameter {p.name} is the fc's own already")
+            if len(p.name) > 16:
+                raise ConfigError(f"fc.controller: parameter {p.name}: longer than MAVLink's 16 characters")
+            self.by_name[p.name] = p
+        self.values: dict[str, float] = {p.name: p.default for p in self.schema}
         for name, value in (overrides or {}).items():
             try:
                 self.set(name, value)
@@ -126,7 +183,7 @@ class ParameterStore:
 
     def set(self, name: str, value: Any) -> float:
         """Set one parameter, or raise ConfigError naming it and the reason."""
-        p = BY_NAME.get(name)
+        p = self.by_name.get(name)
         if p is None:
             raise ConfigError(f"{name}: unknown parameter")
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -145,6 +202,10 @@ class ParameterStore:
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
+
+    def index(self, name: str) -> int:
+        """The parameter's index in PARAM_VALUE's numbering."""
+        return self.schema.index(self.by_name[name])
 
     def controller_gains(self) -> ControlGains:
         v = self.values

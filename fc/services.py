@@ -29,7 +29,6 @@ from common.config import ConfigError
 from common.fastmav import FastPacker
 from common.mav import mavlink
 from common.ratelog import Throttle, wire_text
-from fc.params import BY_NAME, PARAMS
 
 log = logging.getLogger("quadsitl.fc")
 
@@ -104,26 +103,27 @@ class ParamService:
         tmp.replace(self.store_path)
 
     def value_packet(self, index: int) -> bytes:
-        p = PARAMS[index]
+        schema = self.fc.params.schema
+        p = schema[index]
         wire, wire_type = encode_param(p.kind, self.fc.params[p.name])
-        return self.packer.pack("PARAM_VALUE", p.name.encode(), wire, wire_type, len(PARAMS), index)
+        return self.packer.pack("PARAM_VALUE", p.name.encode(), wire, wire_type, len(schema), index)
 
     def handle(self, msg) -> list[bytes]:
         t = msg.get_type()
         if t == "PARAM_REQUEST_LIST":
-            return [self.value_packet(i) for i in range(len(PARAMS))]
+            return [self.value_packet(i) for i in range(len(self.fc.params.schema))]
         if t == "PARAM_REQUEST_READ":
             if msg.param_index >= 0:
-                return [self.value_packet(msg.param_index)] if msg.param_index < len(PARAMS) else []
+                return [self.value_packet(msg.param_index)] if msg.param_index < len(self.fc.params.schema) else []
             name = param_id(msg.param_id)
-            return [self.value_packet(PARAMS.index(BY_NAME[name]))] if name in BY_NAME else []
+            return [self.value_packet(self.fc.params.index(name))] if name in self.fc.params.by_name else []
         if t == "PARAM_SET":
             return self._set(msg)
         return []
 
     def _set(self, msg) -> list[bytes]:
         name = param_id(msg.param_id)
-        p = BY_NAME.get(name)
+        p = self.fc.params.by_name.get(name)
         if p is None:
             self.refused += 1
             self.throttle("param_unknown", "PARAM_SET %s: unknown parameter", wire_text(name))
@@ -134,13 +134,13 @@ class ParamService:
         except ConfigError as exc:
             self.refused += 1
             self.throttle("param_refused", "PARAM_SET refused: %s", exc)
-            return [self.value_packet(PARAMS.index(p)), self._text(mavlink.MAV_SEVERITY_WARNING, f"param {exc}")]
+            return [self.value_packet(self.fc.params.index(name)), self._text(mavlink.MAV_SEVERITY_WARNING, f"param {exc}")]
         self.save(name)
-        out = [self.value_packet(PARAMS.index(p))]
+        out = [self.value_packet(self.fc.params.index(name))]
         if name in RESTART_PARAMS:
             out.append(self._text(mavlink.MAV_SEVERITY_NOTICE, f"param {name}: applies after a restart"))
-        if not check.hurwitz:
-            out.append(self._text(mavlink.MAV_SEVERITY_WARNING, f"gains not Hurwitz: {check.polynomial}"))
+        if not check.ok:
+            out.append(self._text(mavlink.MAV_SEVERITY_WARNING, check.warning))
         return out
 
     def _text(self, severity: int, text: str) -> bytes:

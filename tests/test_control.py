@@ -97,10 +97,10 @@ def test_live_gain_change_reruns_the_gain_check():
     for k in ("SMC_K1", "SMC_K2", "SMC_K3"):
         check = fc.set_param(k, 0.8)
     assert not check.hurwitz and not fc.gain_check.hurwitz
-    assert fc.controller.gains.k1 == 0.8 and fc.controller.smc_f.k3 == 0.8  # reached the controller
+    assert fc.controller.law.gains.k1 == 0.8 and fc.controller.law.smc_f.k3 == 0.8  # reached the controller
     with pytest.raises(ConfigError, match="SMC_RHO"):
         fc.set_param("SMC_RHO", float("inf"))
-    assert fc.controller.gains.rho == 1.2
+    assert fc.controller.law.gains.rho == 1.2
 
 
 @pytest.mark.parametrize("vehicle", ["paper-plus", "px4-quad-x"])

@@ -422,6 +422,7 @@ def _metrics(truth, internals, loop, bound_L: float, rho: float, scenario: dict,
     metrics["seed"] = seed
     metrics["clock"] = "realtime" if realtime else "lockstep"
     metrics["gain_check"] = gain_line
+    metrics["controller"] = (scenario.get("fc") or {}).get("controller", "smc")
     wall = metrics.setdefault("wall", {})
     sim_s = flown.sim_s if flown.sim_s is not None else metrics["sim_seconds"]
     wall["seconds"] = flown.wall_s
@@ -455,12 +456,14 @@ def summary(m: dict, out: Path, n_figures: int, n_messages: int) -> str:
         f"steady (t = {m['window']['from_trajectory_s']:g}..{m['window']['to_trajectory_s']:.0f} s) RMS {h(steady, 'rms_m'):.4f} m, "
         f"max {h(steady, 'peak_m'):.4f} m; whole trajectory RMS {h(whole, 'rms_m'):.4f} m",
         f"  steady per axis: x {rms['x']:.4f}, y {rms['y']:.4f}, z {rms['z']:.4f} m RMS; "
-        f"switching {sw.get('x', nan):.1f} / {sw.get('y', nan):.1f} sign changes per s (x / y), "
-        f"actuator activity {ch.get('actuator_activity_per_s', nan):.3f} /s",
+        + (f"switching {sw.get('x', nan):.1f} / {sw.get('y', nan):.1f} sign changes per s (x / y), "
+           if math.isfinite(sw.get("x", nan)) else "")
+        + f"actuator activity {ch.get('actuator_activity_per_s', nan):.3f} /s",
         f"  final error {m['final_error_m']:.4f} m; diverged: {'yes' if m['diverged'] else 'no'}; "
         f"max tilt {math.degrees(m['max_tilt_rad']):.1f} deg",
-        f"  disturbance |gamma| <= {d['max_abs_gamma_applied']:.3f} (L = {d['bound_L']:g}), rho = {d['rho']:g}: "
-        f"{'rho > L' if d['rho_exceeds_L'] else 'rho <= L'}",
+        f"  disturbance |gamma| <= {d['max_abs_gamma_applied']:.3f} (L = {d['bound_L']:g})"
+        + (f", rho = {d['rho']:g}: {'rho > L' if d['rho_exceeds_L'] else 'rho <= L'}"
+           if m.get("controller", "smc") == "smc" else f"; controller {m['controller']}"),
         (f"  wrote {out / 'flight.mcap'} ({n_messages} messages), " if n_messages else "  wrote captures (no MCAP), ")
         + f"metrics.json, {n_figures} figures "
         f"({w.get('total_seconds', nan):.1f} s in all)",

@@ -138,9 +138,10 @@ def chattering(internals: Series, ii: np.ndarray, sel: np.ndarray) -> dict:
     out = {"switching_rate_hz": {}, "actuator_activity_per_s": math.nan}
     for axis in ("x", "y"):
         sw = np.sign(internals[f"sw_{axis}"][w])
-        sw = sw[np.isfinite(sw) & (sw != 0.0)]
+        finite = np.isfinite(sw)  # none: a controller without a switching term (fc.controller other than smc)
+        sw = sw[finite & (sw != 0.0)]
         flips = int(np.count_nonzero(sw[1:] != sw[:-1])) if sw.size > 1 else 0
-        out["switching_rate_hz"][axis] = flips / span if span > 0.0 else math.nan
+        out["switching_rate_hz"][axis] = flips / span if span > 0.0 and finite.any() else math.nan
     if t.size > 1:
         u = np.stack([internals[f"u{k}"][w] for k in range(4)], axis=1)
         dt = np.diff(t)

@@ -6,7 +6,8 @@ default a `LocalCluster` of `--workers` processes; with `--scheduler ADDRESS`, a
 scheduler (its workers need quadsitl installed). Rows go to `results.csv` as points finish, so an
 interrupted sweep resumes from the rows it has: a point with a row (done or failed) is not run again.
 
-Keys are scenario keys as `fly --set` takes them, or these short names:
+Keys are scenario keys as `fly --set` takes them (`fc.controller=smc,px4-pid,se3` flies the grid once per
+controller and reports them side by side: tools/compare.py), or these short names:
 `smc.rho` (SMC_RHO), `smc.phi` (SMC_PHI), `smc.switch` (SMC_SWITCH), `smc.k1..k3`,
 `disturbance.L` (the paper disturbance's bound, with its flat at 0.6 L as in the paper's Fig. 3),
 `model.mass`, `model.inertia`, `model.kf`, `model.km` (the fc's model against the vehicle: fc.model.*_scale),
@@ -346,7 +347,6 @@ def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.colors import LogNorm
 
     files = []
     for i in range(len(axes)) if len(axes) == 1 else ():  # one key: RMS against it
@@ -364,25 +364,38 @@ def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
     for i, j in itertools.combinations(range(len(axes)), 2):
         xs, ys, rms, div, bad = _grid(result, axes, i, j)
         fig, ax = plt.subplots(figsize=(3.2 + 0.9 * len(xs), 2.2 + 0.7 * len(ys)), dpi=100)
-        finite = rms[np.isfinite(rms) & (rms > 0)]
-        norm = LogNorm(vmin=max(finite.min(), 1e-4), vmax=max(finite.max(), finite.min() * 10)) if finite.size else None
-        im = ax.imshow(np.where(rms > 0, rms, np.nan), origin="lower", cmap="viridis", norm=norm, aspect="auto")
-        ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
-        ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
-        ax.set_xlabel(axes[i].key)
-        ax.set_ylabel(axes[j].key)
-        for b in range(len(ys)):
-            for a in range(len(xs)):
-                if div[b, a]:
-                    ax.text(a, b, "x", ha="center", va="center", color="red", fontsize=14, fontweight="bold")
-                elif bad[b, a]:
-                    ax.text(a, b, "!", ha="center", va="center", color="orange", fontsize=14)
-                elif np.isfinite(rms[b, a]):
-                    ax.text(a, b, f"{rms[b, a] * 100:.1f}", ha="center", va="center", color="white", fontsize=8)
+        im = draw_grid(ax, axes[i], axes[j], rms, div, bad, rms_norm([rms]))
         fig.colorbar(im, ax=ax, label="horizontal tracking RMS [m]")
         ax.set_title(f"{result.out.name}: RMS in cm; x diverged, ! failed", fontsize=9)
         files.append(_save(fig, result.out / f"heatmap_{_slug(axes[i].key)}__{_slug(axes[j].key)}.png"))
     return files
+
+
+def rms_norm(grids: list[np.ndarray]):
+    """One logarithmic colour scale for every grid given (so maps side by side compare), or None."""
+    from matplotlib.colors import LogNorm
+
+    finite = np.concatenate([g[np.isfinite(g) & (g > 0)] for g in grids]) if grids else np.array([])
+    return LogNorm(vmin=max(finite.min(), 1e-4), vmax=max(finite.max(), finite.min() * 10)) if finite.size else None
+
+
+def draw_grid(ax, x_axis: Axis, y_axis: Axis, rms: np.ndarray, div: np.ndarray, bad: np.ndarray, norm):
+    """One RMS map on `ax`: cells in cm, x where diverged, ! where the point failed; the image, for a colour bar."""
+    xs, ys = x_axis.values, y_axis.values
+    im = ax.imshow(np.where(rms > 0, rms, np.nan), origin="lower", cmap="viridis", norm=norm, aspect="auto")
+    ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
+    ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+    ax.set_xlabel(x_axis.key)
+    ax.set_ylabel(y_axis.key)
+    for b in range(len(ys)):
+        for a in range(len(xs)):
+            if div[b, a]:
+                ax.text(a, b, "x", ha="center", va="center", color="red", fontsize=14, fontweight="bold")
+            elif bad[b, a]:
+                ax.text(a, b, "!", ha="center", va="center", color="orange", fontsize=14)
+            elif np.isfinite(rms[b, a]):
+                ax.text(a, b, f"{rms[b, a] * 100:.1f}", ha="center", va="center", color="white", fontsize=8)
+    return im
 
 
 def _save(fig, path: Path) -> Path:
@@ -494,12 +507,18 @@ def main(args: argparse.Namespace) -> int:
     from common.config import ConfigError
     from common.scenario import read_scenario
 
+    from fc.controllers import controller_class
+    from tools.compare import compare, controller_axis
+
     try:
-        axes = [Axis.parse(v) for v in args.vary]
+        controllers, vary = controller_axis(args.vary)
+        axes = [Axis.parse(v) for v in vary]
         if len({a.key for a in axes}) != len(axes):
             raise ValueError("--vary: a key appears twice")
         probe = list(args.set) + [o for a in axes for o in overrides_for(a.key, a.values[0])]
         read_scenario(args.scenario, probe)  # a bad key or value is refused before anything starts
+        for c in controllers or ():
+            controller_class(c)
         if args.seeds < 1 or args.workers < 1:
             raise ValueError("--seeds and --workers must be at least 1")
     except (ValueError, ConfigError) as exc:
@@ -514,9 +533,16 @@ def main(args: argparse.Namespace) -> int:
                          f"{failed} failed, ETA {eta:.0f} s ")
         sys.stderr.flush()
 
+    options = dict(seeds=args.seeds, workers=args.workers, scheduler=args.scheduler, timeout_s=args.timeout,
+                   progress=bar, isolation=args.isolation, captures=args.captures)
     try:
-        result = sweep(args.scenario, axes, args.seeds, args.workers, args.scheduler, out, args.timeout, args.set, bar,
-                       isolation=args.isolation, captures=args.captures)
+        if controllers:
+            compare(args.scenario, controllers, axes, out, list(args.set), **options)
+            sys.stderr.write("\n")
+            print(f"quadsitl sweep: {len(controllers)} controllers in {out / 'results.csv'}; summary {out / 'summary.md'}")
+            print((out / "summary.md").read_text())
+            return 0
+        result = sweep(args.scenario, axes, out=out, extra=args.set, **options)
     except KeyboardInterrupt:
         print(f"\nquadsitl sweep: interrupted; rerun with --out {out} to resume", file=sys.stderr)
         return 130

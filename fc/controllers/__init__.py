@@ -1,0 +1,104 @@
+"""Position controllers the fc can fly, chosen by `fc.controller` (fc/controllers/interface.py says what one is).
+
+Built-ins: `smc` (the paper's, the default), `px4-pid` (PX4's multicopter cascade), `se3` (Lee, Leok and
+McClamroch's geometric controller); or `package.module:Class` / `path/to/file.py:Class`, a user's class. A class
+that cannot be imported, built or called, or that answers in the wrong shape, is refused at start-up with its
+name and the reason (`make_controller` builds it and flies one probe tick at hover first), never mid-flight.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from common.config import ConfigError
+from fc.controllers.interface import ControllerModel, FlatReference, finite, read_command
+
+BUILT_INS = {
+    "smc": "fc.controllers.smc:SmcController",
+    "px4-pid": "fc.controllers.px4_pid:Px4PidController",
+    "se3": "fc.controllers.se3:Se3Controller",
+}
+KEY = "fc.controller"
+
+
+def controller_class(spec: str) -> type:
+    """The class `spec` names (a built-in's name, `package.module:Class` or `file.py:Class`), or ConfigError."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise ConfigError(f"{KEY}: must be one of {', '.join(BUILT_INS)} or package.module:Class, got {spec!r}")
+    target = BUILT_INS.get(spec.strip(), spec.strip())
+    module_name, sep, class_name = target.rpartition(":")
+    if not sep or not module_name or not class_name:
+        raise ConfigError(f"{KEY}: {spec!r} is neither a built-in ({', '.join(BUILT_INS)}) nor package.module:Class")
+    module = _import(module_name, spec)
+    cls = getattr(module, class_name, None)
+    if cls is None:
+        raise ConfigError(f"{KEY}: {spec}: module {module_name} has no {class_name}")
+    if not isinstance(cls, type):
+        raise ConfigError(f"{KEY}: {spec}: {class_name} is not a class")
+    if not callable(getattr(cls, "update", None)):
+        raise ConfigError(f"{KEY}: {spec}: {class_name} has no update(estimate, reference, dt_s) method")
+    params = getattr(cls, "PARAMS", ())
+    from fc.params import Param
+
+    if not isinstance(params, tuple) or not all(isinstance(p, Param) for p in params):
+        raise ConfigError(f"{KEY}: {spec}: {class_name}.PARAMS must be a tuple of fc.params.Param")
+    return cls
+
+
+def _import(module_name: str, spec: str) -> Any:
+    if module_name.endswith(".py"):  # a file anywhere
+        path = Path(module_name).expanduser()
+        if not path.is_file():
+            raise ConfigError(f"{KEY}: {spec}: no file {path}")
+        name = f"quadsitl_user_controller_{abs(hash(str(path.resolve())))}"
+        loader_spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(loader_spec)
+        try:
+            loader_spec.loader.exec_module(module)
+        except Exception as exc:
+            raise ConfigError(f"{KEY}: {spec}: importing {path} raised {type(exc).__name__}: {exc}") from None
+        return module
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        cwd = os.getcwd()
+        if exc.name and module_name.startswith(exc.name.split(".")[0]) and cwd not in sys.path:
+            sys.path.append(cwd)  # `examples.my_controller` from the folder the user runs in, as `python -m` would
+            try:
+                return importlib.import_module(module_name)
+            except ModuleNotFoundError:
+                pass
+            except Exception as exc2:
+                raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised {type(exc2).__name__}: {exc2}") from None
+        raise ConfigError(f"{KEY}: {spec}: no module {module_name} (from {cwd} or the installed packages)") from None
+    except Exception as exc:
+        raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised {type(exc).__name__}: {exc}") from None
+
+
+def make_controller(spec: str, model: ControllerModel, params) -> Any:
+    """A controller `spec` names, built for `model` and checked with one probe tick at hover; ConfigError if not."""
+    from fc.estimator import Estimate
+
+    cls = controller_class(spec)
+    name = f"{KEY}: {spec}"
+    hover = (0.0, 0.0, -5.0)
+    est = Estimate(0, hover, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)
+    ref = FlatReference(hover, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0)
+    try:
+        probe = cls(model, params)
+        cmd = read_command(probe.update(est, ref, 0.004), cls.__name__)
+    except ValueError as exc:
+        raise ConfigError(f"{name}: {exc}") from None
+    except Exception as exc:
+        raise ConfigError(f"{name}: {cls.__name__} raised {type(exc).__name__} at start-up: {exc}") from None
+    if not finite(cmd):
+        raise ConfigError(f"{name}: {cls.__name__}.update answered a non-finite command at hover: {cmd[:2]}")
+    try:
+        return cls(model, params)  # a fresh one: the probe may have moved its integrators
+    except Exception as exc:
+        raise ConfigError(f"{name}: {cls.__name__} raised {type(exc).__name__} at start-up: {exc}") from None

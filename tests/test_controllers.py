@@ -1,0 +1,146 @@
+"""Issue 15: the controller interface (fc/controllers), its built-ins and a user's class from outside the package.
+
+Flights are in-process lockstep (tools/inprocess.py Station, tools/fly.py flight_metrics): deterministic."""
+
+import math
+import subprocess
+import sys
+
+import pytest
+
+from common.config import ConfigError
+from common.scenario import read_scenario
+from fc.core import make_flight_computer
+from tests.procs import ROOT
+from tools.fly import flight_metrics
+from tools.inprocess import Station
+
+BUILT_INS = ("smc", "px4-pid", "se3")
+USER = "examples.my_controller:MyController"
+
+
+@pytest.mark.parametrize("name", [*BUILT_INS, USER])
+def test_hover_then_a_five_metre_position_step(name):
+    st = Station(f"fc.controller={name}")
+    assert st.flight.fc.fc.controller_name == name
+    st.take_off()
+    hover: list[float] = []
+    st.run(3.0, until=lambda: hover.append(math.dist(st.truth[0:3], st.commander.ref.pos)) and False)
+    assert max(hover) < 0.3, (name, max(hover))  # holds its take-off point (the paper's disturbance is on)
+    here = tuple(st.truth[0:3])
+    target = (here[0] + 5.0, here[1], here[2])
+    st.start_offboard((1, 0x09F8, *target, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
+    north: list[float] = []
+    st.run(10.0, until=lambda: north.append(st.truth[0]) and False)
+    assert math.dist(st.truth[0:3], target) < 0.05, (name, tuple(st.truth[0:3]), target)  # got there and stays
+    assert max(north) - target[0] < 0.5, (name, max(north) - target[0])  # no large overshoot (px4-pid: 0.32 m)
+
+
+@pytest.mark.parametrize("name", BUILT_INS)
+def test_each_built_in_tracks_case_one(name):
+    m, _ = flight_metrics("paper-case1", [f"fc.controller={name}"], 0)
+    assert not m["diverged"] and m["tracking_rms_m"]["horizontal"] < 0.1, (name, m["tracking_rms_m"])
+
+
+def test_smc_is_the_default_and_unchanged():
+    default, _ = flight_metrics("paper-case1", [], 0)
+    named, _ = flight_metrics("paper-case1", ["fc.controller=smc"], 0)
+    assert default["tracking"] == named["tracking"]
+
+
+def test_a_user_class_declares_its_own_parameters():
+    fc = make_flight_computer(read_scenario("paper-case1", [f"fc.controller={USER}", "fc.params.MY_POS_KP=5"]))
+    assert fc.params["MY_POS_KP"] == 5.0 and fc.controller.kp == 5.0
+    fc.set_param("MY_POS_KP", 6.0)  # a live change reaches the controller, as a PARAM_SET does
+    assert fc.controller.kp == 6.0
+    assert fc.params.schema[-4].name == "MY_POS_KP"  # after the fc's own: PARAM_VALUE indices stay stable
+    with pytest.raises(ConfigError, match="MY_POS_KP: 1e\\+06 is outside"):
+        fc.set_param("MY_POS_KP", 1e6)
+
+
+BROKEN = {
+    "NoUpdate": ("class NoUpdate:\n    def __init__(self, model, params): pass\n", "has no update"),
+    "WrongShape": ("class WrongShape:\n    def __init__(self, model, params): pass\n"
+                   "    def update(self, e, r, dt): return 1.0\n", "must return \\(thrust_n, torque_frd_nm"),
+    "ShortTorque": ("class ShortTorque:\n    def __init__(self, model, params): pass\n"
+                    "    def update(self, e, r, dt): return 9.8, (0.0, 0.0)\n", "torque_frd_nm must be 3 numbers"),
+    "Raises": ("class Raises:\n    def __init__(self, model, params): pass\n"
+               "    def update(self, e, r, dt): return 1 / 0\n", "Raises raised ZeroDivisionError at start-up"),
+    "RaisesInInit": ("class RaisesInInit:\n    def __init__(self, model, params): raise KeyError('MY_GAIN')\n"
+                     "    def update(self, e, r, dt): return 9.8, (0, 0, 0)\n", "RaisesInInit raised KeyError"),
+    "NotFinite": ("class NotFinite:\n    def __init__(self, model, params): pass\n"
+                  "    def update(self, e, r, dt): return float('nan'), (0, 0, 0)\n", "non-finite command"),
+    "BadParams": ("class BadParams:\n    PARAMS = ('MY_GAIN',)\n    def __init__(self, model, params): pass\n"
+                  "    def update(self, e, r, dt): return 9.8, (0, 0, 0)\n", "PARAMS must be a tuple of fc.params.Param"),
+}
+
+
+@pytest.mark.parametrize("cls", BROKEN)
+def test_a_broken_user_class_is_refused_at_start_up_with_its_name_and_the_reason(tmp_path, cls):
+    source, reason = BROKEN[cls]
+    path = tmp_path / "broken.py"
+    path.write_text(source)
+    with pytest.raises(ConfigError, match=f"fc.controller: .*broken.py:{cls}.*{reason}"):
+        make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:{cls}"]))
+
+
+@pytest.mark.parametrize("spec, reason", [
+    ("pid", "neither a built-in"), ("examples.nowhere:X", "no module examples.nowhere"),
+    ("examples.my_controller:Nope", "has no Nope"), ("examples.my_controller:G", "G is not a class"),
+])
+def test_a_controller_that_is_not_there_is_refused(spec, reason):
+    with pytest.raises(ConfigError, match=reason):
+        make_flight_computer(read_scenario("paper-case1", [f"fc.controller={spec}"]))
+
+
+def test_a_controller_that_fails_mid_flight_flies_its_last_good_command(tmp_path, caplog):
+    path = tmp_path / "flaky.py"
+    path.write_text("from fc.controllers.se3 import Se3Controller\n"
+                    "class Flaky(Se3Controller):\n"
+                    "    ticks = 0\n"
+                    "    def update(self, e, r, dt):\n"
+                    "        Flaky.ticks += 1\n"
+                    "        if Flaky.ticks % 50 == 0:\n"
+                    "            raise RuntimeError('every 50th tick')\n"
+                    "        return super().update(e, r, dt)\n")
+    m, _ = flight_metrics("paper-case1", [f"fc.controller={path}:Flaky"], 0)
+    assert not m["diverged"] and m["tracking_rms_m"]["horizontal"] < 0.05
+    assert any("every 50th tick" in r.getMessage() and "the last good command stands" in r.getMessage()
+               for r in caplog.records)
+
+
+def test_quadsitl_fly_flies_the_example_from_the_repository_folder(tmp_path):
+    """As the README shows it: a user's class by import path, found from the folder quadsitl runs in."""
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "fly", "paper-case1", "--in-process", "--out",
+                           str(tmp_path / "run"), "--set", f"fc.controller={USER}"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "tracking error, horizontal" in done.stdout and "my_controller" in (tmp_path / "run" / "flight.log").read_text()
+
+
+def test_a_sweep_across_controllers_reports_them_side_by_side(tmp_path):
+    from tools.compare import compare
+    from tools.sweep import read_rows
+    from tools.sweep import Axis
+
+    out = tmp_path / "cmp"
+    results = compare("paper-case1", ["smc", "se3"], [Axis.parse("smc.rho=1.2"),
+                                                      Axis.parse("plant.timing.latency_s=0,0.04")], out, workers=2)
+    rows = read_rows(out / "results.csv")
+    assert sorted((r["fc.controller"], r["plant.timing.latency_s"]) for r in rows) == [
+        ("se3", "0.0"), ("se3", "0.04"), ("smc", "0.0"), ("smc", "0.04")]
+    by = {(r["fc.controller"], float(r["plant.timing.latency_s"])): r for r in rows}
+    assert by[("se3", 0.0)]["tracking_rms_m"] != by[("smc", 0.0)]["tracking_rms_m"]  # each flew its own controller
+    assert float(by[("smc", 0.04)]["tracking_rms_m"]) < 0.05 and by[("se3", 0.04)]["diverged"] == "True"
+    summary = (out / "summary.md").read_text()
+    assert "| smc | 1.2 | 0, 0.04 | - | - |" in summary and "| se3 | 1.2 | 0 | - | 0.04 |" in summary, summary
+    assert (out / "controllers_smc_rho__plant_timing_latency_s.png").stat().st_size > 10_000
+    assert set(results) == {"smc", "se3"} and (out / "se3" / "results.csv").exists()
+
+
+def test_a_sweep_names_an_unknown_controller_before_it_starts(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "sweep", "paper-case1", "--vary", "fc.controller=smc,lqr",
+                           "--vary", "smc.rho=1.2", "--out", str(tmp_path / "s")], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 2 and "fc.controller: 'lqr' is neither a built-in" in done.stderr, done.stderr
+    assert not (tmp_path / "s").exists()
