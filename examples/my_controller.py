@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import math
 
+from common.vehicle import GRAVITY_M_S2 as G
 from fc.params import Param
-
-G = 9.81
 
 
 class MyController:

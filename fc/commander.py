@@ -430,6 +430,13 @@ class Commander(Navigator, TakeoffMode, LandMode, HoldMode, ReturnMode, OrbitMod
             self._take_over()
             self._switch(t, action)
 
+    def controller_failed(self, text: str, t: float) -> None:
+        """The position controller failed and the fc flies its fallback (fc/core.py): said, and landed if flying."""
+        self._say(SEVERITY_CRITICAL, text)
+        if self._in_air() and self.mode != "land":
+            self._take_over()
+            self._switch(t, "land")
+
     def _in_air(self) -> bool:
         if self.plan is not None:
             return self.plan.phase in ("takeoff", "hold_before", "trajectory", "hold_after", "land")

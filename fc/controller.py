@@ -29,13 +29,13 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from common.rotation import euler_from_quat
+from common.vehicle import GRAVITY_M_S2
 from fc.attitude import body_torque, euler_rates
 from fc.estimator import Estimate
 from fc.pd import altitude_c1, collective_thrust, yaw_accel
 from fc.smc import SlidingModeAxis, SmcOutput, Switching
 from fc.trajectory import Reference
 
-GRAVITY_M_S2 = 9.81
 TILT_HORIZON_S = 0.25  # look-ahead of the tilt limit
 
 
@@ -97,6 +97,11 @@ def limit_tilt(
     return (rp * scale - roll - roll_rate * horizon) / h2, (pp * scale - pitch - pitch_rate * horizon) / h2, True
 
 
+def to_heading(cos_yaw: float, sin_yaw: float, north: float, east: float) -> tuple[float, float]:
+    """An NED horizontal vector in the heading frame: (forward, right) = (c n + s e, -s n + c e)."""
+    return cos_yaw * north + sin_yaw * east, cos_yaw * east - sin_yaw * north
+
+
 class AttitudeGains(NamedTuple):
     kp: float  # 1/s^2, Euler angle error -> angular acceleration
     kd: float  # 1/s, rate error -> angular acceleration
@@ -122,58 +127,54 @@ class PaperController:
     def update(self, est: Estimate, ref: Reference, yaw_ref: float, yaw_rate_ref: float = 0.0) -> ControlOutput:
         g = self.gains
         roll, pitch, yaw = euler_from_quat(est.quat)
-        rd, pd, yd = euler_rates(roll, pitch, est.rates_frd)
+        roll_rate, pitch_rate, yaw_rate = euler_rates(roll, pitch, est.rates_frd)  # phi', theta', psi'
         # 1. altitude (h up)
         c1 = altitude_c1(-est.position_ned[2], -est.velocity_ned[2], -ref.pos[2], -ref.vel[2], -ref.acc[2], g.alt_kp, g.alt_kd)
         c1 = min(max(c1, g.c1_min), g.c1_max)
-        big_g = c1 + GRAVITY_M_S2
+        big_g = c1 + GRAVITY_M_S2  # G = c1 + g
         thrust = collective_thrust(self.mass_kg, c1, GRAVITY_M_S2, roll, pitch)
-        # 2. heading frame
+        # 2. heading frame (forward, right): e1, e2 the position and velocity errors; the reference's
+        # acceleration, jerk and snap r'', r''', r''''
         cy, sy = math.cos(yaw), math.sin(yaw)
-        # NED (north, east) -> heading frame (forward, right): (c n + s e, -s n + c e)
-        dn, de = est.position_ned[0] - ref.pos[0], est.position_ned[1] - ref.pos[1]
-        e1f, e1r = cy * dn + sy * de, cy * de - sy * dn
-        dn, de = est.velocity_ned[0] - ref.vel[0], est.velocity_ned[1] - ref.vel[1]
-        e2f, e2r = cy * dn + sy * de, cy * de - sy * dn
-        dn, de = ref.acc[0], ref.acc[1]
-        raf, rar = cy * dn + sy * de, cy * de - sy * dn
-        dn, de = ref.jerk[0], ref.jerk[1]
-        rjf, rjr = cy * dn + sy * de, cy * de - sy * dn
-        dn, de = ref.snap[0], ref.snap[1]
-        rsf, rsr = cy * dn + sy * de, cy * de - sy * dn
+        e1_f, e1_r = to_heading(cy, sy, est.position_ned[0] - ref.pos[0], est.position_ned[1] - ref.pos[1])
+        e2_f, e2_r = to_heading(cy, sy, est.velocity_ned[0] - ref.vel[0], est.velocity_ned[1] - ref.vel[1])
+        ref_acc_f, ref_acc_r = to_heading(cy, sy, ref.acc[0], ref.acc[1])
+        ref_jerk_f, ref_jerk_r = to_heading(cy, sy, ref.jerk[0], ref.jerk[1])
+        ref_snap_f, ref_snap_r = to_heading(cy, sy, ref.snap[0], ref.snap[1])
         # 3. model acceleration and jerk (eq. 21a-b on the nonlinear model)
         tp, sec_p = math.tan(pitch), 1.0 / math.cos(pitch)
         tr, sec_r = math.tan(roll), 1.0 / math.cos(roll)
         sec_p2, sec_r2 = sec_p * sec_p, sec_r * sec_r
-        a_f = -big_g * tp
-        a_r = big_g * tr * sec_p
-        j_f = -big_g * sec_p2 * pd
-        j_r = big_g * (sec_r2 * sec_p * rd + tr * sec_p * tp * pd)
-        # the heading frame turns at yd: the jerk in it of the NED acceleration adds yd J a (J: a quarter turn)
-        jn_f, jn_r = j_f - yd * a_r, j_r + yd * a_f
-        ef = (e1f, e2f, a_f - raf, jn_f - rjf)
-        er = (e1r, e2r, a_r - rar, jn_r - rjr)
+        acc_f = -big_g * tp
+        acc_r = big_g * tr * sec_p
+        jerk_f = -big_g * sec_p2 * pitch_rate
+        jerk_r = big_g * (sec_r2 * sec_p * roll_rate + tr * sec_p * tp * pitch_rate)
+        # the heading frame turns at psi': the jerk in it of the NED acceleration adds psi' J a (J: a quarter turn)
+        jerk_ned_f, jerk_ned_r = jerk_f - yaw_rate * acc_r, jerk_r + yaw_rate * acc_f
+        ef = (e1_f, e2_f, acc_f - ref_acc_f, jerk_ned_f - ref_jerk_f)  # e1..e4 (e4 with the reference's jerk)
+        er = (e1_r, e2_r, acc_r - ref_acc_r, jerk_ned_r - ref_jerk_r)
         # 4. sliding mode, then the exact inverse of the model's snap
-        out_f = self.smc_f.update(*ef, rsf)
-        out_r = self.smc_r.update(*er, rsr)
-        # the NED snap asked for, less what the turning frame adds (2 yd J a' - yd^2 a), is the model's a''
-        snap_f = out_f.snap_cmd + 2.0 * yd * j_r + yd * yd * a_f
-        snap_r = out_r.snap_cmd - 2.0 * yd * j_f + yd * yd * a_r
+        out_f = self.smc_f.update(*ef, ref_snap_f)
+        out_r = self.smc_r.update(*er, ref_snap_r)
+        # the NED snap asked for, less what the turning frame adds (2 psi' J a' - psi'^2 a), is the model's a''
+        snap_f = out_f.snap_cmd + 2.0 * yaw_rate * jerk_r + yaw_rate * yaw_rate * acc_f
+        snap_r = out_r.snap_cmd - 2.0 * yaw_rate * jerk_f + yaw_rate * yaw_rate * acc_r
         amax = g.max_angular_accel
-        pitch_acc = -(snap_f / big_g + 2.0 * sec_p2 * tp * pd * pd) / sec_p2
+        pitch_acc = -(snap_f / big_g + 2.0 * sec_p2 * tp * pitch_rate * pitch_rate) / sec_p2  # theta''
         pitch_acc = min(max(pitch_acc, -amax), amax)
-        n_r = (2.0 * sec_r2 * tr * sec_p * rd * rd + 2.0 * sec_r2 * sec_p * tp * rd * pd
-               + tr * sec_p * (tp * tp + sec_p2) * pd * pd)
-        roll_acc = (snap_r / big_g - tr * sec_p * tp * pitch_acc - n_r) / (sec_r2 * sec_p)
+        n_r = (2.0 * sec_r2 * tr * sec_p * roll_rate * roll_rate + 2.0 * sec_r2 * sec_p * tp * roll_rate * pitch_rate
+               + tr * sec_p * (tp * tp + sec_p2) * pitch_rate * pitch_rate)
+        roll_acc = (snap_r / big_g - tr * sec_p * tp * pitch_acc - n_r) / (sec_r2 * sec_p)  # phi''
         roll_acc = min(max(roll_acc, -amax), amax)
         # 5. tilt limit on the total tilt
-        roll_acc, pitch_acc, limited = limit_tilt(roll, pitch, rd, pd, roll_acc, pitch_acc, g.tilt_max_rad, TILT_HORIZON_S)
+        roll_acc, pitch_acc, limited = limit_tilt(roll, pitch, roll_rate, pitch_rate, roll_acc, pitch_acc,
+                                                  g.tilt_max_rad, TILT_HORIZON_S)
         roll_acc = min(max(roll_acc, -amax), amax)
         pitch_acc = min(max(pitch_acc, -amax), amax)
         # 6. yaw and the input change
-        yaw_acc = yaw_accel(yaw, yd, yaw_ref, g.yaw_kd, g.yaw_kp, yaw_rate_ref)
+        yaw_acc = yaw_accel(yaw, yaw_rate, yaw_ref, g.yaw_kd, g.yaw_kp, yaw_rate_ref)
         yaw_acc = min(max(yaw_acc, -amax), amax)
-        torque = body_torque(roll, pitch, (rd, pd, yd), (roll_acc, pitch_acc, yaw_acc), self.inertia)
+        torque = body_torque(roll, pitch, (roll_rate, pitch_rate, yaw_rate), (roll_acc, pitch_acc, yaw_acc), self.inertia)
         return ControlOutput(
             thrust, torque, c1, (roll_acc, pitch_acc, yaw_acc), out_f, out_r, ef, er, limited, (roll, pitch, yaw),
         )
@@ -187,7 +188,7 @@ class PaperController:
         """
         g = self.gains
         roll, pitch, yaw = euler_from_quat(est.quat)
-        rd, pd, yd = euler_rates(roll, pitch, est.rates_frd)
+        roll_rate, pitch_rate, yaw_rate = euler_rates(roll, pitch, est.rates_frd)
         amax = g.max_angular_accel
         limited = False
         if target.quat is not None:
@@ -198,14 +199,14 @@ class PaperController:
                 scale = g.tilt_max_rad / tilt
                 roll_t, pitch_t = roll_t * scale, pitch_t * scale
             ff = euler_rates(roll_t, pitch_t, tuple(0.0 if r is None else r for r in target.rates_frd))
-            accs = (gains.kp * (roll_t - roll) + gains.kd * (ff[0] - rd),
-                    gains.kp * (pitch_t - pitch) + gains.kd * (ff[1] - pd),
-                    gains.kp * math.remainder(yaw_t - yaw, math.tau) + gains.kd * (ff[2] - yd))
+            accs = (gains.kp * (roll_t - roll) + gains.kd * (ff[0] - roll_rate),
+                    gains.kp * (pitch_t - pitch) + gains.kd * (ff[1] - pitch_rate),
+                    gains.kp * math.remainder(yaw_t - yaw, math.tau) + gains.kd * (ff[2] - yaw_rate))
         else:
             want = euler_rates(roll, pitch, target.rates_frd)
-            accs = (gains.kd * (want[0] - rd), gains.kd * (want[1] - pd), gains.kd * (want[2] - yd))
+            accs = (gains.kd * (want[0] - roll_rate), gains.kd * (want[1] - pitch_rate), gains.kd * (want[2] - yaw_rate))
         accs = tuple(min(max(a, -amax), amax) for a in accs)
-        torque = body_torque(roll, pitch, (rd, pd, yd), accs, self.inertia)
+        torque = body_torque(roll, pitch, (roll_rate, pitch_rate, yaw_rate), accs, self.inertia)
         zero4 = (0.0, 0.0, 0.0, 0.0)
         return ControlOutput(target.thrust * max_thrust_n, torque, math.nan, accs, NO_SMC, NO_SMC, zero4, zero4,
                              limited, (roll, pitch, yaw))

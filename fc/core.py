@@ -3,8 +3,8 @@
 `FlightComputer` takes typed sensor readings as they arrive and, once per control tick, `step(t_us)`
 returns the rotor controls and the internals to log. `health` (fc/health.py) watches the readings on
 their way into the estimator; each tick its report goes to the commander (sensor failsafes) and out
-with the tick (SYS_STATUS bits, which position telemetry is fresh). The scheduler that calls it (lockstep or
-realtime, in fc/app.py) owns time; this class only receives it.
+with the tick (SYS_STATUS bits, which position telemetry is fresh). The loop that calls it (lockstep or
+realtime, fc/server.py with fc/scheduler.py) owns time; this class only receives it.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from common.geodesy import Home, Origin
 from common.rotation import euler_from_quat
 from fc.controller import AttitudeGains, ControlOutput, PaperController
 from fc.controllers import controller_class, make_controller
-from fc.controllers.interface import Command, ControllerModel, FlatReference, GainVerdict, finite, read_command
+from fc.controllers.interface import ControllerModel, FlatReference, GainVerdict, finite, read_command
 from fc.estimator import Estimate, Estimator, EstimatorConfig
 from fc.battery import Battery
 from fc.commander import LANDED_IN_AIR, LANDED_ON_GROUND, Commander
@@ -33,11 +33,12 @@ from fc.thrust_effectiveness import ThrustEffectiveness
 from fc.params import ParameterStore
 from fc.simsensors import SimulatedSensorsConfig
 from fc.smc import SmcOutput
-from common.vehicle import Vehicle, VehicleScale, load_vehicle
+from common.vehicle import GRAVITY_M_S2, Vehicle, VehicleScale, load_vehicle
 
 log = logging.getLogger("quadsitl.fc")
 NAN_SMC = SmcOutput(math.nan, math.nan, math.nan)  # the internals of a controller that has no sliding surface
 NAN4 = (math.nan,) * 4
+FALLBACK_AFTER_FAULTS = 12  # a position controller failing this many ticks in a row (48 ms at 250 Hz): smc flies
 
 INTERNAL_FIELDS = (
     "phase", "traj_t",
@@ -107,7 +108,7 @@ class TickResult(NamedTuple):
 class FlightComputer:
     def __init__(self, vehicle: Vehicle, params: ParameterStore, flight: FlightConfig, home: Origin,
                  timing: FcTimingConfig | None = None, simulated_sensors: SimulatedSensorsConfig | None = None,
-                 controller: str = "smc") -> None:
+                 controller: str = "smc", controller_cls: type | None = None) -> None:
         self.vehicle = vehicle
         self.params = params
         self.home = home
@@ -131,8 +132,9 @@ class FlightComputer:
         self.attitude_law = PaperController(vehicle.mass_kg, inertia, params.controller_gains())
         self.controller_name = controller
         log.info("position controller: %s", controller)
-        self.controller = make_controller(controller, self.controller_model(), params)
+        self.controller = make_controller(controller, self.controller_model(), params, controller_cls)
         self._controller_faults = 0
+        self._faults_in_a_row = 0
         self._last_ctrl_us = -1
         self._last_ctrl: ControlOutput | None = None
         self.commander = Commander(flight, params, plan=flight.auto_start)
@@ -148,9 +150,8 @@ class FlightComputer:
         a, f_max = self.vehicle.allocation_matrix(), self.mixer.f_max
         return ControllerModel(
             mass_kg=self.vehicle.mass_kg, inertia_kgm2=tuple(float(v) for v in self.vehicle.inertia_matrix.ravel()),
-            max_thrust_n=f_max * self.mixer.n,
-            max_torque_frd_nm=tuple(float(sum(abs(v) for v in a[row])) * 0.5 * f_max for row in (1, 2, 3)),
-            hover_thrust=self.vehicle.mass_kg * 9.81 / (f_max * self.mixer.n))
+            max_thrust_n=f_max * self.mixer.n, hover_thrust=self.vehicle.mass_kg * GRAVITY_M_S2 / (f_max * self.mixer.n),
+            rotor_max_thrust_n=f_max, allocation=tuple(tuple(float(v) for v in row) for row in a))
 
     def apply_params(self) -> GainCheck | GainVerdict:
         """Push the parameters into the controllers (start-up and every change) and check the gains."""
@@ -175,8 +176,14 @@ class FlightComputer:
 
         Raises ConfigError (naming the parameter and the reason) and keeps the old value if refused.
         """
+        old = self.params[name]
         self.params.set(name, value)
-        return self.apply_params()
+        try:
+            return self.apply_params()
+        except Exception as exc:  # the controller's set_params or gain_check refused it: the old value stands
+            self.params.values[name] = old
+            self.apply_params()
+            raise ConfigError(f"{name}: {self.controller_name} refused {value!r}: {type(exc).__name__}: {exc}") from None
 
     @property
     def use_truth(self) -> bool:
@@ -236,11 +243,13 @@ class FlightComputer:
         return TickResult(controls, sp.armed, sp, ctrl, est, nav)
 
     def _position_control(self, est: Estimate, sp: Setpoint, t_us: int) -> ControlOutput:
-        """The chosen controller's tick, as the ControlOutput the fc logs (a user's answer checked first: one
-        that raises or answers nonsense flies the last good command, and is logged)."""
+        """The chosen controller's tick, as the ControlOutput the fc logs. Its answer is checked first: one that
+        raises or is not finite flies the last good command, logged; after FALLBACK_AFTER_FAULTS in a row the
+        fc flies the paper's controller instead, says so and lands (a held torque would tip the vehicle)."""
         period = 1.0 / self.params["LOOP_RATE"]
         if self._last_ctrl_us < 0:  # armed now (or after attitude offboard): integrators from zero
             dt_s = period
+            self._last_ctrl = None
             if hasattr(self.controller, "reset"):
                 self.controller.reset()
         else:  # a missed tick doubles it; never more than 10 periods (integrators must not leap)
@@ -249,24 +258,41 @@ class FlightComputer:
         ref = FlatReference.of(sp.ref, sp.yaw_rad, sp.yaw_rate_rad_s)
         try:
             out = self.controller.update(est, ref, dt_s)
-            if isinstance(out, ControlOutput):
-                return out
             cmd = read_command(out, type(self.controller).__name__)
             if not finite(cmd):
                 raise ValueError(f"non-finite command {cmd[:2]}")
         except Exception as exc:  # a user's controller must not take the fc down mid-flight
-            self._controller_faults += 1
-            if self._controller_faults == 1 or self._controller_faults % 250 == 0:
-                log.error("%s: tick %d failed (%d so far): %s: %s; the last good command stands", self.controller_name,
-                          t_us, self._controller_faults, type(exc).__name__, exc)
-            if self._last_ctrl is not None:
-                return self._last_ctrl
-            cmd = Command(self.vehicle.mass_kg * 9.81, (0.0, 0.0, 0.0), {})
-        roll, pitch, yaw = euler_from_quat(est.quat)
-        ctrl = ControlOutput(cmd.thrust_n, cmd.torque_frd_nm, math.nan, (math.nan,) * 3, NAN_SMC, NAN_SMC, NAN4, NAN4,
-                             bool(cmd.internals.get("tilt_limited", 0.0)), (roll, pitch, yaw))
+            return self._controller_fault(est, sp, t_us, exc)
+        self._faults_in_a_row = 0
+        if isinstance(out, ControlOutput):
+            ctrl = out
+        else:
+            ctrl = ControlOutput(cmd.thrust_n, cmd.torque_frd_nm, math.nan, (math.nan,) * 3, NAN_SMC, NAN_SMC, NAN4,
+                                 NAN4, bool(cmd.internals.get("tilt_limited", 0.0)), euler_from_quat(est.quat))
         self._last_ctrl = ctrl
         return ctrl
+
+    def _controller_fault(self, est: Estimate, sp: Setpoint, t_us: int, exc: Exception) -> ControlOutput:
+        self._controller_faults += 1
+        self._faults_in_a_row += 1
+        if self._controller_faults == 1 or self._controller_faults % 250 == 0:
+            log.error("%s: tick %d failed (%d so far): %s: %s; the last good command stands", self.controller_name,
+                      t_us, self._controller_faults, type(exc).__name__, exc)
+        if self._faults_in_a_row >= FALLBACK_AFTER_FAULTS and self.controller_name != "smc":
+            log.error("controller %s failed %d ticks in a row: flying smc, landing", self.controller_name,
+                      self._faults_in_a_row)
+            self.controller_name = "smc"
+            self.controller = make_controller("smc", self.controller_model(), self.params)
+            self.apply_params()
+            self.commander.controller_failed("Controller failed: flying smc, landing", t_us * 1e-6)  # 50 chars at most
+            self._faults_in_a_row = 0
+            self._last_ctrl_us = -1
+            return self._position_control(est, sp, t_us)
+        if self._last_ctrl is not None:
+            return self._last_ctrl
+        level = euler_from_quat(est.quat)
+        return ControlOutput(self.vehicle.mass_kg * GRAVITY_M_S2, (0.0, 0.0, 0.0), math.nan, (math.nan,) * 3, NAN_SMC,
+                             NAN_SMC, NAN4, NAN4, False, level)
 
     def _learn_thrust(self, t_us: int) -> None:
         """The accelerometer's specific force against what the last tick's collective should have made
@@ -321,7 +347,8 @@ def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> Flig
     fc_cfg = build_fc_config(scenario.get("fc"))
     flight = build(FlightConfig, scenario.get("flight") or {}, "flight")
     vehicle = fc_vehicle(scenario, vehicle_arg)
-    params = ParameterStore(fc_cfg.params, extra=getattr(controller_class(fc_cfg.controller), "PARAMS", ()))
+    controller_cls = controller_class(fc_cfg.controller)  # resolved once: its PARAMS and the class flown agree
+    params = ParameterStore(fc_cfg.params, extra=getattr(controller_cls, "PARAMS", ()))
     home = Origin(fc_cfg.home, fixed=True) if fc_cfg.home is not None else Origin()
     if "EST_IMU_RATE" not in (fc_cfg.params or {}):  # the scenario's IMU (as the vehicle, the plant's by default)
         imu_hz = (((scenario.get("plant") or {}).get("sensors") or {}).get("imu") or {}).get("rate_hz")
@@ -333,5 +360,6 @@ def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> Flig
     if "MPC_THR_HOVER" not in (fc_cfg.params or {}):  # the model's hover thrust, unless the scenario says otherwise
         # set before the controllers read their parameters (px4-pid scales its thrust by it)
         full_n = vehicle.thrust_coefficient_n_per_rad2_s2 * vehicle.max_rotor_speed_rad_s ** 2 * len(vehicle.rotors)
-        params.set("MPC_THR_HOVER", min(max(round(vehicle.mass_kg * 9.81 / full_n, 4), 0.1), 0.8))
-    return FlightComputer(vehicle, params, flight, home, fc_cfg.timing, fc_cfg.simulated_sensors, fc_cfg.controller)
+        params.set("MPC_THR_HOVER", min(max(round(vehicle.mass_kg * GRAVITY_M_S2 / full_n, 4), 0.1), 0.8))
+    return FlightComputer(vehicle, params, flight, home, fc_cfg.timing, fc_cfg.simulated_sensors, fc_cfg.controller,
+                          controller_cls)

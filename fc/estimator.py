@@ -77,9 +77,9 @@ from common.rotation import (
     quat_normalize,
     rotate_body_to_ned,
 )
+from common.vehicle import GRAVITY_M_S2
 from fc.rate_filter import RateFilter
 
-GRAVITY_M_S2 = 9.81
 HISTORY_S = 0.5
 GPS_NOISE_GRID_M = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)  # the GPS noise levels gains are computed for
 BARO_ALIGN_READINGS = 25  # the baro offset is the mean of this many readings (0.5 s at 50 Hz) before it is fused

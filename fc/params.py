@@ -95,6 +95,21 @@ PARAMS: tuple[Param, ...] = (
     Param("NAV_DLL_ACT", "int", 0, 0, 3, "", "data-link loss while flying: 0 nothing, 1 Hold, 2 Return, 3 Land"),
     Param("COM_POS_FS_DELAY", "float", 1.0, 1.0, 100.0, "s", "position (or altitude) estimate invalid this long in the air: Land (or Descend)"),
     Param("SYS_FAILURE_EN", "int", 0, 0, 1, "", "MAV_CMD_INJECT_FAILURE: 0 refused, 1 forwarded to the simulator"),
+    # the simulated battery (fc/battery.py): PX4's names where PX4 has one
+    Param("BAT1_CAPACITY", "float", 5000.0, 100.0, 100000.0, "mAh", "battery capacity"),
+    Param("BAT1_N_CELLS", "int", 4, 1, 14, "", "cells in series"),
+    Param("BAT1_V_CHARGED", "float", 4.05, 3.0, 5.0, "V", "cell voltage when full"),
+    Param("BAT1_V_EMPTY", "float", 3.6, 2.5, 4.0, "V", "cell voltage when empty"),
+    Param("BAT1_R_INTERNAL", "float", 0.01, 0.0, 1.0, "Ohm", "pack internal resistance (voltage sag under load)"),
+    Param("BAT_LOW_THR", "float", 0.15, 0.12, 0.5, "", "remaining charge at which the battery is low (warning)"),
+    Param("BAT_CRIT_THR", "float", 0.07, 0.05, 0.5, "", "remaining charge at which it is critical (COM_LOW_BAT_ACT)"),
+    Param("BAT_EMERGEN_THR", "float", 0.05, 0.03, 0.5, "", "remaining charge at which it is an emergency (land)"),
+    Param("COM_LOW_BAT_ACT", "int", 0, 0, 3, "", "battery failsafe: 0 warning, 2 Land at critical, 3 Return at critical and Land at emergency"),
+    Param("BAT_SIM_EFF", "float", 0.75, 0.1, 1.0, "", "motor and ESC efficiency (electric power = shaft power / this)"),
+    Param("BAT_SIM_IDLE_W", "float", 5.0, 0.0, 500.0, "W", "power drawn by the electronics"),
+    Param("SIM_BAT_DRAIN", "float", 0.0, 0.0, 86400.0, "s", "0: drain by the rotors' power; > 0: the full capacity in this many armed seconds (PX4's simulator)"),
+    Param("SIM_BAT_MIN_PCT", "float", 50.0, 0.0, 100.0, "%", "SIM_BAT_DRAIN stops at this charge (PX4's simulator)"),
+    # (after the fc's own, so their PARAM_VALUE indices stay where they were)
     # fc.controller: px4-pid (fc/controllers/px4_pid.py): PX4's names and defaults
     Param("MPC_XY_P", "float", 0.95, 0.0, 2.0, "1/s", "px4-pid: horizontal position error -> velocity"),
     Param("MPC_Z_P", "float", 1.0, 0.1, 1.5, "1/s", "px4-pid: vertical position error -> velocity"),
@@ -108,6 +123,7 @@ PARAMS: tuple[Param, ...] = (
     Param("MPC_TILTMAX_AIR", "float", 45.0, 20.0, 89.0, "deg", "px4-pid: tilt limit"),
     Param("MPC_THR_MIN", "float", 0.12, 0.05, 0.5, "", "px4-pid: lowest collective, a fraction of the rotors' maximum"),
     Param("MPC_THR_MAX", "float", 1.0, 0.0, 1.0, "", "px4-pid: highest collective, a fraction of the rotors' maximum"),
+    Param("MPC_THR_XY_MARG", "float", 0.3, 0.0, 0.5, "", "px4-pid: horizontal thrust kept when the vertical saturates"),
     Param("MC_ROLL_P", "float", 6.5, 0.0, 12.0, "1/s", "px4-pid: roll angle error -> roll rate"),
     Param("MC_PITCH_P", "float", 6.5, 0.0, 12.0, "1/s", "px4-pid: pitch angle error -> pitch rate"),
     Param("MC_YAW_P", "float", 2.8, 0.0, 5.0, "1/s", "px4-pid: yaw angle error -> yaw rate"),
@@ -133,7 +149,7 @@ PARAMS: tuple[Param, ...] = (
     Param("MC_ROLLRATE_MAX", "float", 220.0, 0.0, 1800.0, "deg/s", "px4-pid: roll rate limit"),
     Param("MC_PITCHRATE_MAX", "float", 220.0, 0.0, 1800.0, "deg/s", "px4-pid: pitch rate limit"),
     Param("MC_YAWRATE_MAX", "float", 200.0, 0.0, 1800.0, "deg/s", "px4-pid: yaw rate limit"),
-    Param("IMU_DGYRO_CUTOFF", "float", 30.0, 0.0, 1000.0, "Hz", "px4-pid: low-pass of the rates' derivative (D term)"),
+    Param("IMU_DGYRO_CUTOFF", "float", 20.0, 0.0, 1000.0, "Hz", "px4-pid: 2-pole low-pass of the rates' derivative (D term); 0: none"),
     # fc.controller: se3 (fc/controllers/se3.py): RotorPy's SE3Control defaults, per unit mass and inertia
     Param("SE3_KX_XY", "float", 6.5, 0.0, 500.0, "1/s^2", "se3: horizontal position gain kx"),
     Param("SE3_KX_Z", "float", 15.0, 0.0, 500.0, "1/s^2", "se3: vertical position gain kx"),
@@ -142,20 +158,6 @@ PARAMS: tuple[Param, ...] = (
     Param("SE3_KR", "float", 544.0, 0.0, 10000.0, "1/s^2", "se3: attitude gain kR"),
     Param("SE3_KW", "float", 46.64, 0.0, 1000.0, "1/s", "se3: body-rate gain kW"),
     Param("SE3_TILT_MAX", "float", 45.0, 5.0, 89.0, "deg", "se3: tilt limit (not Lee's or RotorPy's: an autopilot needs one)"),
-    # the simulated battery (fc/battery.py): PX4's names where PX4 has one
-    Param("BAT1_CAPACITY", "float", 5000.0, 100.0, 100000.0, "mAh", "battery capacity"),
-    Param("BAT1_N_CELLS", "int", 4, 1, 14, "", "cells in series"),
-    Param("BAT1_V_CHARGED", "float", 4.05, 3.0, 5.0, "V", "cell voltage when full"),
-    Param("BAT1_V_EMPTY", "float", 3.6, 2.5, 4.0, "V", "cell voltage when empty"),
-    Param("BAT1_R_INTERNAL", "float", 0.01, 0.0, 1.0, "Ohm", "pack internal resistance (voltage sag under load)"),
-    Param("BAT_LOW_THR", "float", 0.15, 0.12, 0.5, "", "remaining charge at which the battery is low (warning)"),
-    Param("BAT_CRIT_THR", "float", 0.07, 0.05, 0.5, "", "remaining charge at which it is critical (COM_LOW_BAT_ACT)"),
-    Param("BAT_EMERGEN_THR", "float", 0.05, 0.03, 0.5, "", "remaining charge at which it is an emergency (land)"),
-    Param("COM_LOW_BAT_ACT", "int", 0, 0, 3, "", "battery failsafe: 0 warning, 2 Land at critical, 3 Return at critical and Land at emergency"),
-    Param("BAT_SIM_EFF", "float", 0.75, 0.1, 1.0, "", "motor and ESC efficiency (electric power = shaft power / this)"),
-    Param("BAT_SIM_IDLE_W", "float", 5.0, 0.0, 500.0, "W", "power drawn by the electronics"),
-    Param("SIM_BAT_DRAIN", "float", 0.0, 0.0, 86400.0, "s", "0: drain by the rotors' power; > 0: the full capacity in this many armed seconds (PX4's simulator)"),
-    Param("SIM_BAT_MIN_PCT", "float", 50.0, 0.0, 100.0, "%", "SIM_BAT_DRAIN stops at this charge (PX4's simulator)"),
 )
 BY_NAME = {p.name: p for p in PARAMS}
 

@@ -6,11 +6,13 @@
   t0 + k * period; it never drifts (deadlines are absolute), and after an overrun the lost ticks
   are skipped and counted instead of being run in a burst.
 - `LoopStats`: period error p50/p99/max, missed deadlines, compute time.
+- `MissedTicks`: the injected overruns of a timing-fault scenario.
 """
 
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,3 +104,20 @@ class DeadlineTicker:
             lost = int(math.floor(late / self.period_s)) + 1
             self.k += lost
             self.skipped += lost
+
+
+class MissedTicks:
+    """Injected overruns (fc.timing.missed_tick_probability): each due tick is dropped with probability p,
+    seeded with the run's seed, so a lockstep run misses the same ticks twice."""
+
+    def __init__(self, probability: float, seed: int) -> None:
+        self.probability = probability
+        self._rng = random.Random(seed * 1_000_003 + 17)
+        self.count = 0  # ticks dropped so far
+
+    def drops(self) -> bool:
+        """True when this due tick is to be skipped (the previous controls stand)."""
+        if self.probability and self._rng.random() < self.probability:
+            self.count += 1
+            return True
+        return False

@@ -7,13 +7,13 @@ read, with HIL_ACTUATOR_CONTROLS carrying that time_usec. Waiting polls briefly,
 Realtime: a deadline scheduler on the monotonic clock (fc/scheduler.py) runs the tick at a fixed rate
 on the newest data and sends controls each tick.
 
-This module and fc/app.py are the only places in fc/ that read the wall clock.
+This module, fc/link_answers.py (a REQUEST_MESSAGE's Unix time) and fc/app.py are the only places in fc/ that
+read the wall clock. Ground messages are answered by fc/link_answers.py and fc/ground.py; this module runs the loops.
 """
 
 from __future__ import annotations
 
 import logging
-import random
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -21,14 +21,14 @@ from dataclasses import dataclass
 from common.runtime import SpinBudget
 from common.capture import CaptureWriter
 from common.fastmav import BadData, FastPacker, FastParser, Lazy, Skipped, Unknown, fast_type, is_bad, is_unknown
-from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink, param_int
+from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
 from common.ratelog import Throttle
 from common.transport import Link, LinkError
 from fc.core import INTERNAL_FIELDS, FlightComputer, TickResult
 from fc.flight import GIVE_UP_AFTER_S
-from fc.scheduler import DeadlineTicker, LockstepTicker, LoopStats
+from fc.link_answers import LinkAnswers
+from fc.scheduler import DeadlineTicker, LockstepTicker, LoopStats, MissedTicks
 from fc.ground import GroundServices
-from fc.standard_modes import AVAILABLE, available_modes_fields
 from fc.telemetry import Status, Telemetry
 from fc.wire import SimDecoder, actuator_controls
 
@@ -49,8 +49,6 @@ GCS_BACKLOG_DATAGRAMS = 256
 GCS_BACKLOG_MESSAGES = 256
 GCS_SLICE_S = 0.001
 PLANT_SILENT_S = 0.5  # realtime: no frame for this long and the fc says so and stops pretending (fc/health.py)
-MAX_MESSAGE_ID = 0xFFFFFF  # MAVLink 2 message ids are 24 bits
-MAX_INTERVAL_US = 1e10
 LOOP_FIELDS = ("ticks", "skipped", "period_err_p50_us", "period_err_p99_us", "period_err_max_us",
                "compute_p50_us", "compute_p99_us", "compute_max_us")
 
@@ -103,14 +101,9 @@ class FcServer:
         self.gcs_parser = FastParser(stream=gcs_link.is_stream) if gcs_link is not None else None
         self.ground = GroundServices(fc, self.gcs_packer, fc.home, params_file)
         self.params, self.commands = self.ground.params, self.ground.commands
-        self.commands.register(mavlink.MAV_CMD_REQUEST_MESSAGE, self._request_message, idempotent=True)
-        self.commands.register(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                               lambda m: (mavlink.MAV_RESULT_ACCEPTED, [self.telemetry.autopilot_version()]),
-                               idempotent=True)
-        self.commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self._set_message_interval, idempotent=True)
-        self.commands.register(mavlink.MAV_CMD_GET_HOME_POSITION, self._home_position, idempotent=True)
         self.decoder = SimDecoder(fc, fc.home, seed)
         self.throttle = Throttle(log)
+        self.link_answers = LinkAnswers(self)  # TIMESYNC, PING, REQUEST_MESSAGE, ... (fc/link_answers.py)
         self._gcs_datagrams: deque[bytes] = deque()  # read, not parsed yet
         self._gcs_messages: deque = deque()  # parsed, not handled yet
         self.rate_hz = fc.params["LOOP_RATE"]
@@ -125,9 +118,7 @@ class FcServer:
         self.done_at_us: int | None = None
         self._next_idle_hb = 0.0
         self.ticker: LockstepTicker | DeadlineTicker | None = None
-        self.missed_tick_p = fc.timing.missed_tick_probability
-        self._miss_rng = random.Random(seed * 1_000_003 + 17)
-        self.missed_ticks = 0
+        self.missed = MissedTicks(fc.timing.missed_tick_probability, seed)  # injected overruns (fc/scheduler.py)
         self.first_frame_wall: float | None = None  # monotonic seconds of the first frame answered
         self._last_frame_wall: float | None = None  # realtime: when a frame last moved the clock
         self._restarts_seen = 0
@@ -192,9 +183,8 @@ class FcServer:
         """Run the tick (if due), send the controls, then do what can wait until they are sent."""
         if self.first_frame_wall is None:
             self.first_frame_wall = time.monotonic()
-        if tick and self.missed_tick_p and self._miss_rng.random() < self.missed_tick_p:
+        if tick and self.missed.drops():
             tick = False  # an injected overrun: this tick does not run, the previous controls stand
-            self.missed_ticks += 1
         if tick:
             start = time.perf_counter()
             r = self.fc.step(t_us)
@@ -240,37 +230,6 @@ class FcServer:
         else:
             self.throttle(kind, "%s", text)
 
-    def _refuse(self, text: str) -> tuple[int, list[bytes]]:
-        """DENIED with a STATUSTEXT and a rate-limited log line: a request that can never work as sent."""
-        self.throttle("command_denied", "%s", text)
-        return mavlink.MAV_RESULT_DENIED, [self.ground.text(mavlink.MAV_SEVERITY_WARNING, text)]
-
-    def _request_message(self, m) -> tuple[int, list[bytes]]:
-        """REQUEST_MESSAGE: acknowledge, then send it once (AUTOPILOT_VERSION or any stream we have)."""
-        wanted = param_int(m.param1, 0, MAX_MESSAGE_ID)
-        if wanted is None:
-            return self._refuse("REQUEST_MESSAGE: param1 not a message id")
-        if wanted == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return mavlink.MAV_RESULT_ACCEPTED, [self.telemetry.autopilot_version()]
-        if wanted == mavlink.MAVLINK_MSG_ID_AVAILABLE_MODES:  # param2: 0 every mode, else its 1-based index
-            index = param_int(m.param2, 0, 255)
-            fields = available_modes_fields(index) if index is not None else []
-            if not fields:
-                return self._refuse(f"AVAILABLE_MODES: no mode {m.param2} (1..{len(AVAILABLE)}, 0: all)")
-            return mavlink.MAV_RESULT_ACCEPTED, [self.ground.packer.pack("AVAILABLE_MODES", *f) for f in fields]
-        name = self.telemetry.by_id.get(wanted)
-        if name is None or name in ("NAMED_VALUE_FLOAT", "DEBUG_VECT"):
-            return mavlink.MAV_RESULT_UNSUPPORTED, []  # a message we do not have: say so
-        t = max(self.decoder.clock_us, 0)
-        msgs = self.telemetry.build(name, t, self.fc.state(), self.last, self.status(),
-                                    gps=self.decoder.last_gps, unix_us=int(time.time() * 1e6),
-                                    sensor=self.decoder.last_sensor, battery=self.fc.battery.state)
-        return (mavlink.MAV_RESULT_ACCEPTED, msgs) if msgs else (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, [])
-
-    def _home_position(self, m) -> tuple[int, list[bytes]]:
-        msgs = self.telemetry.build("HOME_POSITION", max(self.decoder.clock_us, 0), self.fc.state(), self.last, self.status())
-        return mavlink.MAV_RESULT_ACCEPTED, msgs
-
     def status(self) -> Status:
         c = self.fc.commander
         armed, landed_state = c.is_armed, c.landed_state
@@ -282,17 +241,6 @@ class FcServer:
             self._takeoff_utc_us = int(time.time() * 1e6)
         return Status(c.custom_mode, armed, landed_state, c.mission.current, len(self.ground.missions.items),
                       c.home_ned, self._armed_utc_us, self._takeoff_utc_us, self.ground.intended_custom_mode)
-
-    def _set_message_interval(self, m) -> int | tuple[int, list[bytes]]:
-        """SET_MESSAGE_INTERVAL: param1 a message id, param2 the interval in us (-1 stop, 0 default)."""
-        wanted = param_int(m.param1, 0, MAX_MESSAGE_ID)
-        if wanted is None:
-            return self._refuse("SET_MESSAGE_INTERVAL: param1 not a message id")
-        if not -1.0 <= m.param2 <= MAX_INTERVAL_US:  # NaN and +/-inf fail this too
-            return self._refuse("SET_MESSAGE_INTERVAL: interval out of range")
-        interval = -1 if m.param2 < 0 else int(m.param2)
-        ok = self.telemetry.set_interval(wanted, interval)
-        return mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_UNSUPPORTED
 
     def _serve_gcs(self, t_us: int) -> None:
         """Answer what the ground sent, within the per-tick budget (see GCS_BUDGET_MESSAGES)."""
@@ -322,7 +270,7 @@ class FcServer:
             m = msgs.popleft()
             handled += 1
             try:
-                out = self._ground_message(m, t_us)
+                out = self.link_answers.answer(m, t_us)
             except Exception:  # the last line: a bug, never the way input is refused
                 self._bug(f"ground_{m.get_type()}", f"ground message {m.get_type()} raised (dropped)")
                 continue
@@ -333,28 +281,6 @@ class FcServer:
         if c.gcs_dropped != dropped:
             self.throttle("gcs_over_budget", "ground traffic over the per-tick budget: %d datagrams dropped so far",
                           c.gcs_dropped)
-
-    def _ground_message(self, m, t_us: int) -> list[bytes]:
-        """The answer to one ground message addressed to us (or to everyone)."""
-        if is_bad(m) or is_unknown(m):
-            self.counters.gcs_rejected += 1
-            return []
-        target = getattr(m, "target_system", 0)
-        component = getattr(m, "target_component", 0)
-        if target not in (0, FC_SYSTEM) or component not in (0, FC_COMPONENT):
-            return []  # for another system or component (a camera, a gimbal): not ours to answer
-        kind = m.get_type()
-        if kind == "TIMESYNC":
-            if m.tc1 != 0:
-                return []  # an answer (ours or someone's): never answer an answer
-            return [self.gcs_packer.pack("TIMESYNC", t_us * 1000, m.ts1)]
-        if kind == "PING":
-            if m.target_system != 0:
-                return []  # a reply to someone's ping
-            return [self.gcs_packer.pack("PING", m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent())]
-        out = self.ground.handle(m, t_us)
-        out.extend(self.ground.drain(t_us))
-        return out
 
     def _idle_heartbeat(self) -> None:
         """No frames from the plant: keep the ground stations seeing us, 1 Hz of wall time."""
@@ -404,7 +330,7 @@ class FcServer:
         self._to_gcs(t_us, out)
 
     def _skipped(self) -> int:
-        return (self.ticker.skipped if self.ticker is not None else 0) + self.missed_ticks
+        return (self.ticker.skipped if self.ticker is not None else 0) + self.missed.count
 
     def _to_gcs(self, t_us: int, packets: list[bytes]) -> None:
         data = b"".join(packets)

@@ -19,7 +19,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-G_M_S2 = 9.81
+from common.vehicle import GRAVITY_M_S2
+
 R_MIN, R_MAX = 0.5, 2.0  # a model off by more than a factor 2 is not a model: r stays within this
 
 
@@ -37,7 +38,7 @@ class ThrustEffectiveness:
         """One accelerometer sample (specific force along body -z) against the model's prediction; the new r."""
         if not (math.isfinite(measured_m_s2) and math.isfinite(predicted_m_s2) and dt_s > 0.0):
             return self.r
-        if not 0.5 * G_M_S2 <= predicted_m_s2 <= 2.0 * G_M_S2:
+        if not 0.5 * GRAVITY_M_S2 <= predicted_m_s2 <= 2.0 * GRAVITY_M_S2:
             return self.r
         p = self.variance + self.drift_per_sqrt_s**2 * dt_s
         h = predicted_m_s2

@@ -6,6 +6,7 @@ import argparse
 import logging
 
 from common.capture import CaptureWriter
+from common.tlog import TlogWriter
 from common.runtime import on_stop_signal, setup_logging
 from common.signing import SigningError, read_key_file
 from common.transport import LinkError
@@ -20,6 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a UDP ground endpoint (default 127.0.0.1:14550 and 127.0.0.1:14540)")
     p.add_argument("--tcp", default="127.0.0.1:5760", help="TCP listen address for ground clients ('' for none)")
     p.add_argument("--capture", default=None, help="record every link's traffic to this capture file")
+    p.add_argument("--tlog", default=None, help="write every valid frame of every link to this .tlog (pymavlink's "
+                                                 "format: MAVProxy, MAVExplorer and QGroundControl replay it)")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing on the ground links: FILE holds a passphrase (key = its SHA-256, as "
                         "MAVProxy's 'signing setup'); unsigned or badly signed ground messages are dropped")
@@ -32,7 +35,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         key = read_key_file(args.signing_key) if args.signing_key else None
         server = BridgeServer(args.vehicle, udp, args.tcp or None, CaptureWriter(args.capture) if args.capture else None,
-                              signing_key=key)
+                              signing_key=key, tlog=TlogWriter(args.tlog) if args.tlog else None)
     except (LinkError, SigningError, OSError) as exc:
         log.error("%s", exc)
         return 2

@@ -7,8 +7,8 @@
 - a TCP server (5760, MAVProxy and friends) taking any number of clients; they may come and go.
 
 Messages are routed by `router.Router` and forwarded as the bytes they came as; bad bytes are
-dropped and counted per link. With a capture file, every frame heard on every link is recorded
-(SETUP_SIGNING never: it carries a key).
+dropped and counted per link. With a capture file, every frame heard on every link is recorded,
+and with a tlog every valid one, as MAVProxy logs a session (SETUP_SIGNING never: it carries a key).
 
 Peers are pinned (common/transport.py): the vehicle link answers the first fc whose HEARTBEAT (system
 1, component 1, an autopilot) it hears, and each UDP ground endpoint the station it heard, until that
@@ -35,6 +35,7 @@ from typing import Callable
 
 from common import signing as sig
 from common.capture import CaptureWriter
+from common.tlog import TlogWriter
 from common.fastmav import BadData, FastParser, is_bad, is_unknown
 from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
 from common.ratelog import Throttle
@@ -69,7 +70,7 @@ class _TcpClient:
 
 class BridgeServer:
     def __init__(self, vehicle_url: str, udp_endpoints: list[str], tcp_listen: str | None,
-                 capture: CaptureWriter | None = None, signing_key: bytes | None = None,
+                 capture: CaptureWriter | None = None, signing_key: bytes | None = None, tlog: TlogWriter | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         """`clock` times the peers' silences (PEER_QUIET_S); tests pass their own."""
         self.signing = sig.Signing(signing_key) if signing_key is not None else None
@@ -92,6 +93,7 @@ class BridgeServer:
         self.tcp_clients: dict[int, _TcpClient] = {}
         self.router = Router()
         self.capture = capture
+        self.tlog = tlog  # every valid frame of every link, as MAVProxy logs a session (common/tlog.py)
         self._channels: dict[str, int] = {}
         self.stop_requested = False
         self._t0 = time.monotonic()
@@ -216,6 +218,8 @@ class BridgeServer:
                 self._setup_signing(name, msg, frame)
             return
         self._record(name, frame)
+        if self.tlog is not None:
+            self.tlog.write(frame)
         if from_ground and self.signing is not None:
             verdict = self.signing.check(frame, name)
             if verdict != sig.OK and not (verdict == sig.UNSIGNED and mid in sig.ALLOWED_UNSIGNED):
@@ -299,3 +303,5 @@ class BridgeServer:
             link.close()
         if self.capture is not None:
             self.capture.close()
+        if self.tlog is not None:
+            self.tlog.close()

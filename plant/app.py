@@ -90,6 +90,6 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    from tools.cli import main as cli_main
-
-    sys.exit(cli_main(["plant", *sys.argv[1:]]))
+    parser = argparse.ArgumentParser(prog="python -m plant.app", description="the 6-DOF plant simulator")
+    add_arguments(parser)
+    sys.exit(main(parser.parse_args()))

@@ -17,6 +17,10 @@ from tools.inprocess import Station
 
 BUILT_INS = ("smc", "px4-pid", "se3")
 USER = "examples.my_controller:MyController"
+SHORT = [  # the paper's cubic form over 20 m in 15 s with the Case I disturbance: about 30 s of flight
+    "flight.trajectory.type=cubic", "flight.trajectory.duration_s=15", "flight.trajectory.to_ned_m=[20, 5, 0]",
+    "flight.takeoff_duration_s=3", "flight.hold_before_s=1", "flight.hold_after_s=1", "flight.land_duration_s=3",
+]
 
 
 @pytest.mark.parametrize("name", [*BUILT_INS, USER])
@@ -37,15 +41,15 @@ def test_hover_then_a_five_metre_position_step(name):
 
 
 @pytest.mark.parametrize("name", BUILT_INS)
-def test_each_built_in_tracks_case_one(name):
-    m, _ = flight_metrics("paper-case1", [f"fc.controller={name}"], 0)
-    assert not m["diverged"] and m["tracking_rms_m"]["horizontal"] < 0.1, (name, m["tracking_rms_m"])
+def test_each_built_in_tracks_the_papers_cubic_under_its_disturbance(name):
+    m, _ = flight_metrics("paper-case1", [*SHORT, f"fc.controller={name}"], 0)
+    assert not m["diverged"] and m["tracking_rms_m"]["horizontal"] < 0.05, (name, m["tracking_rms_m"])
 
 
 def test_smc_is_the_default_and_unchanged():
-    default, _ = flight_metrics("paper-case1", [], 0)
-    named, _ = flight_metrics("paper-case1", ["fc.controller=smc"], 0)
-    assert default["tracking"] == named["tracking"]
+    default, _ = flight_metrics("paper-case1", SHORT, 0)
+    named, _ = flight_metrics("paper-case1", [*SHORT, "fc.controller=smc"], 0)
+    assert default["tracking"] == named["tracking"] and default["controller"] == "smc"
 
 
 def test_a_user_class_declares_its_own_parameters():
@@ -125,7 +129,7 @@ def test_a_sweep_across_controllers_reports_them_side_by_side(tmp_path):
 
     out = tmp_path / "cmp"
     results = compare("paper-case1", ["smc", "se3"], [Axis.parse("smc.rho=1.2"),
-                                                      Axis.parse("plant.timing.latency_s=0,0.04")], out, workers=2)
+                                                      Axis.parse("plant.timing.latency_s=0,0.04")], out, SHORT, workers=2)
     rows = read_rows(out / "results.csv")
     assert sorted((r["fc.controller"], r["plant.timing.latency_s"]) for r in rows) == [
         ("se3", "0.0"), ("se3", "0.04"), ("smc", "0.0"), ("smc", "0.04")]
@@ -144,3 +148,85 @@ def test_a_sweep_names_an_unknown_controller_before_it_starts(tmp_path):
                           text=True, timeout=120)
     assert done.returncode == 2 and "fc.controller: 'lqr' is neither a built-in" in done.stderr, done.stderr
     assert not (tmp_path / "s").exists()
+
+
+def test_a_controller_that_keeps_failing_hands_over_to_smc_and_lands(tmp_path):
+    path = tmp_path / "dies.py"
+    path.write_text("from fc.controllers.se3 import Se3Controller\n"
+                    "class Dies(Se3Controller):\n"
+                    "    ticks = 0\n"
+                    "    def update(self, e, r, dt):\n"
+                    "        Dies.ticks += 1\n"
+                    "        if Dies.ticks > 3000:\n"
+                    "            raise RuntimeError('gone')\n"
+                    "        return super().update(e, r, dt)\n")
+    st = Station(f"fc.controller={path}:Dies")
+    st.take_off()
+    fc = st.flight.fc.fc
+    assert fc.controller_name.endswith(":Dies")
+    st.run(30.0, until=lambda: st.commander.landed_state == 1)  # MAV_LANDED_STATE_ON_GROUND
+    assert fc.controller_name == "smc" and st.commander.landed_state == 1
+    assert "Controller failed: flying smc, landing" in st.texts(), st.texts()
+
+
+def test_a_user_class_as_a_dataclass_in_a_file_loads(tmp_path):
+    path = tmp_path / "dc.py"
+    path.write_text("from __future__ import annotations\n"
+                    "from dataclasses import dataclass, field\n"
+                    "from fc.controllers.se3 import Se3Controller\n"
+                    "@dataclass\n"
+                    "class Gains:\n"
+                    "    k: float = 1.0\n"
+                    "class WithDataclass(Se3Controller):\n"
+                    "    gains = Gains()\n")
+    fc = make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:WithDataclass"]))
+    assert type(fc.controller).__name__ == "WithDataclass"
+
+
+@pytest.mark.parametrize("param, reason", [
+    ('Param("MY_GAIN_É", "float", 1.0, 0.0, 2.0, "", "x")', "1 to 16 ASCII"),
+    ('Param("MY_GAIN", "float", 5.0, 0.0, 2.0, "", "x")', "within \\[lo, hi\\]"),
+    ('Param("MY_GAIN", "bool", 1.0, 0.0, 2.0, "", "x")', "kind must be float or int"),
+    ('Param("SMC_RHO", "float", 1.0, 0.0, 2.0, "", "x")', "SMC_RHO is the fc's own already"),
+])
+def test_a_user_parameter_that_cannot_join_the_table_is_refused(tmp_path, param, reason):
+    path = tmp_path / "p.py"
+    path.write_text("from fc.params import Param\nfrom fc.controllers.se3 import Se3Controller\n"
+                    f"class P(Se3Controller):\n    PARAMS = ({param},)\n")
+    with pytest.raises(ConfigError, match=reason):
+        make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:P"]))
+
+
+def test_a_live_change_the_controller_refuses_keeps_the_old_value(tmp_path):
+    path = tmp_path / "picky.py"
+    path.write_text("from fc.params import Param\nfrom fc.controllers.se3 import Se3Controller\n"
+                    "class Picky(Se3Controller):\n"
+                    "    PARAMS = (Param('PICKY_K', 'float', 1.0, 0.0, 10.0, '', 'x'),)\n"
+                    "    def set_params(self, p):\n"
+                    "        if p['PICKY_K'] > 5: raise ValueError('too stiff')\n"
+                    "        super().set_params(p)\n")
+    fc = make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:Picky"]))
+    with pytest.raises(ConfigError, match="PICKY_K: .*refused 7.0: ValueError: too stiff"):
+        fc.set_param("PICKY_K", 7.0)
+    assert fc.params["PICKY_K"] == 1.0
+
+
+def test_a_gain_check_that_answers_nonsense_is_refused_at_start_up(tmp_path):
+    path = tmp_path / "g.py"
+    path.write_text("from fc.controllers.se3 import Se3Controller\n"
+                    "class G(Se3Controller):\n    def gain_check(self): return 'fine'\n")
+    with pytest.raises(ConfigError, match="gain_check must return a GainVerdict"):
+        make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:G"]))
+
+
+def test_px4_pid_uses_px4s_unit_torques_for_this_airframe():
+    """PX4's allocation normalization on paper-plus's '+': a unit roll command drives each roll rotor by 1/sqrt(2)."""
+    from common.vehicle import load_vehicle
+    from fc.controllers.px4_pid import px4_unit_torques
+
+    v = load_vehicle("paper-plus")
+    f_max = v.thrust_coefficient_n_per_rad2_s2 * v.max_rotor_speed_rad_s ** 2
+    roll, pitch, yaw = px4_unit_torques(v.allocation_matrix(), f_max)
+    assert roll == pytest.approx(2 * 0.255 * f_max / math.sqrt(2)) and pitch == pytest.approx(roll)
+    km = v.torque_coefficient_nm_per_rad2_s2 / v.thrust_coefficient_n_per_rad2_s2
+    assert yaw == pytest.approx(4 * km * f_max)  # every rotor at full differential

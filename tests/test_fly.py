@@ -114,13 +114,15 @@ def test_fly_writes_a_readable_mcap_metrics_and_figures(short_run):
     assert gammas and max(gammas) <= 1.0 + 1e-6
     internals = topics["/fc/internals"][100][1]
     assert {"s_x", "e1_x", "e4_y", "sw_x", "roll_acc_cmd"} <= internals.keys()
-    # schemas are JSON Schema, one per message type
+    # schemas are JSON Schema, one per message type; Foxglove's well-known ones are the SDK's protobuf
     from mcap.reader import make_reader
 
     with open(out / "flight.mcap", "rb") as f:
         summary = make_reader(f).get_summary()
-    assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
-    assert {c.message_encoding for c in summary.channels.values()} == {"json"}
+    assert {s.encoding for s in summary.schemas.values()} == {"jsonschema", "protobuf"}
+    assert {s.name for s in summary.schemas.values() if s.encoding == "protobuf"} == {
+        "foxglove.FrameTransform", "foxglove.PoseInFrame", "foxglove.LocationFix", "foxglove.SceneUpdate"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"json", "protobuf"}
     m = json.loads((out / "metrics.json").read_text())
     assert m["tracking_rms_m"]["horizontal"] < 0.05 and not m["diverged"]
     assert m["max_tilt_rad"] < 0.5236
@@ -128,6 +130,71 @@ def test_fly_writes_a_readable_mcap_metrics_and_figures(short_run):
     for name in ("fig3_disturbance", "fig4_tracking", "fig5_zoom", "fig6_control", "tracking_error", "sliding_surface"):
         png = (out / f"{name}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_fly_writes_the_sim_link_as_a_tlog_that_pymavlink_reads(short_run):
+    """flight.tlog: pymavlink's format (MAVExplorer, MAVProxy's replay); the same HIL_ACTUATOR_CONTROLS the MCAP has."""
+    from pymavlink import mavutil
+
+    out, _ = short_run
+    log = mavutil.mavlink_connection(str(out / "flight.tlog"), dialect="common")
+    counts: dict[str, int] = {}
+    stamps = []
+    while (m := log.recv_match()) is not None:
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+        stamps.append(m._timestamp)
+    assert counts.get("BAD_DATA", 0) == 0
+    mcap = sum(1 for topic, _, _ in read_mcap(out / "flight.mcap") if topic == "/sim/fc_to_plant/HIL_ACTUATOR_CONTROLS")
+    assert counts["HIL_ACTUATOR_CONTROLS"] == mcap > 1000 and counts["HIL_SENSOR"] > 1000
+    assert stamps == sorted(stamps) and 1.7e9 < stamps[0] and stamps[-1] - stamps[0] > 10.0  # Unix time, simulated span
+
+
+def _protobuf_messages(path) -> dict[str, list]:
+    """The MCAP's protobuf channels decoded with the schemas stored in it, as Foxglove decodes them."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from mcap.reader import make_reader
+
+    classes, out = {}, {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.message_encoding != "protobuf":
+                continue
+            cls = classes.get(schema.name)
+            if cls is None:
+                pool = descriptor_pool.DescriptorPool()
+                for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+                    pool.Add(fd)
+                cls = classes[schema.name] = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+            out.setdefault(channel.topic, []).append((message.log_time, cls.FromString(message.data)))
+    return out
+
+
+def test_the_mcap_has_foxglove_channels_and_the_shipped_layout_finds_its_topics(short_run):
+    out, _ = short_run
+    fox = _protobuf_messages(out / "flight.mcap")
+    tf = fox["/tf"]
+    assert {m.child_frame_id for _, m in tf} == {"vehicle", "vehicle_estimate"} and all(m.parent_frame_id == "world" for _, m in tf)
+    truth = {}
+    for topic, t, m in read_mcap(out / "flight.mcap"):
+        if topic == "/plant/truth":
+            truth[t] = m
+    t, m = next((t, m) for t, m in tf if m.child_frame_id == "vehicle" and t > 5e9)
+    p = truth[t]
+    assert (m.translation.x, m.translation.y, m.translation.z) == pytest.approx((p["p_e"], p["p_n"], -p["p_d"]))
+    assert abs(m.rotation.w ** 2 + m.rotation.x ** 2 + m.rotation.y ** 2 + m.rotation.z ** 2 - 1.0) < 1e-9
+    fixes = [m for _, m in fox["/vehicle/location"]]
+    assert len(fixes) > 50 and all(abs(f.latitude - 47.397742) < 0.01 and abs(f.longitude - 8.545594) < 0.01 for f in fixes)
+    (_, path), = fox["/planned_path"]
+    assert len(path.entities[0].lines[0].points) > 10 and len(fox["/reference"]) > 100
+    layout = json.loads((ROOT / "tools" / "foxglove-layout.json").read_text())
+    fields = next(m for topic, _, m in read_mcap(out / "flight.mcap") if topic == "/fc/internals")
+    for panel in layout["configById"].values():
+        for path_ in panel.get("paths", []):
+            topic, _, field = path_["value"].partition(".")
+            assert topic == "/fc/internals" and field in fields, path_["value"]
+        for topic in panel.get("topics", {}):
+            assert topic in fox, topic
+    assert layout["configById"]["map!location"]["followTopic"] in fox
 
 
 def test_same_seed_same_truth_and_metrics(short_run, tmp_path):

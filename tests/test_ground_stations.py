@@ -218,3 +218,28 @@ def test_up_stops_on_ctrl_c_and_leaves_one_mcap_with_the_ground_links(up):
     assert any(t.startswith("/sim/") for t in topics)
     log = (up.out / "fc.log").read_text()
     assert "mode offboard" in log and "Armed" in log
+
+
+def test_up_left_a_tlog_that_pymavlink_reads_back(up):
+    """After the Ctrl-C above: ground.tlog (pymavlink's format, as MAVProxy writes and MAVExplorer and
+    QGroundControl replay) holds the vehicle's telemetry and what the clients sent, stamped in wall time."""
+    import time
+
+    from pymavlink import mavutil
+
+    if up.proc.poll() is None:
+        up.stop()
+    path = up.out / "ground.tlog"
+    log = mavutil.mavlink_connection(str(path), dialect="common")
+    stamps, kinds, sources = [], set(), set()
+    while (m := log.recv_match()) is not None:
+        if m.get_type() == "BAD_DATA":
+            continue
+        stamps.append(m._timestamp)
+        kinds.add(m.get_type())
+        sources.add((m.get_srcSystem(), m.get_type()))
+    assert len(stamps) > 1000, len(stamps)
+    assert (1, "HEARTBEAT") in sources and (1, "ATTITUDE") in sources  # the vehicle's telemetry
+    assert "SET_POSITION_TARGET_LOCAL_NED" in kinds and "PARAM_REQUEST_LIST" in kinds  # the clients' side
+    assert 1.7e9 < stamps[0] <= stamps[-1] <= time.time() + 1.0  # Unix time, as pymavlink's readers expect
+    assert all(b >= a - 0.5 for a, b in zip(stamps, stamps[1:]))  # wall time, in the order heard

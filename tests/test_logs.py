@@ -47,6 +47,8 @@ def strict_messages(path: Path) -> list[tuple[str, int, dict]]:
     out = []
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f, validate_crcs=True).iter_messages():
+            if channel.message_encoding == "protobuf":  # Foxglove's channels (tests/test_fly.py decodes them)
+                continue
             out.append((channel.topic, message.log_time, json.loads(message.data, parse_constant=refuse)))
     return out
 
@@ -121,7 +123,8 @@ def test_non_finite_and_huge_values_become_null_or_stay_exact(tmp_path):
     from mcap.reader import make_reader
 
     with open(tmp_path / "run.mcap", "rb") as f:
-        schemas = {s.name: json.loads(s.data) for s in make_reader(f).get_summary().schemas.values()}
+        schemas = {s.name: json.loads(s.data) for s in make_reader(f).get_summary().schemas.values()
+                   if s.encoding == "jsonschema"}
     assert schemas["mavlink.ATTITUDE"]["properties"]["roll"]["type"] == ["number", "null"]
     assert schemas["fc/internals"]["properties"]["a"]["type"] == ["number", "null"]
 

@@ -18,7 +18,7 @@ def test_the_scales_reach_only_their_own_side():
     base = build_simulator(None, read_scenario("paper-case1"), 0).vehicle
     assert fc.vehicle.mass_kg == pytest.approx(1.2 * base.mass_kg) and sim.vehicle.mass_kg == base.mass_kg
     assert fc.vehicle.inertia_kgm2 == pytest.approx(tuple(1.3 * i for i in base.inertia_kgm2))
-    assert fc.controller.mass_kg == pytest.approx(1.2 * base.mass_kg)  # the controller flies the model
+    assert fc.controller.law.mass_kg == pytest.approx(1.2 * base.mass_kg)  # the controller flies the model
     assert fc.mixer.kf == pytest.approx(0.9 * base.thrust_coefficient_n_per_rad2_s2)
     assert sim.vehicle.motor_time_constant_up_s == pytest.approx(2 * base.motor_time_constant_up_s)
     assert fc.vehicle.motor_time_constant_up_s == base.motor_time_constant_up_s

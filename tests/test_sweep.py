@@ -69,7 +69,8 @@ def test_the_same_seed_gives_the_same_row(tmp_path):
 
 def test_summary_and_figures_from_rows(tmp_path):
     """The report side alone, from rows as results.csv holds them (one axis: a line plot and a table)."""
-    from tools.sweep import SweepResult, heatmaps, write_summary
+    from tools.sweep import SweepResult
+    from tools.sweep_report import heatmaps, write_summary
 
     axis = Axis.parse("smc.rho=0.4,0.8,1.2")
     rows = [{"smc.rho": str(v), "seed": "0", "status": "ok", "reason": "", "tracking_rms_m": str(rms),

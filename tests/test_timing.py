@@ -79,9 +79,9 @@ def test_latency_costs_tracking_and_missed_ticks_are_skipped_as_claimed():
     assert settled_rms(late) > 1.2 * settled_rms(base), (settled_rms(late), settled_rms(base))  # 30-40 ms costs
     missed, ticks, per_frame = _fly("fc.timing.missed_tick_probability=0.2")
     frames = len(per_frame)  # one entry per lockstep frame
-    assert abs(missed.fc.missed_ticks / frames - 0.2) < 0.03
-    assert len(ticks) == frames - missed.fc.missed_ticks  # the skipped ticks did not run
-    assert missed.fc._skipped() == missed.fc.missed_ticks
+    assert abs(missed.fc.missed.count / frames - 0.2) < 0.03
+    assert len(ticks) == frames - missed.fc.missed.count  # the skipped ticks did not run
+    assert missed.fc._skipped() == missed.fc.missed.count
 
 
 def test_timing_faults_are_deterministic_for_a_seed():

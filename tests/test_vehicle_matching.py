@@ -84,8 +84,8 @@ def test_fc_model_is_its_own_vehicle_while_the_plant_keeps_the_scenarios():
     fc, plant = flight.fc.fc, flight.plant.sim
     assert plant.vehicle.name == "paper-plus"  # the top-level vehicle still configures our plant
     assert fc.vehicle.name == "px4-sih-quadx"
-    assert fc.controller.mass_kg == 1.0
-    assert fc.controller.inertia == [0.025, 0.0, 0.0, 0.0, 0.025, 0.0, 0.0, 0.0, 0.03]
+    assert fc.controller.law.mass_kg == 1.0
+    assert fc.controller.law.inertia == [0.025, 0.0, 0.0, 0.0, 0.025, 0.0, 0.0, 0.0, 0.03]
     sih = Mixer(load_vehicle("px4-sih-quadx"))
     out = fc.mixer.mix(12.0, (0.05, -0.02, 0.01))
     assert out.controls == sih.mix(12.0, (0.05, -0.02, 0.01)).controls

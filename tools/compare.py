@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.sweep import (METRIC_COLUMNS, TRACKS_M, Axis, SweepResult, _grid, _save, _slug, boundary, draw_grid,
-                         rms_norm, sweep)
+from tools.sweep import METRIC_COLUMNS, Axis, SweepResult, sweep
+from tools.sweep_report import TRACKS_M, boundary, draw_grid, grid, rms_norm, slug
 
 KEY = "fc.controller"
 
@@ -42,7 +42,7 @@ def compare(scenario: str, controllers: list[str], axes: list[Axis], out: Path, 
     out = Path(out)
     results = {}
     for c in controllers:
-        results[c] = sweep(scenario, axes, out=out / _slug(c), extra=[*extra, f"{KEY}={c}"], **options)
+        results[c] = sweep(scenario, axes, out=out / slug(c), extra=[*extra, f"{KEY}={c}"], **options)
     write_rows(results, axes, out / "results.csv")
     figures = side_by_side(results, axes, out)
     write_comparison(results, axes, scenario, out, figures)
@@ -66,9 +66,11 @@ def side_by_side(results: dict[str, SweepResult], axes: list[Axis], out: Path) -
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from tools.figures import save_figure
+
     files = []
     for i, j in itertools.combinations(range(len(axes)), 2):
-        grids = {c: _grid(r, axes, i, j) for c, r in results.items()}
+        grids = {c: grid(r, axes, i, j) for c, r in results.items()}
         norm = rms_norm([g[2] for g in grids.values()])
         nx, ny = len(axes[i].values), len(axes[j].values)
         fig, axs = plt.subplots(1, len(grids), figsize=(len(grids) * (2.2 + 0.9 * nx) + 1.5, 2.4 + 0.7 * ny),
@@ -82,7 +84,7 @@ def side_by_side(results: dict[str, SweepResult], axes: list[Axis], out: Path) -
         if im is not None:
             fig.colorbar(im, ax=list(axs[0]), label="horizontal tracking RMS [m]")
         fig.suptitle("RMS in cm, one colour scale; x diverged, ! failed", fontsize=9)
-        path = out / f"controllers_{_slug(axes[i].key)}__{_slug(axes[j].key)}.png"
+        path = out / f"controllers_{slug(axes[i].key)}__{slug(axes[j].key)}.png"
         fig.savefig(path)
         plt.close(fig)
         files.append(path)
@@ -96,7 +98,7 @@ def side_by_side(results: dict[str, SweepResult], axes: list[Axis], out: Path) -
         ax.set_xlabel(axes[0].key)
         ax.set_ylabel("horizontal tracking RMS [m]")
         ax.legend(fontsize=8)
-        files.append(_save(fig, out / f"controllers_{_slug(axes[0].key)}.png"))
+        files.append(save_figure(fig, out / f"controllers_{slug(axes[0].key)}.png", dpi=None))
     return files
 
 

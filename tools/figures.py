@@ -13,9 +13,10 @@ import numpy as np  # noqa: E402
 from tools.metrics import Series, joined  # noqa: E402
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path, dpi: float | None = 110) -> Path:
+    """Laid out, written (dpi None: the figure's own) and closed."""
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
@@ -38,14 +39,14 @@ def make_figures(truth: Series, internals: Series, out: Path, title: str, bound_
             ax.axhline(v, color="k", ls="--", lw=0.7)
     ax.set(xlabel="simulation time [s]", ylabel="gamma [m/s^4]", title=f"{title}: injected disturbance (Fig. 3), |gamma| <= L = {bound_L:g}")
     ax.legend(loc="upper right")
-    files.append(_save(fig, out / "fig3_disturbance.png"))
+    files.append(save_figure(fig, out / "fig3_disturbance.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(tt, rx, "k--", lw=1.2, label="r(t)")
     ax.plot(tt, x, lw=1.0, label="x(t)")
     ax.set(xlabel="trajectory time [s]", ylabel="x north [m]", title=f"{title}: x(t) against r(t) (Fig. 4 / 7)")
     ax.legend()
-    files.append(_save(fig, out / "fig4_tracking.png"))
+    files.append(save_figure(fig, out / "fig4_tracking.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     if tt.size:
@@ -55,14 +56,14 @@ def make_figures(truth: Series, internals: Series, out: Path, title: str, bound_
         ax.plot(tt[z], x[z], lw=1.0, label="x(t)")
     ax.set(xlabel="trajectory time [s]", ylabel="x north [m]", title=f"{title}: zoom on the tracking (Fig. 5)")
     ax.legend()
-    files.append(_save(fig, out / "fig5_zoom.png"))
+    files.append(save_figure(fig, out / "fig5_zoom.png"))
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     axes[0].plot(tt, internals["snap_x"][ii][on], lw=0.5)
     axes[0].set(ylabel="commanded x'''' [m/s^4]", title=f"{title}: sliding-mode control signal (Fig. 6 / 8)")
     axes[1].plot(tt, internals["sw_x"][ii][on], lw=0.5, color="C1")
     axes[1].set(xlabel="trajectory time [s]", ylabel="-rho sw(s_x) [m/s^4]")
-    files.append(_save(fig, out / "fig6_control.png"))
+    files.append(save_figure(fig, out / "fig6_control.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(tt, x - rx, lw=0.8, label="x - r_x")
@@ -70,12 +71,12 @@ def make_figures(truth: Series, internals: Series, out: Path, title: str, bound_
     ax.plot(tt, np.hypot(x - rx, y - ry), lw=1.0, color="k", label="horizontal")
     ax.set(xlabel="trajectory time [s]", ylabel="tracking error [m]", title=f"{title}: tracking error, true position")
     ax.legend()
-    files.append(_save(fig, out / "tracking_error.png"))
+    files.append(save_figure(fig, out / "tracking_error.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(tt, internals["s_x"][ii][on], lw=0.6, label="s_x")
     ax.plot(tt, internals["s_y"][ii][on], lw=0.6, label="s_y", alpha=0.7)
     ax.set(xlabel="trajectory time [s]", ylabel="s [m/s^3]", title=f"{title}: sliding variable s(t)")
     ax.legend()
-    files.append(_save(fig, out / "sliding_surface.png"))
+    files.append(save_figure(fig, out / "sliding_surface.png"))
     return files

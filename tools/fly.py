@@ -41,6 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--in-process", action="store_true",
                    help="plant and fc in this one process over the in-memory link (lockstep; same outputs and truth)")
+    p.add_argument("--foxglove", nargs="?", const=8765, type=int, default=None, metavar="PORT",
+                   help="with --realtime: serve the run live to the Foxglove app on ws://127.0.0.1:PORT (default 8765)")
     p.add_argument("--no-mcap", action="store_true",
                    help="keep the parts' captures but skip flight.mcap (`quadsitl mcap RUN_DIR` builds it later)")
 
@@ -206,7 +208,7 @@ class Flown:
 
 def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: bool = False,
         overrides: list[str] = (), timeout_s: float = 900.0, figures: bool = True, echo=print,
-        mcap: bool = True, in_process: bool = False) -> FlightRun:
+        mcap: bool = True, in_process: bool = False, foxglove_port: int | None = None) -> FlightRun:
     """Fly one scenario end to end; raises ConfigError for a bad scenario before starting anything.
 
     `in_process`: the same plant and fc in this process, over the in-memory link (tools/inprocess.py);
@@ -216,10 +218,12 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
 
     if in_process and realtime:
         raise ConfigError("--in-process flies lockstep only: realtime (and ground stations) need the two processes")
+    if foxglove_port is not None and not realtime:
+        raise ConfigError("--foxglove is a live view: it needs --realtime (a lockstep run's flight.mcap opens in Foxglove)")
     scenario = read_scenario(scenario_arg, list(overrides))
     bound_L, rho, gain_line = validate(scenario)
     name = scenario.get("name", "scenario")
-    out = Path(out) if out else ROOT / "runs" / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = Path(out) if out else Path.cwd() / "runs" / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.yaml"
     scenario_file.write_text(yaml.safe_dump(scenario, sort_keys=False))
@@ -231,7 +235,13 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     from tools.recorder import McapRecorder
 
     # the MCAP is opened at once (a killed run leaves a readable start; `quadsitl mcap` rebuilds the rest)
-    recorder = McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"])
+    live = None
+    if foxglove_port is not None:
+        from tools.foxglove_live import FoxgloveLive
+
+        live = FoxgloveLive(port=foxglove_port)
+        echo(f"Foxglove live view on ws://127.0.0.1:{live.port}")
+    recorder = McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"], live=live)
     try:
         if in_process:
             from common.capture import CaptureWriter
@@ -243,7 +253,11 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     except BaseException:  # the parts never flew (FlightError): no MCAP to keep
         recorder.abandon()
         raise
+    finally:
+        if live is not None:
+            live.close()
     _record(recorder, mcap or realtime, echo)
+    _write_tlog(out, flown, echo)
 
     truth = load_floats(out / "plant.cap", "plant/truth")
     internals = load_floats(out / "fc.cap", "fc/internals")
@@ -274,6 +288,20 @@ def _record(recorder, mcap: bool, echo) -> None:
             echo(f"note: {problem}")
     else:
         recorder.abandon()
+
+
+def _write_tlog(out: Path, flown, echo) -> None:
+    """flight.tlog: the sim link both ways, as the plant heard and sent it (`fly` has no ground link; this is
+    what MAVExplorer and MAVProxy's replay can show of a run), stamped from the run's wall-clock start."""
+    from common.tlog import captures_to_tlog
+
+    try:
+        n = captures_to_tlog([out / "plant.cap"], out / "flight.tlog", "sim/", time.time() - (time.monotonic() - flown.start))
+    except OSError as exc:
+        echo(f"note: flight.tlog not written: {exc}")
+        return
+    if n == 0:
+        (out / "flight.tlog").unlink(missing_ok=True)
 
 
 def _fly_processes(scenario_file: Path, out: Path, seed: int, realtime: bool, timeout_s: float, echo,
@@ -476,7 +504,8 @@ def main(args: argparse.Namespace) -> int:
     setup_logging("fly")
     try:
         run = fly(args.scenario, Path(args.out) if args.out else None, args.seed, args.realtime, args.set,
-                  args.timeout, not args.no_figures, mcap=not args.no_mcap, in_process=args.in_process)
+                  args.timeout, not args.no_figures, mcap=not args.no_mcap, in_process=args.in_process,
+                  foxglove_port=args.foxglove)
     except ConfigError as exc:
         print(f"quadsitl fly: {exc}", file=sys.stderr)
         return 2

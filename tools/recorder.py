@@ -77,7 +77,10 @@ def json_value(v):
 class McapRecorder:
     """Follows capture files and appends their records to an MCAP file."""
 
-    def __init__(self, path: str | Path, captures: list[str | Path], flush_every: int = 4000) -> None:
+    def __init__(self, path: str | Path, captures: list[str | Path], flush_every: int = 4000,
+                 foxglove: bool = True, live=None) -> None:
+        """`foxglove`: add Foxglove's well-known channels (tools/foxglove_view.py); `live`: a sink that also gets
+        every message as it is written (tools/foxglove_live.py serves them over Foxglove's WebSocket)."""
         self.path = Path(path)
         self._file = open(self.path, "wb")
         self.writer = Writer(self._file, chunk_size=1 << 20, compression=CompressionType.ZSTD)
@@ -92,6 +95,13 @@ class McapRecorder:
         self.flush_every = flush_every
         self._all_fast = [m.msgname for m in mavlink.mavlink_map.values()]
         self._templates: dict[int, str] = {}
+        self.live = live
+        self._channel_info: dict[int, tuple[str, str, str, bytes]] = {}  # cid -> topic, encoding, schema name, schema
+        self.view = None
+        if foxglove:
+            from tools.foxglove_view import FoxgloveView
+
+            self.view = FoxgloveView(self._foxglove)
 
     def _channel(self, topic: str, schema_name: str, schema) -> int:
         """Channel id of a topic, registering it (and its schema, built by `schema()`) the first time."""
@@ -103,11 +113,26 @@ class McapRecorder:
                 self.schemas[schema_name] = sid
             cid = self.writer.register_channel(topic, "json", sid)
             self.channels[topic] = cid
+            if self.live is not None:
+                self._channel_info[cid] = (topic, "json", schema_name, json.dumps(schema()).encode())
         return cid
+
+    def _foxglove(self, out) -> None:
+        """One Foxglove message (protobuf, the SDK's schema) onto its channel."""
+        cid = self.channels.get(out.topic)
+        if cid is None:
+            sid = self.schemas.get(out.schema_name)
+            if sid is None:
+                sid = self.schemas[out.schema_name] = self.writer.register_schema(out.schema_name, "protobuf", out.schema)
+            cid = self.channels[out.topic] = self.writer.register_channel(out.topic, "protobuf", sid)
+            self._channel_info[cid] = (out.topic, "protobuf", out.schema_name, out.schema)
+        self._emit(cid, out.time_us, out.data)
 
     def _emit(self, cid: int, time_us: int, data: bytes) -> None:
         t = min(max(0, time_us) * 1000, _MAX_NS)
         self.writer.add_message(cid, log_time=t, publish_time=t, data=data, sequence=self.messages & 0xFFFFFFFF)
+        if self.live is not None:
+            self.live(self._channel_info[cid], t, data)
         self.messages += 1
         self._since_flush += 1
         if self._since_flush >= self.flush_every:
@@ -137,6 +162,8 @@ class McapRecorder:
             topic = f"/{ch.name}/{name}"
             cid = self.channels.get(topic) or self._channel(topic, f"mavlink.{name}", lambda: mavlink_schema(name))
             self._emit(cid, time_us, _dumps(data).encode())
+            if self.view is not None and name == "HIL_STATE_QUATERNION" and ch.name == "sim/plant_to_fc":
+                self.view.state_message(msg, time_us)
 
     def poll(self) -> int:
         """Convert whatever the captures hold now; returns how many messages were written."""
@@ -157,6 +184,11 @@ class McapRecorder:
                     else:
                         text = _dumps({f: (v if _isfinite(v) else None) for f, v in zip(ch.fields, values)})
                     self._emit(cid, t, text.encode())
+                    if self.view is not None:
+                        if ch.name == "plant/truth":
+                            self.view.truth(ch.fields, values, t)
+                        elif ch.name == "fc/internals":
+                            self.view.internals(ch.fields, values, t)
         return self.messages - before
 
     def problems(self) -> list[str]:
@@ -182,6 +214,8 @@ class McapRecorder:
 
     def finish(self) -> None:
         self.poll()
+        if self.view is not None:
+            self.view.finish()
         self.writer.finish()
         self._file.close()
         for r in self.readers:
@@ -196,10 +230,15 @@ def read_mcap(path: str | Path, tolerate_truncation: bool = False) -> Iterator[t
     with open(path, "rb") as f:
         if not tolerate_truncation:
             for _schema, channel, message in make_reader(f).iter_messages():
-                yield channel.topic, message.log_time, json.loads(message.data)
+                yield channel.topic, message.log_time, _decoded(channel, message.data)
             return
         try:
             for _schema, channel, message in NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False):
-                yield channel.topic, message.log_time, json.loads(message.data)
+                yield channel.topic, message.log_time, _decoded(channel, message.data)
         except (McapError, struct.error, EOFError):
             return
+
+
+def _decoded(channel, data: bytes):
+    """A JSON channel's message as a dict; a protobuf one (Foxglove's schemas) as its bytes."""
+    return json.loads(data) if channel.message_encoding == "json" else bytes(data)

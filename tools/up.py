@@ -35,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor of the plant")
     p.add_argument("--vehicle-port", type=int, default=VEHICLE_PORT, help="local UDP port between fc and bridge")
     p.add_argument("--plan", action="store_true", help="fly the scenario's plan at once instead of waiting for commands")
+    p.add_argument("--foxglove", nargs="?", const=8765, type=int, default=None, metavar="PORT",
+                   help="serve the run live to the Foxglove app on ws://127.0.0.1:PORT (default 8765); run.mcap is "
+                        "then written as it flies")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing on the ground links, enforced by the bridge: FILE holds a passphrase")
 
@@ -54,18 +57,19 @@ def main(args: argparse.Namespace) -> int:
         return 2
     import yaml
 
-    root = Path(__file__).resolve().parents[1]
-    out = Path(args.out) if args.out else root / "runs" / f"up-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = Path(args.out) if args.out else Path.cwd() / "runs" / f"up-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.yaml"
     scenario_file.write_text(yaml.safe_dump(scenario, sort_keys=False))
     udp = args.udp if args.udp is not None else ["127.0.0.1:14550", "127.0.0.1:14540"]
     parts = []
+    live_rec = None  # --foxglove: run.mcap follows the captures live
     names: dict[int, str] = {}  # pid -> part, for saying which one stopped
     signing = ["--signing-key", str(Path(args.signing_key).resolve())] if args.signing_key else []
     try:
         bridge = _start(["bridge", "--vehicle", f"udpin:127.0.0.1:{args.vehicle_port}", *sum((["--udp", u] for u in udp), []),
-                         "--tcp", args.tcp, "--capture", str(out / "bridge.cap"), *signing], out / "bridge.log")
+                         "--tcp", args.tcp, "--capture", str(out / "bridge.cap"), "--tlog", str(out / "ground.tlog"), *signing],
+                        out / "bridge.log")
         parts.append(bridge)
         names[bridge.pid] = "bridge"
         if not _first_line(bridge, 30.0):
@@ -86,8 +90,12 @@ def main(args: argparse.Namespace) -> int:
               f"{' (signed)' if signing else ''}; logs in {out}; Ctrl-C stops", flush=True)
         signal.signal(signal.SIGTERM, _raise_interrupt)
         signal.signal(signal.SIGINT, _raise_interrupt)
+        if args.foxglove is not None:
+            live_rec = _live_recorder(out, args.foxglove)
         while all(p.poll() is None for p in parts):
-            time.sleep(0.2)
+            if live_rec is not None:
+                live_rec.poll()
+            time.sleep(0.05 if live_rec is not None else 0.2)
         dead = next(p for p in parts if p.returncode is not None)
         print(f"quadsitl up: the {names[dead.pid]} stopped (exit code {dead.returncode}); stopping the others "
               f"(see {out / (names[dead.pid] + '.log')})", file=sys.stderr, flush=True)
@@ -103,10 +111,22 @@ def main(args: argparse.Namespace) -> int:
         for p in reversed(parts):
             _stop(p)
         if parts:
-            _write_mcap(out)
+            _write_mcap(out, live_rec)
 
 
-def _write_mcap(out: Path) -> None:
+def _live_recorder(out: Path, port: int):
+    """run.mcap written as the parts capture, every message also served to Foxglove (tools/foxglove_live.py)."""
+    from tools.foxglove_live import FoxgloveLive
+    from tools.recorder import McapRecorder
+
+    live = FoxgloveLive(port=port)
+    print(f"quadsitl up: Foxglove live view on ws://127.0.0.1:{live.port}", flush=True)
+    rec = McapRecorder(out / "run.mcap", [out / "plant.cap", out / "fc.cap", out / "bridge.cap"], live=live)
+    rec.live_server = live
+    return rec
+
+
+def _write_mcap(out: Path, live_rec=None) -> None:
     """The run's captures as one MCAP (also after a crash: `quadsitl mcap` can redo it)."""
     from tools.recorder import McapRecorder
 
@@ -114,7 +134,12 @@ def _write_mcap(out: Path) -> None:
     if not captures:
         return
     try:
-        rec = McapRecorder(out / "run.mcap", captures)
+        if live_rec is not None:
+            rec = live_rec
+            rec.live_server.close()
+            rec.live = None
+        else:
+            rec = McapRecorder(out / "run.mcap", captures)
         rec.finish()
         print(f"quadsitl up: wrote {out / 'run.mcap'} ({rec.messages} messages)", flush=True)
     except Exception as exc:  # the captures stay; say so rather than lose the stop

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import math
 import os
 import sys
 from pathlib import Path
@@ -47,7 +48,29 @@ def controller_class(spec: str) -> type:
 
     if not isinstance(params, tuple) or not all(isinstance(p, Param) for p in params):
         raise ConfigError(f"{KEY}: {spec}: {class_name}.PARAMS must be a tuple of fc.params.Param")
+    for p in params:
+        problem = _param_problem(p)
+        if problem:
+            raise ConfigError(f"{KEY}: {spec}: {class_name}.PARAMS: {p.name!r}: {problem}")
     return cls
+
+
+def _param_problem(p) -> str:
+    """Why a user's parameter cannot join the table ('' if it can): MAVLink carries 16 ASCII characters."""
+    if not isinstance(p.name, str) or not p.name or len(p.name) > 16 or not p.name.isascii() \
+            or not all(c.isalnum() or c == "_" for c in p.name):
+        return "a name is 1 to 16 ASCII letters, digits or _"
+    if p.kind not in ("float", "int"):
+        return f"kind must be float or int, not {p.kind!r}"
+    try:
+        lo, hi, default = float(p.lo), float(p.hi), float(p.default)
+    except (TypeError, ValueError):
+        return "default, lo and hi must be numbers"
+    if not all(math.isfinite(v) for v in (lo, hi, default)) or not lo <= default <= hi:
+        return f"default {p.default!r} must be finite and within [lo, hi] = [{p.lo!r}, {p.hi!r}]"
+    if p.kind == "int" and default != int(default):
+        return "an int parameter needs a whole default"
+    return ""
 
 
 def _import(module_name: str, spec: str) -> Any:
@@ -56,11 +79,15 @@ def _import(module_name: str, spec: str) -> Any:
         if not path.is_file():
             raise ConfigError(f"{KEY}: {spec}: no file {path}")
         name = f"quadsitl_user_controller_{abs(hash(str(path.resolve())))}"
+        if name in sys.modules:  # read once per process, as an import would be
+            return sys.modules[name]
         loader_spec = importlib.util.spec_from_file_location(name, path)
         module = importlib.util.module_from_spec(loader_spec)
+        sys.modules[name] = module  # before it runs: dataclasses and pickling look their module up there
         try:
             loader_spec.loader.exec_module(module)
         except Exception as exc:
+            del sys.modules[name]
             raise ConfigError(f"{KEY}: {spec}: importing {path} raised {type(exc).__name__}: {exc}") from None
         return module
     try:
@@ -80,17 +107,26 @@ def _import(module_name: str, spec: str) -> Any:
         raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised {type(exc).__name__}: {exc}") from None
 
 
-def make_controller(spec: str, model: ControllerModel, params) -> Any:
-    """A controller `spec` names, built for `model` and checked with one probe tick at hover; ConfigError if not."""
+def make_controller(spec: str, model: ControllerModel, params, cls: type | None = None) -> Any:
+    """A controller `spec` names (`cls`: the class already resolved from it), built for `model` and checked
+    with its optional members and one probe tick at hover; ConfigError naming it and the reason if not."""
     from fc.estimator import Estimate
 
-    cls = controller_class(spec)
+    cls = cls or controller_class(spec)
     name = f"{KEY}: {spec}"
     hover = (0.0, 0.0, -5.0)
     est = Estimate(0, hover, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True)
     ref = FlatReference(hover, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0)
     try:
         probe = cls(model, params)
+        if hasattr(probe, "set_params"):
+            probe.set_params(params)
+        if hasattr(probe, "gain_check"):
+            verdict = probe.gain_check()
+            if not (isinstance(getattr(verdict, "ok", None), bool) and callable(getattr(verdict, "describe", None))):
+                raise ValueError(f"{cls.__name__}.gain_check must return a GainVerdict (ok, describe()), got {verdict!r}")
+        if hasattr(probe, "reset"):
+            probe.reset()
         cmd = read_command(probe.update(est, ref, 0.004), cls.__name__)
     except ValueError as exc:
         raise ConfigError(f"{name}: {exc}") from None

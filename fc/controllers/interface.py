@@ -56,8 +56,9 @@ class ControllerModel:
     mass_kg: float
     inertia_kgm2: tuple[float, ...]  # 3 x 3 by rows, body FRD
     max_thrust_n: float  # all rotors at full speed
-    max_torque_frd_nm: tuple[float, float, float]  # per axis, the rotors driven differentially about mid-range
     hover_thrust: float  # fraction of max_thrust_n that holds the model's weight
+    rotor_max_thrust_n: float  # one rotor at full speed
+    allocation: tuple[tuple[float, ...], ...]  # 4 x n: rotor thrusts (N) -> collective (N), body torque FRD (N m)
 
 
 @dataclass(frozen=True)

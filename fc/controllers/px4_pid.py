@@ -6,22 +6,23 @@
   12 m/s; this table's 5 m/s is the limit of the fc's own moves and the paper's cubic reaches 6.2 m/s, so
   the reference's velocity is not capped here.)
 - Velocity PID with feed-forward -> acceleration (_velocityControl): a_sp = a_ref + P e_v + I - D v',
-  v' the velocity's derivative low-passed at MPC_VELD_LP; anti-windup as PX4: vertical integration stops
-  at the thrust limits, horizontal integration is pulled back by 2 / P times the acceleration not produced,
-  the vertical integral is held within g.
+  v' the velocity's derivative low-passed at MPC_VELD_LP.
 - Acceleration -> thrust vector (_accelerationControl, decoupled as MPC_ACC_DECOUPLE's default): body z from
-  (-a_x, -a_y, g), tilt limited to MPC_TILTMAX_AIR; collective = (a_z hover / g - hover) / cos(tilt), within
-  MPC_THR_MIN .. MPC_THR_MAX of the rotors' full thrust; hover is MPC_THR_HOVER (set from the fc's model).
+  (-a_x, -a_y, g), tilt limited to MPC_TILTMAX_AIR; collective = (a_z hover / g - hover) / cos(tilt), at least
+  MPC_THR_MIN; then saturated at MPC_THR_MAX with the vertical first, MPC_THR_XY_MARG of horizontal thrust kept;
+  hover is MPC_THR_HOVER (set from the fc's model). The vertical integral stops when the asked-for thrust is
+  past a limit (before the saturation), the horizontal one is pulled back by 2 / P times the acceleration not
+  produced, and the vertical integral is held within g.
 - Attitude P on the quaternion error (mc_att_control AttitudeControl::update): the reduced (tilt-only)
   rotation first, yaw mixed in with MC_YAW_WEIGHT, rate setpoint 2 sign(q_e,w) q_e,xyz times MC_*_P (the yaw
   gain divided by the weight, as setProportionalGain does), plus the yaw rate's feed-forward, within MC_*RATE_MAX.
 - Body-rate PID (mc_rate_control RateControl::update): torque = K (P e + I - D w') + FF w_sp, w' the rates'
-  derivative low-passed at IMU_DGYRO_CUTOFF; the integral grows less for large errors (PX4's i_factor, 400 deg/s)
-  and is held within MC_*R_INT_LIM.
+  derivative through a 2-pole low-pass at IMU_DGYRO_CUTOFF (20 Hz); the integral grows less for large errors
+  (PX4's i_factor, 400 deg/s) and is held within MC_*R_INT_LIM.
 
-Gains are PX4's defaults. They act on PX4's normalized torque, which its control allocation maps to the
-vehicle's full differential thrust; the same map is applied here (`max_torque_frd_nm` of the fc's model),
-which is how PX4's defaults scale to this vehicle. Not modelled: the horizontal thrust margin, yaw-rate
+Gains are PX4's defaults. They act on PX4's normalized torque, whose unit its control allocation sets from
+the airframe's geometry (px4_unit_torques: the normalized pseudo-inverse of the fc's allocation matrix);
+the same unit is used here, which is how PX4's defaults scale to this vehicle. Not modelled: the horizontal thrust margin, yaw-rate
 limiting by MPC_YAWRAUTO_MAX, the allocator's saturation feedback to the rate integrators.
 """
 
@@ -29,30 +30,67 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from common.rotation import dcm_from_quat, dot, normalized, quat_conjugate, quat_multiply
+from common.vehicle import GRAVITY_M_S2
 from fc.controllers.geometry import bodyz_to_attitude, limit_tilt, quat_between
 from fc.controllers.interface import ControllerModel, FlatReference, GainVerdict
 from fc.estimator import Estimate
+from fc.rate_filter import LowPass2p
 
-GRAVITY_M_S2 = 9.81
 
+class _Derivative:
+    """A 3-vector's time derivative, low-passed: `lowpass(sample_hz, cutoff_hz)` makes the filter per axis
+    (PX4 filters the velocity's derivative at MPC_VELD_LP, the rates' with IMU_DGYRO_CUTOFF's 2-pole filter)."""
 
-class _LowPass:
-    """First-order low-pass of a 3-vector's time derivative (PX4 filters both derivatives)."""
-
-    def __init__(self) -> None:
+    def __init__(self, filters: list) -> None:
         self.prev: tuple | None = None
+        self.filters = filters
         self.value = (0.0, 0.0, 0.0)
 
-    def update(self, x: tuple, dt_s: float, cutoff_hz: float) -> tuple:
+    def update(self, x: tuple, dt_s: float) -> tuple:
         if self.prev is None or dt_s <= 0.0:
             self.prev = x
             return self.value
-        raw = tuple((a - b) / dt_s for a, b in zip(x, self.prev))
+        raw = [(a - b) / dt_s for a, b in zip(x, self.prev)]
         self.prev = x
-        k = 1.0 if cutoff_hz <= 0.0 else dt_s / (dt_s + 1.0 / (2.0 * math.pi * cutoff_hz))
-        self.value = tuple(v + k * (r - v) for v, r in zip(self.value, raw))
+        self.value = tuple(f.apply(r) if f is not None else r for f, r in zip(self.filters, raw))
         return self.value
+
+
+class _FirstOrder:
+    """PX4's AlphaFilter at a fixed sample rate."""
+
+    def __init__(self, sample_hz: float, cutoff_hz: float) -> None:
+        dt = 1.0 / sample_hz
+        self.k = dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz))
+        self.y = 0.0
+
+    def apply(self, x: float) -> float:
+        self.y += self.k * (x - self.y)
+        return self.y
+
+
+def px4_unit_torques(allocation, rotor_max_thrust_n: float) -> tuple[float, float, float]:
+    """The body torque (N m, per axis) of PX4's normalized torque command 1 on this airframe.
+
+    PX4's control allocation (ControlAllocationPseudoInverse::normalizeControlAllocationMatrix) scales the
+    pseudo-inverse's roll and pitch columns by sqrt(sum of squares / (rotors using the axis / 2)) and the yaw
+    column by its largest entry, in units of each rotor's full thrust; a unit command then makes 1 / scale.
+    """
+    e = np.asarray(allocation, dtype=float) * rotor_max_thrust_n  # rotor commands 0..1 -> wrench
+    mix = np.linalg.pinv(e)  # n x 4
+    out = []
+    for axis in (1, 2, 3):
+        col = mix[:, axis]
+        used = int(np.count_nonzero(np.abs(col) > 1e-9))
+        if used == 0:
+            out.append(0.0)
+            continue
+        scale = math.sqrt(float(np.sum(col * col)) / (used / 2.0)) if axis < 3 else float(np.max(np.abs(col)))
+        out.append(1.0 / scale)
+    return tuple(out)
 
 
 class Px4PidController:
@@ -60,15 +98,18 @@ class Px4PidController:
 
     def __init__(self, model: ControllerModel, params) -> None:
         self.model = model
-        self.reset()
+        self.unit_torque_nm = px4_unit_torques(model.allocation, model.rotor_max_thrust_n)
         self.set_params(params)
+        self.reset()
 
     def reset(self) -> None:
         """Integrators and derivative filters from zero (the fc calls it when it arms, as PX4 resets them)."""
         self.vel_int = [0.0, 0.0, 0.0]  # m/s^2
         self.rate_int = [0.0, 0.0, 0.0]  # normalized torque
-        self.vel_dot = _LowPass()
-        self.ang_acc = _LowPass()
+        hz = self.loop_hz
+        self.vel_dot = _Derivative([_FirstOrder(hz, self.veld_lp) if self.veld_lp > 0 else None for _ in range(3)])
+        cut = self.dgyro_cutoff if 0.0 < self.dgyro_cutoff < 0.5 * hz else 0.0
+        self.ang_acc = _Derivative([LowPass2p(hz, cut) if cut else None for _ in range(3)])
 
     def set_params(self, params) -> None:
         p = params
@@ -91,6 +132,8 @@ class Px4PidController:
         self.rate_int_lim = (p["MC_RR_INT_LIM"], p["MC_PR_INT_LIM"], p["MC_YR_INT_LIM"])
         self.rate_max = tuple(math.radians(p[n]) for n in ("MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX"))
         self.dgyro_cutoff = p["IMU_DGYRO_CUTOFF"]
+        self.thr_xy_marg = p["MPC_THR_XY_MARG"]
+        self.loop_hz = p["LOOP_RATE"]
 
     def gain_check(self) -> GainVerdict:
         ok = all(g > 0.0 for g in (*self.pos_p, *self.vel_p, *self.att_p, *self.rate_p))
@@ -108,18 +151,24 @@ class Px4PidController:
         corr[2] = min(max(corr[2], -self.lim_up), self.lim_down)
         vel_sp = [ref.vel[i] + corr[i] for i in range(3)]
         # velocity PID with the reference's acceleration fed forward
-        vel_dot = self.vel_dot.update(vel, dt_s, self.veld_lp)
+        vel_dot = self.vel_dot.update(vel, dt_s)
         vel_err = [vel_sp[i] - vel[i] for i in range(3)]
         acc_sp = [ref.acc[i] + self.vel_p[i] * vel_err[i] + self.vel_int[i] - self.vel_d[i] * vel_dot[i] for i in range(3)]
         # acceleration -> thrust vector (normalized), decoupled: the tilt from the horizontal acceleration alone
         body_z = limit_tilt(normalized((-acc_sp[0], -acc_sp[1], GRAVITY_M_S2)), self.tilt_max)
         thrust_ned_z = acc_sp[2] * (self.hover / GRAVITY_M_S2) - self.hover
-        collective = min(thrust_ned_z, -self.thr_min) / body_z[2]
-        collective = max(collective, -self.thr_max)
-        thr_sp = (body_z[0] * collective, body_z[1] * collective, body_z[2] * collective)
-        # anti-windup (PositionControl::_velocityControl)
+        collective = min(thrust_ned_z / body_z[2], -self.thr_min)
+        thr_sp = [body_z[0] * collective, body_z[1] * collective, body_z[2] * collective]
+        # vertical anti-windup on the thrust asked for, then saturation with the vertical first (_velocityControl)
         if (thr_sp[2] >= -self.thr_min and vel_err[2] >= 0.0) or (thr_sp[2] <= -self.thr_max and vel_err[2] <= 0.0):
             vel_err[2] = 0.0
+        xy = math.hypot(thr_sp[0], thr_sp[1])
+        z_max_sq = self.thr_max ** 2 - min(xy, self.thr_xy_marg) ** 2
+        thr_sp[2] = max(thr_sp[2], -math.sqrt(max(z_max_sq, 0.0)))
+        xy_max = math.sqrt(max(self.thr_max ** 2 - thr_sp[2] ** 2, 0.0))
+        if xy > xy_max:
+            thr_sp[0], thr_sp[1] = thr_sp[0] / xy * xy_max, thr_sp[1] / xy * xy_max
+        # horizontal tracking anti-windup: the integral unsaturates the output
         produced = (thr_sp[0] * GRAVITY_M_S2 / self.hover, thr_sp[1] * GRAVITY_M_S2 / self.hover)
         if acc_sp[0] ** 2 + acc_sp[1] ** 2 > produced[0] ** 2 + produced[1] ** 2 and self.vel_p[0] > 0.0:
             arw = 2.0 / self.vel_p[0]
@@ -133,8 +182,8 @@ class Px4PidController:
         thrust_n = math.sqrt(dot(thr_sp, thr_sp)) * self.model.max_thrust_n
         rate_sp = self._attitude(est.quat, q_sp, ref.yaw_rate_rad_s)
         torque = self._rates(est.rates_frd, rate_sp, dt_s)
-        tau_max = self.model.max_torque_frd_nm
-        torque_nm = tuple(min(max(torque[i], -1.0), 1.0) * tau_max[i] for i in range(3))
+        unit = self.unit_torque_nm
+        torque_nm = tuple(min(max(torque[i], -1.0), 1.0) * unit[i] for i in range(3))
         tilted = body_z[2] < math.cos(self.tilt_max) + 1e-9
         return thrust_n, torque_nm, {"tilt_limited": 1.0 if tilted else 0.0}
 
@@ -162,7 +211,7 @@ class Px4PidController:
 
     def _rates(self, rates: tuple, rate_sp: tuple, dt_s: float) -> tuple:
         """RateControl::update: normalized body torque from the rate error."""
-        ang_acc = self.ang_acc.update(rates, dt_s, self.dgyro_cutoff)
+        ang_acc = self.ang_acc.update(rates, dt_s)
         out = []
         for i in range(3):
             e = rate_sp[i] - rates[i]

@@ -24,11 +24,10 @@ from __future__ import annotations
 import math
 
 from common.rotation import cross, dcm_from_quat, normalized
+from common.vehicle import GRAVITY_M_S2
 from fc.controllers.geometry import limit_tilt
 from fc.controllers.interface import ControllerModel, FlatReference, GainVerdict
 from fc.estimator import Estimate
-
-GRAVITY_M_S2 = 9.81
 
 
 class Se3Controller:
@@ -59,6 +58,8 @@ class Se3Controller:
         f_des = tuple(m * (-self.kx[i] * ex[i] - self.kv[i] * ev[i] + ref.acc[i]) - (m * GRAVITY_M_S2 if i == 2 else 0.0)
                       for i in range(3))
         b3d = normalized((-f_des[0], -f_des[1], -f_des[2]))
+        if b3d == (0.0, 0.0, 0.0):  # no force asked for (a free fall): keep level
+            b3d = (0.0, 0.0, 1.0)
         if b3d[2] < self.cos_tilt_max:  # past the tilt limit: pulled back, the vertical force kept
             b3d = limit_tilt(b3d, self.tilt_max)
             lift = max(-f_des[2], 0.0) / b3d[2]
