@@ -38,6 +38,7 @@ from common.vehicle import GRAVITY_M_S2, Vehicle, VehicleScale, load_vehicle
 log = logging.getLogger("quadsitl.fc")
 NAN_SMC = SmcOutput(math.nan, math.nan, math.nan)  # the internals of a controller that has no sliding surface
 NAN4 = (math.nan,) * 4
+_isfinite = math.isfinite
 FALLBACK_AFTER_FAULTS = 12  # a position controller failing this many ticks in a row (48 ms at 250 Hz): smc flies
 
 INTERNAL_FIELDS = (
@@ -258,13 +259,18 @@ class FlightComputer:
         ref = FlatReference.of(sp.ref, sp.yaw_rad, sp.yaw_rate_rad_s)
         try:
             out = self.controller.update(est, ref, dt_s)
-            cmd = read_command(out, type(self.controller).__name__)
-            if not finite(cmd):
-                raise ValueError(f"non-finite command {cmd[:2]}")
+            if type(out) is ControlOutput:  # the built-in's answer: only its numbers need checking
+                tq = out.torque_frd_nm
+                if not (_isfinite(out.thrust_n) and _isfinite(tq[0]) and _isfinite(tq[1]) and _isfinite(tq[2])):
+                    raise ValueError(f"non-finite command {out.thrust_n}, {tq}")
+            else:
+                cmd = read_command(out, type(self.controller).__name__)
+                if not finite(cmd):
+                    raise ValueError(f"non-finite command {cmd[:2]}")
         except Exception as exc:  # a user's controller must not take the fc down mid-flight
             return self._controller_fault(est, sp, t_us, exc)
         self._faults_in_a_row = 0
-        if isinstance(out, ControlOutput):
+        if type(out) is ControlOutput:
             ctrl = out
         else:
             ctrl = ControlOutput(cmd.thrust_n, cmd.torque_frd_nm, math.nan, (math.nan,) * 3, NAN_SMC, NAN_SMC, NAN4,

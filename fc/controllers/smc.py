@@ -27,4 +27,5 @@ class SmcController:
         return check_sliding_gains(g.k1, g.k2, g.k3)
 
     def update(self, estimate: Estimate, reference: FlatReference, dt_s: float) -> ControlOutput:
-        return self.law.update(estimate, reference.reference, reference.yaw_rad, reference.yaw_rate_rad_s)
+        # a FlatReference has Reference's fields (pos .. snap) by the same names: passed as it is
+        return self.law.update(estimate, reference, reference.yaw_rad, reference.yaw_rate_rad_s)
