@@ -76,6 +76,8 @@ from common.rotation import (
     quat_multiply,
     quat_normalize,
     rotate_body_to_ned,
+    rotate_ned_to_body,
+    wrap_pi,
 )
 from common.vehicle import GRAVITY_M_S2
 from fc.rate_filter import RateFilter
@@ -348,7 +350,7 @@ class Estimator:
             self._tilt_from_accel(r.accel_frd)
             qw, qx, qy, qz = self.quat
         ax, ay, az = r.accel_frd
-        a_ned = (  # R(q) f + g
+        a_ned = (  # R(q) f + g, written out (it runs at the IMU rate; common/rotation.py has it as a call)
             (1 - 2 * (qy * qy + qz * qz)) * ax + 2 * (qx * qy - qw * qz) * ay + 2 * (qx * qz + qw * qy) * az,
             2 * (qx * qy + qw * qz) * ax + (1 - 2 * (qx * qx + qz * qz)) * ay + 2 * (qy * qz - qw * qx) * az,
             2 * (qx * qz - qw * qy) * ax + 2 * (qy * qz + qw * qx) * ay + (1 - 2 * (qx * qx + qy * qy)) * az
@@ -381,8 +383,7 @@ class Estimator:
         # Mahony: measured gravity direction v (down, in body) against the predicted one R^T e3;
         # rotating by k (v x v_pred) removes the difference
         vx, vy, vz = -accel[0] / n, -accel[1] / n, -accel[2] / n
-        w, x, y, z = self.quat
-        px, py, pz = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        px, py, pz = rotate_ned_to_body(self.quat, (0.0, 0.0, 1.0))
         ex, ey, ez = (vy * pz - vz * py, vz * px - vx * pz, vx * py - vy * px)
         k = self.cfg.accel_tilt_gain
         self.quat = quat_normalize(quat_multiply(self.quat, quat_from_rotation_vector(k * ex, k * ey, k * ez)))
@@ -564,10 +565,11 @@ class Estimator:
         pn = pe = pd = 0.0
         h = self.history
         for j in range(i, i1 + 1):
-            _, (w, x, y, z), _, _, _, f = h[j]
-            pn += (1 - 2 * (y * y + z * z)) * f[0] + 2 * (x * y - w * z) * f[1] + 2 * (x * z + w * y) * f[2]
-            pe += 2 * (x * y + w * z) * f[0] + (1 - 2 * (x * x + z * z)) * f[1] + 2 * (y * z - w * x) * f[2]
-            pd += 2 * (x * z - w * y) * f[0] + 2 * (y * z + w * x) * f[1] + (1 - 2 * (x * x + y * y)) * f[2]
+            _, q, _, _, _, f = h[j]
+            a = rotate_body_to_ned(q, f)
+            pn += a[0]
+            pe += a[1]
+            pd += a[2]
         an = (r.velocity_ned[0] - prev.velocity_ned[0]) / dt
         ae = (r.velocity_ned[1] - prev.velocity_ned[1]) / dt
         ad = (r.velocity_ned[2] - prev.velocity_ned[2]) / dt - GRAVITY_M_S2
@@ -582,9 +584,7 @@ class Estimator:
         k = self.cfg.gps_tilt_gain
         self._rotate_attitude(quat_from_rotation_vector(k * en, k * ee, 0.0), i, body=False)
         # what a gyro bias would have built up, in body axes
-        w, x, y, z = self.quat
-        bx = (1 - 2 * (y * y + z * z)) * en + 2 * (x * y + w * z) * ee
-        by = 2 * (x * y - w * z) * en + (1 - 2 * (x * x + z * z)) * ee
+        bx, by, _ = rotate_ned_to_body(self.quat, (en, ee, 0.0))
         kb = self.cfg.gps_bias_gain
         self.gyro_bias[0] -= kb * bx
         self.gyro_bias[1] -= kb * by
@@ -695,7 +695,7 @@ class Estimator:
             return  # (before the levelling the field's horizontal part is not known: wait for it)
         b = rotate_body_to_ned(self.quat, r.field_frd)
         heading_err = math.atan2(b[1], b[0]) - self.cfg.mag_declination_rad  # field points to magnetic north
-        heading_err = (heading_err + math.pi) % (2.0 * math.pi) - math.pi
+        heading_err = wrap_pi(heading_err)
         # the gate compares the heading the field implies; a persistent, consistent one resets the yaw
         yaw = euler_from_quat(self.quat)[2] - heading_err
         verdict = self.gates["mag"].test(abs(heading_err), r.time_us, (math.cos(yaw), math.sin(yaw)))
@@ -708,9 +708,7 @@ class Estimator:
         k = 1.0 if verdict == Gate.RESET else self.cfg.mag_yaw_gain
         self.resets["mag"] += verdict == Gate.RESET
         # a rotation about NED down expressed in body: R^T (0, 0, -k err)
-        w, x, y, z = self.quat
-        dz = -k * heading_err
-        bx, by, bz = 2 * (x * z - w * y) * dz, 2 * (y * z + w * x) * dz, (1 - 2 * (x * x + y * y)) * dz
+        bx, by, bz = rotate_ned_to_body(self.quat, (0.0, 0.0, -k * heading_err))
         self.quat = quat_normalize(quat_multiply(self.quat, quat_from_rotation_vector(bx, by, bz)))
 
     def estimate(self) -> Estimate:
