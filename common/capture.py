@@ -28,12 +28,14 @@ has been read. `tools/recorder.py` turns captures into MCAP.
 from __future__ import annotations
 
 import json
+import logging
 import struct
 import time
 import zlib
 from pathlib import Path
 from typing import Iterable, Iterator, NamedTuple
 
+log = logging.getLogger("quadsitl.capture")
 MAGIC = b"QSCAP2\n"
 MAGIC_V1 = b"QSCAP1\n"  # uint16 channel ids, no CRC: still read
 _PRE = struct.Struct("<IIq")  # length, channel, time: what the CRC covers ahead of the payload
@@ -66,6 +68,7 @@ class CaptureWriter:
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.dropped = 0  # records refused (payload over MAX_PAYLOAD)
+        self.error: str | None = None  # why recording stopped, if it did (a full disk)
 
     def channel(self, name: str, kind: str = "mavlink", fields: tuple[str, ...] = ()) -> int:
         """Declare (once) and return a channel id."""
@@ -94,14 +97,27 @@ class CaptureWriter:
             pre = _PRE.pack(n, cid, time_us)
         except struct.error:  # a stamp beyond int64 (a runaway clock) must not stop the part
             pre = _PRE.pack(n, cid, min(max(int(time_us), _INT64[0]), _INT64[1]))
-        f.write(pre)
-        f.write((zlib.crc32(payload, zlib.crc32(pre))).to_bytes(4, "little"))
-        f.write(payload)
-        self._count += 1
-        if self._count >= self.flush_every:
-            self.flush()
-        elif time.monotonic() - self._last_flush >= self.flush_interval_s:
-            self.flush()
+        try:
+            f.write(pre)
+            f.write((zlib.crc32(payload, zlib.crc32(pre))).to_bytes(4, "little"))
+            f.write(payload)
+            self._count += 1
+            if self._count >= self.flush_every:
+                self.flush()
+            elif time.monotonic() - self._last_flush >= self.flush_interval_s:
+                self.flush()
+        except OSError as exc:
+            self._failed(exc)
+
+    def _failed(self, exc: OSError) -> None:
+        """A full disk (or a vanished file): the capture stops, said once; the part it records goes on."""
+        self.error = f"{self.path}: {exc}"
+        log.error("capture stopped: %s", self.error)
+        f, self._f = self._f, None
+        try:
+            f.close()
+        except OSError:
+            pass
 
     def raw(self, cid: int, time_us: int, payload: bytes) -> None:
         self._write(cid, time_us, payload)
@@ -111,13 +127,20 @@ class CaptureWriter:
 
     def flush(self) -> None:
         if self._f is not None:
-            self._f.flush()
+            try:
+                self._f.flush()
+            except OSError as exc:
+                self._failed(exc)
+                return
             self._count = 0
             self._last_flush = time.monotonic()
 
     def close(self) -> None:
         if self._f is not None:
-            self._f.close()
+            try:
+                self._f.close()
+            except OSError as exc:
+                log.error("capture %s: %s", self.path, exc)
             self._f = None
 
 

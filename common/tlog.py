@@ -8,34 +8,48 @@ on a whole frame.
 
 from __future__ import annotations
 
+import logging
 import struct
 import time
 from pathlib import Path
 
 FLUSH_S = 0.5
 _STAMP = struct.Struct(">Q")
+log = logging.getLogger("quadsitl.tlog")
 
 
 class TlogWriter:
     def __init__(self, path: str | Path, clock=time.time) -> None:
         self.path = Path(path)
-        self._f = self.path.open("ab")
+        self._f = self.path.open("wb")  # a rerun into the same folder starts its log afresh
         self._clock = clock
         self._flushed = clock()
         self.frames = 0
+        self.error: str | None = None  # why writing stopped, if it did
 
     def write(self, frame: bytes, t_s: float | None = None) -> None:
-        """One whole MAVLink frame (v1 or v2, signature included), stamped now or at `t_s` (Unix seconds)."""
+        """One whole MAVLink frame (v1 or v2, signature included), stamped now or at `t_s` (Unix seconds).
+        A failed write (a full disk) stops the log, said once: the link it records must not stop with it."""
+        if self.error is not None:
+            return
         now = self._clock()
-        self._f.write(_STAMP.pack(int((now if t_s is None else t_s) * 1e6)) + frame)
+        try:
+            self._f.write(_STAMP.pack(int((now if t_s is None else t_s) * 1e6)) + frame)
+            if now - self._flushed >= FLUSH_S:
+                self._f.flush()
+                self._flushed = now
+        except (OSError, ValueError, OverflowError) as exc:
+            self.error = f"{self.path}: {exc}"
+            log.error("tlog stopped after %d frames: %s", self.frames, self.error)
+            return
         self.frames += 1
-        if now - self._flushed >= FLUSH_S:
-            self._f.flush()
-            self._flushed = now
 
     def close(self) -> None:
         if not self._f.closed:
-            self._f.close()
+            try:
+                self._f.close()
+            except OSError as exc:
+                log.error("tlog %s: %s", self.path, exc)
 
 
 def captures_to_tlog(captures: list[str | Path], path: str | Path, prefix: str, epoch_s: float) -> int:
@@ -45,22 +59,29 @@ def captures_to_tlog(captures: list[str | Path], path: str | Path, prefix: str, 
     from common.capture import CaptureReader
     from common.fastmav import FastParser, is_bad, is_unknown
 
-    frames: list[tuple[int, int, bytes]] = []
-    for k, cap in enumerate(captures):
+    def frames_of(k: int, cap):
         reader = CaptureReader(cap)
         parser = FastParser()
-        for ch, t_us, payload in reader.read():
-            if ch.kind != "mavlink" or not ch.name.startswith(prefix):
-                continue
-            for msg in parser.parse(payload):
-                if not (is_bad(msg) or is_unknown(msg)) and hasattr(msg, "get_msgbuf"):
-                    frames.append((t_us, k, bytes(msg.get_msgbuf())))
-        reader.close()
-    frames.sort(key=lambda f: (f[0], f[1]))
+        try:
+            for ch, t_us, payload in reader.read():
+                if ch.kind != "mavlink" or not ch.name.startswith(prefix):
+                    continue
+                for msg in parser.parse(payload):
+                    if not (is_bad(msg) or is_unknown(msg)) and hasattr(msg, "get_msgbuf"):
+                        yield t_us, k, bytes(msg.get_msgbuf())
+        finally:
+            reader.close()
+
+    if len(captures) == 1:  # one capture is already in time order: streamed
+        frames = frames_of(0, captures[0])
+    else:
+        frames = sorted((f for k, cap in enumerate(captures) for f in frames_of(k, cap)), key=lambda f: (f[0], f[1]))
     w = TlogWriter(path)
+    n = 0
     try:
         for t_us, _, frame in frames:
             w.write(frame, epoch_s + t_us * 1e-6)
+            n += 1
     finally:
         w.close()
-    return len(frames)
+    return n

@@ -77,6 +77,8 @@ class FcConfig:
                                       "package.module:Class / file.py:Class (fc/controllers/interface.py)")
 
     def __post_init__(self) -> None:
+        if isinstance(self.controller, str):
+            object.__setattr__(self, "controller", self.controller.strip())  # " smc" is smc, in logs and metrics too
         if self.model.motor_time_constant_scale != 1.0:
             raise ConfigError("fc.model.motor_time_constant_scale: the fc's model has no motor lag (the paper's motors "
                               "answer at once); make the plant's motors slower with "
@@ -134,6 +136,8 @@ class FlightComputer:
         self.controller_name = controller
         log.info("position controller: %s", controller)
         self.controller = make_controller(controller, self.controller_model(), params, controller_cls)
+        # the fallback is built now: handing over mid-flight must not be able to fail
+        self._fallback = self.controller if controller == "smc" else make_controller("smc", self.controller_model(), params)
         self._controller_faults = 0
         self._faults_in_a_row = 0
         self._last_ctrl_us = -1
@@ -183,7 +187,10 @@ class FlightComputer:
             return self.apply_params()
         except Exception as exc:  # the controller's set_params or gain_check refused it: the old value stands
             self.params.values[name] = old
-            self.apply_params()
+            try:
+                self.apply_params()
+            except Exception:  # it refuses the old value too now: say so, keep flying what it has
+                log.exception("%s: %s refused the old value %r again", name, self.controller_name, old)
             raise ConfigError(f"{name}: {self.controller_name} refused {value!r}: {type(exc).__name__}: {exc}") from None
 
     @property
@@ -284,16 +291,20 @@ class FlightComputer:
         if self._controller_faults == 1 or self._controller_faults % 250 == 0:
             log.error("%s: tick %d failed (%d so far): %s: %s; the last good command stands", self.controller_name,
                       t_us, self._controller_faults, type(exc).__name__, exc)
-        if self._faults_in_a_row >= FALLBACK_AFTER_FAULTS and self.controller_name != "smc":
+        if self._faults_in_a_row >= FALLBACK_AFTER_FAULTS and self.controller is not self._fallback:
             log.error("controller %s failed %d ticks in a row: flying smc, landing", self.controller_name,
                       self._faults_in_a_row)
             self.controller_name = "smc"
-            self.controller = make_controller("smc", self.controller_model(), self.params)
+            self.controller = self._fallback
             self.apply_params()
             self.commander.controller_failed("Controller failed: flying smc, landing", t_us * 1e-6)  # 50 chars at most
             self._faults_in_a_row = 0
             self._last_ctrl_us = -1
             return self._position_control(est, sp, t_us)
+        if self._faults_in_a_row >= FALLBACK_AFTER_FAULTS:  # the fallback itself fails (an estimate gone bad)
+            if self._faults_in_a_row == FALLBACK_AFTER_FAULTS:
+                self.commander.controller_failed("Controller failed: level, landing", t_us * 1e-6)
+            self._last_ctrl = None  # no held torque: level thrust, no torque, until it answers again
         if self._last_ctrl is not None:
             return self._last_ctrl
         level = euler_from_quat(est.quat)

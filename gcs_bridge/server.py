@@ -218,13 +218,13 @@ class BridgeServer:
                 self._setup_signing(name, msg, frame)
             return
         self._record(name, frame)
-        if self.tlog is not None:
-            self.tlog.write(frame)
         if from_ground and self.signing is not None:
             verdict = self.signing.check(frame, name)
             if verdict != sig.OK and not (verdict == sig.UNSIGNED and mid in sig.ALLOWED_UNSIGNED):
                 self._refused(name, verdict, msg)
                 return
+        if self.tlog is not None:  # what was accepted (a refused frame is in the capture, not the session log)
+            self.tlog.write(frame)
         target = getattr(msg, "target_system", 0) or 0
         for dest in self.router.route(name, msg.get_srcSystem(), target, links):
             self._send(dest, frame)

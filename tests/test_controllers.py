@@ -230,3 +230,64 @@ def test_px4_pid_uses_px4s_unit_torques_for_this_airframe():
     assert roll == pytest.approx(2 * 0.255 * f_max / math.sqrt(2)) and pitch == pytest.approx(roll)
     km = v.torque_coefficient_nm_per_rad2_s2 / v.thrust_coefficient_n_per_rad2_s2
     assert yaw == pytest.approx(4 * km * f_max)  # every rotor at full differential
+
+
+def test_a_failed_tick_flies_exactly_the_previous_command(tmp_path):
+    from fc.flight import Setpoint
+    from fc.trajectory import hold
+
+    path = tmp_path / "once.py"
+    path.write_text("from fc.controllers.se3 import Se3Controller\n"
+                    "class Once(Se3Controller):\n"
+                    "    fail = False\n"
+                    "    def update(self, e, r, dt):\n"
+                    "        if Once.fail: raise RuntimeError('now')\n"
+                    "        return super().update(e, r, dt)\n")
+    fc = make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:Once"]))
+    from fc.estimator import Estimate
+
+    est = Estimate(0, (0.1, 0.0, -5.0), (0.2, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.1, 0.0), True)
+    sp = Setpoint("hold", True, hold((0.0, 0.0, -5.0)), 0.0, -1.0)
+    good = fc._position_control(est, sp, 4000)
+    type(fc.controller).fail = True
+    held = fc._position_control(est._replace(position_ned=(3.0, 0.0, -5.0)), sp, 8000)
+    assert held is good and fc._controller_faults == 1
+
+
+def test_internals_that_are_not_numbers_are_refused_at_start_up(tmp_path):
+    path = tmp_path / "odd.py"
+    path.write_text("from fc.controllers.se3 import Se3Controller\n"
+                    "class Odd(Se3Controller):\n"
+                    "    def update(self, e, r, dt):\n"
+                    "        f, t, _ = super().update(e, r, dt)\n"
+                    "        return f, t, {'tilt_limited': [0, 1]}\n"
+                    "class NanTilt(Se3Controller):\n"
+                    "    def update(self, e, r, dt):\n"
+                    "        f, t, _ = super().update(e, r, dt)\n"
+                    "        return f, t, {'tilt_limited': float('nan')}\n")
+    with pytest.raises(ConfigError, match="internals\\['tilt_limited'\\] must be a number"):
+        make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:Odd"]))
+    with pytest.raises(ConfigError, match="internals\\['tilt_limited'\\] must be 0 or 1"):
+        make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:NanTilt"]))
+
+
+def test_a_missing_dependency_of_a_user_module_is_named(tmp_path, monkeypatch):
+    (tmp_path / "needs_dep.py").write_text("import quadsitl_no_such_dependency\nclass C: pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ConfigError, match="importing needs_dep raised ModuleNotFoundError: .*quadsitl_no_such_dependency"):
+        make_flight_computer(read_scenario("paper-case1", ["fc.controller=needs_dep:C"]))
+
+
+def test_the_adapter_passes_the_papers_law_through_unchanged():
+    """smc through the interface gives the very ControlOutput of PaperController.update on the same inputs."""
+    from fc.controller import PaperController
+    from fc.controllers.interface import FlatReference
+    from fc.estimator import Estimate
+    from fc.trajectory import Reference
+
+    fc = make_flight_computer(read_scenario("paper-case1"))
+    law = PaperController(fc.vehicle.mass_kg, [float(v) for v in fc.vehicle.inertia_matrix.ravel()],
+                          fc.params.controller_gains())
+    est = Estimate(0, (0.3, -0.2, -4.8), (1.0, 0.5, -0.1), (0.99, 0.05, -0.08, 0.1), (0.1, -0.2, 0.05), True)
+    ref = Reference((0.0, 0.0, -5.0), (1.2, 0.3, 0.0), (0.4, 0.0, 0.1), (-0.01, 0.02, 0.0), (0.001, 0.0, 0.0))
+    assert fc.controller.update(est, FlatReference.of(ref, 0.3, 0.1), 0.004) == law.update(est, ref, 0.3, 0.1)

@@ -181,7 +181,16 @@ def test_the_mcap_has_foxglove_channels_and_the_shipped_layout_finds_its_topics(
     t, m = next((t, m) for t, m in tf if m.child_frame_id == "vehicle" and t > 5e9)
     p = truth[t]
     assert (m.translation.x, m.translation.y, m.translation.z) == pytest.approx((p["p_e"], p["p_n"], -p["p_d"]))
-    assert abs(m.rotation.w ** 2 + m.rotation.x ** 2 + m.rotation.y ** 2 + m.rotation.z ** 2 - 1.0) < 1e-9
+    from tools.foxglove_view import flu_to_enu
+
+    q = flu_to_enu((p["q_w"], p["q_x"], p["q_y"], p["q_z"]))  # FRD -> NED turned into FLU -> ENU
+    assert (m.rotation.w, m.rotation.x, m.rotation.y, m.rotation.z) == pytest.approx(q)
+    # and that conversion is right: the body's forward axis in ENU is the NED forward axis with x and y swapped
+    from common.rotation import rotate_body_to_ned
+
+    fwd_ned = rotate_body_to_ned((p["q_w"], p["q_x"], p["q_y"], p["q_z"]), (1.0, 0.0, 0.0))
+    fwd_enu = rotate_body_to_ned(q, (1.0, 0.0, 0.0))
+    assert fwd_enu == pytest.approx((fwd_ned[1], fwd_ned[0], -fwd_ned[2]), abs=1e-9)
     fixes = [m for _, m in fox["/vehicle/location"]]
     assert len(fixes) > 50 and all(abs(f.latitude - 47.397742) < 0.01 and abs(f.longitude - 8.545594) < 0.01 for f in fixes)
     (_, path), = fox["/planned_path"]

@@ -117,3 +117,23 @@ def test_quadsitl_up_foxglove_serves_the_vehicle_live(tmp_path):
         rc, out = up.stop()
     assert rc == 0, out
     assert (tmp_path / "run.mcap").stat().st_size > 10_000
+
+
+def test_a_bad_or_busy_foxglove_port_is_refused_before_anything_starts(tmp_path):
+    import subprocess
+    import sys
+
+    from tests.procs import ROOT
+
+    def up(*args):
+        return subprocess.run([sys.executable, "-m", "tools.cli", "up", "--out", str(tmp_path / "u"), *args], cwd=ROOT,
+                              capture_output=True, text=True, timeout=60)
+
+    done = up("--foxglove", "70000")
+    assert done.returncode == 2 and "a port is 1..65535, got 70000" in done.stderr, done.stderr
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        done = up("--foxglove", str(busy.getsockname()[1]))
+    assert done.returncode == 2 and "--foxglove: cannot serve on 127.0.0.1:" in done.stderr, done.stderr
+    assert not (tmp_path / "u").exists()  # nothing started

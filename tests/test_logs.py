@@ -520,3 +520,33 @@ def test_kill_9_of_a_writer_of_inf_leaves_a_capture_quadsitl_mcap_turns_into_an_
     assert all(m["y"] is None and m["x"] == t / 1000 for t, m in internals)
     assert all(m["roll"] is None and m["yaw"] is None for _, m in topics["/gcs/fc_to_gcs/ATTITUDE"])
     assert len(topics["/gcs/fc_to_gcs/ATTITUDE"]) >= len(times) - 1
+
+
+def test_a_tlog_on_a_full_disk_stops_itself_and_says_why():
+    """/dev/full fails every write with ENOSPC: the bridge routing that records into the tlog must go on."""
+    from common.tlog import FLUSH_S, TlogWriter
+
+    t = [1.7e9]
+
+    def clock():
+        t[0] += FLUSH_S  # every write is due a flush
+        return t[0]
+
+    w = TlogWriter("/dev/full", clock=clock)
+    for _ in range(3):
+        w.write(b"\xfd\x09" + bytes(19))  # returns: never raises
+    assert w.error is not None and "No space" in w.error and w.frames == 0
+    w.close()
+
+
+def test_a_capture_on_a_full_disk_stops_itself_and_the_part_goes_on(tmp_path):
+    from common.capture import CaptureWriter
+
+    w = CaptureWriter(tmp_path / "x.cap", flush_every=1)
+    cid = w.channel("sim/plant_to_fc")
+    w._f.close()
+    w._f = open("/dev/full", "wb", buffering=1 << 16)  # every flush now fails with ENOSPC
+    for _ in range(3):
+        w.raw(cid, 1000, b"\xfd" * 30)  # returns: never raises
+    assert w.error is not None and "No space" in w.error
+    w.close()

@@ -19,11 +19,12 @@ def test_the_wheel_has_every_package_and_data_file(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     wheel, = tmp_path.glob("quadsitl-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    for init in sorted(ROOT.glob("*/**/__init__.py")):
-        rel = init.relative_to(ROOT)
-        if rel.parts[0] in ("tests", "build"):
-            continue
-        assert rel.as_posix() in names, f"{rel} is not in the wheel"
+    packages = {init.parent for init in ROOT.glob("*/**/__init__.py")
+                if init.relative_to(ROOT).parts[0] not in ("tests", "build")}
+    for package in packages:
+        for module in package.glob("*.py"):
+            rel = module.relative_to(ROOT)
+            assert rel.as_posix() in names, f"{rel} is not in the wheel"
     for data in ("tools/foxglove-layout.json", "common/scenarios/paper-case1.yaml", "common/vehicles/paper-plus.yaml"):
         assert data in names, data
     assert not any(n.startswith("tests/") for n in names)

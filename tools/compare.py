@@ -32,6 +32,9 @@ def controller_axis(vary: list[str]) -> tuple[list[str] | None, list[str]]:
         names = [c.strip() for c in spec.split(",") if c.strip()]
         if controllers is not None or not names or len(set(names)) != len(names):
             raise ValueError(f"--vary {text!r}: name each controller once, in one --vary {KEY}=a,b,...")
+        folders = [slug(c) for c in names]
+        if len(set(folders)) != len(folders):  # each sweeps into OUT/<its folder>: two must not share one
+            raise ValueError(f"--vary {text!r}: two controllers would share a folder ({', '.join(folders)})")
         controllers = names
     return controllers, rest
 

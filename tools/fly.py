@@ -26,6 +26,7 @@ import yaml
 
 from common.config import ConfigError
 from common.scenario import read_scenario
+from tools.foxglove_live import LiveViewError, port_arg
 
 ROOT = Path(__file__).resolve().parents[1]
 log = logging.getLogger("quadsitl.fly")
@@ -41,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--in-process", action="store_true",
                    help="plant and fc in this one process over the in-memory link (lockstep; same outputs and truth)")
-    p.add_argument("--foxglove", nargs="?", const=8765, type=int, default=None, metavar="PORT",
+    p.add_argument("--foxglove", nargs="?", const=8765, type=port_arg, default=None, metavar="PORT",
                    help="with --realtime: serve the run live to the Foxglove app on ws://127.0.0.1:PORT (default 8765)")
     p.add_argument("--no-mcap", action="store_true",
                    help="keep the parts' captures but skip flight.mcap (`quadsitl mcap RUN_DIR` builds it later)")
@@ -239,7 +240,10 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     if foxglove_port is not None:
         from tools.foxglove_live import FoxgloveLive
 
-        live = FoxgloveLive(port=foxglove_port)
+        try:
+            live = FoxgloveLive(port=foxglove_port)
+        except LiveViewError as exc:
+            raise ConfigError(str(exc)) from None
         echo(f"Foxglove live view on ws://127.0.0.1:{live.port}")
     recorder = McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"], live=live)
     try:

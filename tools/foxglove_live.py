@@ -12,13 +12,33 @@ log = logging.getLogger("quadsitl.foxglove")
 DEFAULT_PORT = 8765
 
 
+class LiveViewError(RuntimeError):
+    """The live view cannot serve (its port is taken, or not a port)."""
+
+
+def port_arg(text: str) -> int:
+    """argparse type of `--foxglove PORT`: a TCP port, 1..65535."""
+    import argparse
+
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 1..65535, got {port}")
+    return port
+
+
 class FoxgloveLive:
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, context=None) -> None:
         import foxglove
 
         self._fg = foxglove
         self.context = context if context is not None else foxglove.Context()  # this run's own channels
-        self.server = foxglove.start_server(name="quadsitl", host=host, port=port, context=self.context)
+        try:
+            self.server = foxglove.start_server(name="quadsitl", host=host, port=port, context=self.context)
+        except Exception as exc:  # a port in use, mostly: said, before anything flies
+            raise LiveViewError(f"--foxglove: cannot serve on {host}:{port}: {exc}") from None
         self.port = self.server.port
         self.channels: dict[str, object] = {}
         self.sent = 0

@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 from typing import Callable, NamedTuple
 
+from common.rotation import quat_from_euler, quat_multiply
+
 WORLD = "world"
 NAN = math.nan  # a field the capture lacks (an older or partial one): that message is left out
 SQRT_HALF = math.sqrt(0.5)
@@ -42,26 +44,13 @@ def enu_of_ned(p: tuple[float, float, float]) -> tuple[float, float, float]:
     return (p[1], p[0], -p[2])
 
 
-def _qmul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
 Q_ENU_NED = (0.0, SQRT_HALF, SQRT_HALF, 0.0)  # NED axes in ENU: a rotation by pi about (1, 1, 0)/sqrt(2)
 Q_FRD_FLU = (0.0, 1.0, 0.0, 0.0)  # pi about x
 
 
 def flu_to_enu(q_frd_to_ned: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
     """The attitude quaternion [w, x, y, z] of a body FLU frame in ENU, from the FRD -> NED one."""
-    return _qmul(_qmul(Q_ENU_NED, q_frd_to_ned), Q_FRD_FLU)
-
-
-def quat_from_euler_zyx(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    from common.rotation import quat_from_euler
-
-    return quat_from_euler(roll, pitch, yaw)
+    return quat_multiply(quat_multiply(Q_ENU_NED, q_frd_to_ned), Q_FRD_FLU)
 
 
 class FoxgloveView:
@@ -131,7 +120,7 @@ class FoxgloveView:
         est = (g("est_n", NAN), g("est_e", NAN), g("est_d", NAN))
         att = (g("roll", NAN), g("pitch", NAN), g("yaw", NAN))
         if all(math.isfinite(c) for c in (*est, *att)):
-            self._transform("vehicle_estimate", est, quat_from_euler_zyx(*att), t_us)
+            self._transform("vehicle_estimate", est, quat_from_euler(*att), t_us)
         if all(math.isfinite(c) for c in ref):
             x, y, z = enu_of_ned(ref)
             self._out("/reference", fm.PoseInFrame(

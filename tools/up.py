@@ -21,6 +21,7 @@ from common.config import ConfigError
 from common.scenario import read_scenario
 from common.signing import SigningError, read_key_file
 from tools.fly import FlightError, _first_line, _hold_interrupts, _raise_interrupt, _start, _stop, validate
+from tools.foxglove_live import LiveViewError, port_arg
 
 VEHICLE_PORT = 14580
 
@@ -35,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor of the plant")
     p.add_argument("--vehicle-port", type=int, default=VEHICLE_PORT, help="local UDP port between fc and bridge")
     p.add_argument("--plan", action="store_true", help="fly the scenario's plan at once instead of waiting for commands")
-    p.add_argument("--foxglove", nargs="?", const=8765, type=int, default=None, metavar="PORT",
+    p.add_argument("--foxglove", nargs="?", const=8765, type=port_arg, default=None, metavar="PORT",
                    help="serve the run live to the Foxglove app on ws://127.0.0.1:PORT (default 8765); run.mcap is "
                         "then written as it flies")
     p.add_argument("--signing-key", default=None, metavar="FILE",
@@ -55,6 +56,15 @@ def main(args: argparse.Namespace) -> int:
     except (ConfigError, SigningError) as exc:
         print(f"quadsitl up: {exc}", file=sys.stderr)
         return 2
+    live = None
+    if args.foxglove is not None:  # the port is taken before anything starts, or refused at once
+        from tools.foxglove_live import FoxgloveLive
+
+        try:
+            live = FoxgloveLive(port=args.foxglove)
+        except LiveViewError as exc:
+            print(f"quadsitl up: {exc}", file=sys.stderr)
+            return 2
     import yaml
 
     out = Path(args.out) if args.out else Path.cwd() / "runs" / f"up-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -87,11 +97,13 @@ def main(args: argparse.Namespace) -> int:
         parts.append(fc)
         names[fc.pid] = "fc"
         print(f"quadsitl up: vehicle 1/1 (PX4 flavour) on udp {', '.join(udp)} and tcp {args.tcp}"
-              f"{' (signed)' if signing else ''}; logs in {out}; Ctrl-C stops", flush=True)
+              f"{' (signed)' if signing else ''}"
+              f"{f'; Foxglove live view on ws://127.0.0.1:{live.port}' if live is not None else ''}"
+              f"; logs in {out}; Ctrl-C stops", flush=True)
         signal.signal(signal.SIGTERM, _raise_interrupt)
         signal.signal(signal.SIGINT, _raise_interrupt)
-        if args.foxglove is not None:
-            live_rec = _live_recorder(out, args.foxglove)
+        if live is not None:
+            live_rec = _live_recorder(out, live)
         while all(p.poll() is None for p in parts):
             if live_rec is not None:
                 live_rec.poll()
@@ -112,18 +124,15 @@ def main(args: argparse.Namespace) -> int:
             _stop(p)
         if parts:
             _write_mcap(out, live_rec)
+        if live is not None and live_rec is None:  # stopped before the recorder followed the parts
+            live.close()
 
 
-def _live_recorder(out: Path, port: int):
+def _live_recorder(out: Path, live):
     """run.mcap written as the parts capture, every message also served to Foxglove (tools/foxglove_live.py)."""
-    from tools.foxglove_live import FoxgloveLive
     from tools.recorder import McapRecorder
 
-    live = FoxgloveLive(port=port)
-    print(f"quadsitl up: Foxglove live view on ws://127.0.0.1:{live.port}", flush=True)
-    rec = McapRecorder(out / "run.mcap", [out / "plant.cap", out / "fc.cap", out / "bridge.cap"], live=live)
-    rec.live_server = live
-    return rec
+    return McapRecorder(out / "run.mcap", [out / "plant.cap", out / "fc.cap", out / "bridge.cap"], live=live)
 
 
 def _write_mcap(out: Path, live_rec=None) -> None:
@@ -136,7 +145,7 @@ def _write_mcap(out: Path, live_rec=None) -> None:
     try:
         if live_rec is not None:
             rec = live_rec
-            rec.live_server.close()
+            rec.live.close()
             rec.live = None
         else:
             rec = McapRecorder(out / "run.mcap", captures)

@@ -94,12 +94,16 @@ def _import(module_name: str, spec: str) -> Any:
         return importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
         cwd = os.getcwd()
-        if exc.name and module_name.startswith(exc.name.split(".")[0]) and cwd not in sys.path:
+        if exc.name is None or not (module_name == exc.name or module_name.startswith(exc.name + ".")):
+            # the module was found, and something it imports was not
+            raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised ModuleNotFoundError: {exc}") from None
+        if cwd not in sys.path:
             sys.path.append(cwd)  # `examples.my_controller` from the folder the user runs in, as `python -m` would
             try:
                 return importlib.import_module(module_name)
-            except ModuleNotFoundError:
-                pass
+            except ModuleNotFoundError as exc2:
+                if exc2.name is not None and not (module_name == exc2.name or module_name.startswith(exc2.name + ".")):
+                    raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised ModuleNotFoundError: {exc2}") from None
             except Exception as exc2:
                 raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised {type(exc2).__name__}: {exc2}") from None
         raise ConfigError(f"{KEY}: {spec}: no module {module_name} (from {cwd} or the installed packages)") from None

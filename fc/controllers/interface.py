@@ -25,6 +25,7 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple, Protocol
 
+from fc.controller import ControlOutput
 from fc.estimator import Estimate
 from fc.trajectory import Reference
 
@@ -90,8 +91,6 @@ class Command(NamedTuple):
 
 def read_command(out: Any, who: str) -> Command:
     """A controller's return value as a Command, or ValueError naming `who` and what is wrong with it."""
-    from fc.controller import ControlOutput
-
     if isinstance(out, ControlOutput):
         return Command(out.thrust_n, out.torque_frd_nm, {"tilt_limited": float(out.tilt_limited)})
     if not isinstance(out, (tuple, list)) or len(out) not in (2, 3):
@@ -108,7 +107,14 @@ def read_command(out: Any, who: str) -> Command:
         raise ValueError(f"{who}.update: torque_frd_nm must be 3 numbers, got {_shape(out[1])}")
     if not isinstance(internals, Mapping):
         raise ValueError(f"{who}.update: internals must be a mapping of name -> number, got {_shape(internals)}")
-    return Command(float(thrust), (float(torque[0]), float(torque[1]), float(torque[2])), internals)
+    for k, v in internals.items():
+        if not _is_number(v):
+            raise ValueError(f"{who}.update: internals[{k!r}] must be a number, got {_shape(v)}")
+    tilt = internals.get("tilt_limited", 0.0)
+    if not math.isfinite(tilt):
+        raise ValueError(f"{who}.update: internals['tilt_limited'] must be 0 or 1, got {tilt!r}")
+    return Command(float(thrust), (float(torque[0]), float(torque[1]), float(torque[2])),
+                   {**internals, "tilt_limited": 1.0 if tilt else 0.0})
 
 
 def _is_number(v: Any) -> bool:
