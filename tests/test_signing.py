@@ -222,7 +222,8 @@ def start_bridge(tmp_path, *udp_ports: int):
     keyfile = tmp_path / "key.txt"
     keyfile.write_text(PASS + "\n")
     bridge = Part("bridge", "--vehicle", "udpin:127.0.0.1:0", *sum((["--udp", f"127.0.0.1:{p}"] for p in udp_ports), []),
-                  "--tcp", "127.0.0.1:0", "--signing-key", str(keyfile), "--capture", str(tmp_path / "bridge.cap"))
+                  "--tcp", "127.0.0.1:0", "--signing-key", str(keyfile), "--capture", str(tmp_path / "bridge.cap"),
+                  "--tlog", str(tmp_path / "ground.tlog"))
     assert "signing on" in bridge.first_line, bridge.first_line + bridge.stderr
     vehicle_port = int(re.search(r"vehicle udpin:127\.0\.0\.1:(\d+)", bridge.first_line).group(1))
     tcp_port = int(re.search(r"tcp 127\.0\.0\.1:(\d+)", bridge.first_line).group(1))
@@ -340,8 +341,16 @@ def test_setup_signing_rotates_the_key_only_when_signed_with_the_current_one(tmp
     assert counts["setup_signing"] == 3 and counts["unsigned"] == 1 and counts["bad_signature"] == 3
     assert bridge.stderr.count("signing key changed by a signed SETUP_SIGNING") == 1
     capture = (tmp_path / "bridge.cap").read_bytes()
-    for k in (new_key, attacker_key):  # no key in the capture or the log
-        assert k not in capture and k.hex() not in bridge.stderr
+    tlog = (tmp_path / "ground.tlog").read_bytes()
+    for k in (new_key, attacker_key):  # no key in the capture, the tlog or the log
+        assert k not in capture and k not in tlog and k.hex() not in bridge.stderr
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tmp_path / "ground.tlog"), dialect="common")
+    kinds = set()
+    while (m := log.recv_match()) is not None:
+        kinds.add(m.get_type())
+    assert "SETUP_SIGNING" not in kinds and "HEARTBEAT" in kinds  # the session, without the keys' messages
 
 
 def test_up_with_a_signing_key_obeys_only_signed_ground_messages(tmp_path):
