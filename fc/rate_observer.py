@@ -10,7 +10,7 @@ axis a Kalman filter with state (rate, unexplained angular acceleration), predic
 and corrected by each gyro sample (less the estimator's bias). b takes up what the model leaves out:
 the paper's disturbance (an angular acceleration gamma / g), model errors, a motor's lag that is not
 the model's. Rate noise is the gyro's, filtered through how little the rates can change unexplained.
-Chosen with EST_RATE_MODE = 2 (1: the low-pass, 0: the raw gyro).
+Chosen with EST_RATE_OBS = 1 (0: the gyro, low-passed at IMU_GYRO_CUTOFF when that is set); the paper scenarios fly it.
 """
 
 from __future__ import annotations
