@@ -16,7 +16,7 @@ import struct
 from collections import namedtuple
 from typing import Any, Iterable
 
-from common.mav import mavlink
+from quadsitl.common.mav import mavlink
 
 try:  # the fast CRC pymavlink itself uses when present
     from fastcrc.crc16 import mcrf4xx as _crc

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 
-from common.config import spec
+from quadsitl.common.config import spec
 
 _A = 6378137.0  # WGS-84 semi-major axis, m
 _E2 = 6.69437999014e-3  # WGS-84 first eccentricity squared

@@ -14,14 +14,14 @@ from typing import Any
 
 import yaml
 
-from common.config import ConfigError, load_yaml
+from quadsitl.common.config import ConfigError, load_yaml
 
 SECTIONS = ("name", "description", "vehicle", "plant", "fc", "flight")
 
 
 def shipped_scenarios() -> list[str]:
     """Names of the scenarios that ship with quadsitl."""
-    folder = resources.files("common") / "scenarios"
+    folder = resources.files("quadsitl.common") / "scenarios"
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml"))
 
 
@@ -31,7 +31,7 @@ def read_scenario(name_or_path: str | Path | None, overrides: list[str] = ()) ->
         data: Any = {}
         where = "(no scenario)"
     elif str(name_or_path) in shipped_scenarios():
-        source = resources.files("common") / "scenarios" / f"{name_or_path}.yaml"
+        source = resources.files("quadsitl.common") / "scenarios" / f"{name_or_path}.yaml"
         with resources.as_file(source) as p:
             data = load_yaml(p)
         where = str(name_or_path)

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from common.mav import mavlink
+from quadsitl.common.mav import mavlink
 
 STX_V2 = 0xFD
 IFLAG_SIGNED = 0x01

@@ -56,8 +56,8 @@ def captures_to_tlog(captures: list[str | Path], path: str | Path, prefix: str, 
     """The MAVLink channels named `prefix`... of quadsitl captures as one .tlog, frame by frame in time order,
     each stamped epoch_s + its capture time (a lockstep run's simulated time, from the start of the run).
     Junk and bad frames are left out. Returns the frames written."""
-    from common.capture import CaptureReader
-    from common.fastmav import FastParser, is_bad, is_unknown
+    from quadsitl.common.capture import CaptureReader
+    from quadsitl.common.fastmav import FastParser, is_bad, is_unknown
 
     def frames_of(k: int, cap):
         reader = CaptureReader(cap)

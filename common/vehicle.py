@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from common.config import ConfigError, build, load_yaml, spec
+from quadsitl.common.config import ConfigError, build, load_yaml, spec
 
 GRAVITY_M_S2 = 9.81  # the paper's Table I value, used throughout
 
@@ -110,7 +110,7 @@ class Vehicle:
 
 def shipped_vehicles() -> tuple[str, ...]:
     """Names of the vehicle files that ship with quadsitl (`common/vehicles/*.yaml`)."""
-    folder = resources.files("common") / "vehicles"
+    folder = resources.files("quadsitl.common") / "vehicles"
     return tuple(sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml")))
 
 
@@ -162,7 +162,7 @@ def load_vehicle(name_or_path: str | Path, key: str = "vehicle") -> Vehicle:
         raise ConfigError(f"{key}: must be a shipped vehicle name or a vehicle YAML path, got {name_or_path!r}")
     text_name = str(name_or_path)
     if text_name in BUILTIN_VEHICLES:
-        source = resources.files("common") / "vehicles" / f"{text_name}.yaml"
+        source = resources.files("quadsitl.common") / "vehicles" / f"{text_name}.yaml"
         with resources.as_file(source) as p:
             data = _read(p, key)
     else:

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import math
 
-from common.vehicle import GRAVITY_M_S2 as G
-from fc.params import Param
+from quadsitl.common.vehicle import GRAVITY_M_S2 as G
+from quadsitl.fc.params import Param
 
 
 class MyController:

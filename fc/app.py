@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 import logging
 
-from common.capture import CaptureWriter
-from common.config import ConfigError
-from common.runtime import on_stop_signal, setup_logging
-from common.scenario import read_scenario
-from common.transport import Link, LinkError
-from common.vehicle import BUILTIN_VEHICLES
-from fc.core import make_flight_computer
-from fc.server import FcServer
+from quadsitl.common.capture import CaptureWriter
+from quadsitl.common.config import ConfigError
+from quadsitl.common.runtime import on_stop_signal, setup_logging
+from quadsitl.common.scenario import read_scenario
+from quadsitl.common.transport import Link, LinkError
+from quadsitl.common.vehicle import BUILTIN_VEHICLES
+from quadsitl.fc.core import make_flight_computer
+from quadsitl.fc.server import FcServer
 
 DEFAULT_SIM_LINK = "udpout:127.0.0.1:4560"
 log = logging.getLogger("quadsitl.fc")

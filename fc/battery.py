@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from common.vehicle import Vehicle
+from quadsitl.common.vehicle import Vehicle
 
 OK, LOW, CRITICAL, EMERGENCY = 0, 1, 2, 3  # MAV_BATTERY_CHARGE_STATE is these + 1
 LEVEL_NAMES = ("ok", "low", "critical", "emergency")

@@ -28,23 +28,23 @@ from __future__ import annotations
 
 import math
 
-from fc.estimator import Estimate
-from fc.flight import AttitudeTarget, FlightConfig, ScenarioFlight, Setpoint, heading_of
-from fc.geofence import Fence
-from fc.health import HealthReport
-from fc.land_detector import LANDED_HEIGHT_M, LandDetector, still
-from fc.moves import Path, TurningRamp
-from fc.navigator.base import IN_AIR_HEIGHT_M, OK, SEVERITY_CRITICAL, SEVERITY_INFO, SEVERITY_WARNING, Answer, Navigator, _Leg
-from fc.navigator.hold import HoldMode
-from fc.navigator.land import LandMode
-from fc.navigator.mission import MissionMode, _Mission
-from fc.navigator.offboard import OffboardMode, OffboardTarget
-from fc.navigator.orbit import OrbitMode
-from fc.navigator.rtl import ReturnMode
-from fc.navigator.takeoff import TakeoffMode
-from fc.orbit import Orbit
-from fc.params import ParameterStore
-from fc.trajectory import Reference, hold
+from quadsitl.fc.estimator import Estimate
+from quadsitl.fc.flight import AttitudeTarget, FlightConfig, ScenarioFlight, Setpoint, heading_of
+from quadsitl.fc.geofence import Fence
+from quadsitl.fc.health import HealthReport
+from quadsitl.fc.land_detector import LANDED_HEIGHT_M, LandDetector, still
+from quadsitl.fc.moves import Path, TurningRamp
+from quadsitl.fc.navigator.base import IN_AIR_HEIGHT_M, OK, SEVERITY_CRITICAL, SEVERITY_INFO, SEVERITY_WARNING, Answer, Navigator, _Leg
+from quadsitl.fc.navigator.hold import HoldMode
+from quadsitl.fc.navigator.land import LandMode
+from quadsitl.fc.navigator.mission import MissionMode, _Mission
+from quadsitl.fc.navigator.offboard import OffboardMode, OffboardTarget
+from quadsitl.fc.navigator.orbit import OrbitMode
+from quadsitl.fc.navigator.rtl import ReturnMode
+from quadsitl.fc.navigator.takeoff import TakeoffMode
+from quadsitl.fc.orbit import Orbit
+from quadsitl.fc.params import ParameterStore
+from quadsitl.fc.trajectory import Reference, hold
 
 # PX4 custom_mode = main << 16 | sub << 24 (docs/design.md)
 PX4_POSCTL = 0x00030000

@@ -28,13 +28,13 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from common.rotation import euler_from_quat
-from common.vehicle import GRAVITY_M_S2
-from fc.attitude import body_torque, euler_rates
-from fc.estimator import Estimate
-from fc.pd import altitude_c1, collective_thrust, yaw_accel
-from fc.smc import SlidingModeAxis, SmcOutput, Switching
-from fc.trajectory import Reference
+from quadsitl.common.rotation import euler_from_quat
+from quadsitl.common.vehicle import GRAVITY_M_S2
+from quadsitl.fc.attitude import body_torque, euler_rates
+from quadsitl.fc.estimator import Estimate
+from quadsitl.fc.pd import altitude_c1, collective_thrust, yaw_accel
+from quadsitl.fc.smc import SlidingModeAxis, SmcOutput, Switching
+from quadsitl.fc.trajectory import Reference
 
 TILT_HORIZON_S = 0.25  # look-ahead of the tilt limit
 

@@ -15,25 +15,25 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from common.config import ConfigError, build, spec
-from common.geodesy import Home, Origin
-from common.rotation import euler_from_quat
-from fc.controller import AttitudeGains, ControlOutput, PaperController
-from fc.controllers import controller_class, make_controller
-from fc.controllers.interface import ControllerModel, FlatReference, GainVerdict, finite, read_command
-from fc.estimator import Estimate, Estimator, EstimatorConfig
-from fc.battery import Battery
-from fc.commander import LANDED_IN_AIR, LANDED_ON_GROUND, Commander
-from fc.flight import PHASES, FlightConfig, Setpoint
-from fc.gains import GainCheck
-from fc.health import Health, HealthReport
-from fc.mixer import Mixer
-from fc.rate_observer import RateObserver
-from fc.thrust_effectiveness import ThrustEffectiveness
-from fc.params import ParameterStore
-from fc.simsensors import SimulatedSensorsConfig
-from fc.smc import SmcOutput
-from common.vehicle import GRAVITY_M_S2, Vehicle, VehicleScale, load_vehicle
+from quadsitl.common.config import ConfigError, build, spec
+from quadsitl.common.geodesy import Home, Origin
+from quadsitl.common.rotation import euler_from_quat
+from quadsitl.fc.controller import AttitudeGains, ControlOutput, PaperController
+from quadsitl.fc.controllers import controller_class, make_controller
+from quadsitl.fc.controllers.interface import ControllerModel, FlatReference, GainVerdict, finite, read_command
+from quadsitl.fc.estimator import Estimate, Estimator, EstimatorConfig
+from quadsitl.fc.battery import Battery
+from quadsitl.fc.commander import LANDED_IN_AIR, LANDED_ON_GROUND, Commander
+from quadsitl.fc.flight import PHASES, FlightConfig, Setpoint
+from quadsitl.fc.gains import GainCheck
+from quadsitl.fc.health import Health, HealthReport
+from quadsitl.fc.mixer import Mixer
+from quadsitl.fc.rate_observer import RateObserver
+from quadsitl.fc.thrust_effectiveness import ThrustEffectiveness
+from quadsitl.fc.params import ParameterStore
+from quadsitl.fc.simsensors import SimulatedSensorsConfig
+from quadsitl.fc.smc import SmcOutput
+from quadsitl.common.vehicle import GRAVITY_M_S2, Vehicle, VehicleScale, load_vehicle
 
 log = logging.getLogger("quadsitl.fc")
 NAN_SMC = SmcOutput(math.nan, math.nan, math.nan)  # the internals of a controller that has no sliding surface
@@ -200,7 +200,7 @@ class FlightComputer:
     def state(self) -> Estimate:
         """What the controller uses: the estimate, or ground truth when EST_SOURCE = 1."""
         if self.use_truth:
-            from fc.wire import truth_estimate
+            from quadsitl.fc.wire import truth_estimate
 
             if self.truth_msg is None:
                 return Estimate(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False)

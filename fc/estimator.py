@@ -39,7 +39,7 @@ Low-passing them trades that noise for lag: 10 Hz 1.75 cm, 15 Hz 1.56, 20 Hz 1.5
 default) 1.60, 60 Hz 1.75. The rate observer has no lag and filters the noise through the model: 0.73 cm.
 
 The estimator's own suspects, each switched alone with the observer's rates (seeds 0-4, mean steady RMS;
-the baseline is 0.644 cm, per seed 0.726 0.731 0.588 0.600 0.573; `python -m tools.estimator_suspects`
+the baseline is 0.644 cm, per seed 0.726 0.731 0.588 0.600 0.573; `python -m quadsitl.tools.estimator_suspects`
 patches the methods named and prints these figures):
 - pose latency compensation (`on_pose` fusing at the sample time): fused at arrival instead, 4.57 cm. It
   is what keeps 5-7 ms of motion-capture latency from costing centimetres; kept.
@@ -69,7 +69,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from common.rotation import (
+from quadsitl.common.rotation import (
     euler_from_quat,
     quat_from_euler,
     quat_from_rotation_vector,
@@ -79,8 +79,8 @@ from common.rotation import (
     rotate_ned_to_body,
     wrap_pi,
 )
-from common.vehicle import GRAVITY_M_S2
-from fc.rate_filter import RateFilter
+from quadsitl.common.vehicle import GRAVITY_M_S2
+from quadsitl.fc.rate_filter import RateFilter
 
 HISTORY_S = 0.5
 GPS_NOISE_GRID_M = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)  # the GPS noise levels gains are computed for

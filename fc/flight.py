@@ -13,12 +13,12 @@ import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
-from common.config import ConfigError, spec
-from common.rotation import euler_from_quat
-from fc.estimator import Estimate
-from fc.land_detector import LANDED_HEIGHT_M, LandDetector, still
-from fc.moves import Path, smooth_rest_to_rest
-from fc.trajectory import Cubic, Reference, Segment, hold, rest_to_rest
+from quadsitl.common.config import ConfigError, spec
+from quadsitl.common.rotation import euler_from_quat
+from quadsitl.fc.estimator import Estimate
+from quadsitl.fc.land_detector import LANDED_HEIGHT_M, LandDetector, still
+from quadsitl.fc.moves import Path, smooth_rest_to_rest
+from quadsitl.fc.trajectory import Cubic, Reference, Segment, hold, rest_to_rest
 
 
 @dataclass(frozen=True)

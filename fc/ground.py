@@ -19,18 +19,18 @@ from __future__ import annotations
 import logging
 import math
 
-from common.failure_injection import InjectionRefused, read_injection
-from common.fastmav import FastPacker
-from common.geodesy import Origin
-from common.mav import PLANT_COMPONENT, PLANT_SYSTEM, mavlink
-from common.ratelog import Throttle
-from common.rotation import euler_from_quat
-from fc.commander import MODE_OF_CUSTOM, MODES, Answer
-from fc.orbit import MAX_RADIUS_M, MIN_RADIUS_M
-from fc.mission import MissionService
-from fc.services import CommandService, ParamService
-from fc.standard_modes import current_mode_fields, mode_for_standard
-from fc.setpoints import attitude_target, offboard_target
+from quadsitl.common.failure_injection import InjectionRefused, read_injection
+from quadsitl.common.fastmav import FastPacker
+from quadsitl.common.geodesy import Origin
+from quadsitl.common.mav import PLANT_COMPONENT, PLANT_SYSTEM, mavlink
+from quadsitl.common.ratelog import Throttle
+from quadsitl.common.rotation import euler_from_quat
+from quadsitl.fc.commander import MODE_OF_CUSTOM, MODES, Answer
+from quadsitl.fc.orbit import MAX_RADIUS_M, MIN_RADIUS_M
+from quadsitl.fc.mission import MissionService
+from quadsitl.fc.services import CommandService, ParamService
+from quadsitl.fc.standard_modes import current_mode_fields, mode_for_standard
+from quadsitl.fc.setpoints import attitude_target, offboard_target
 
 ORBIT_RADIUS_DEFAULT_M = 10.0  # DO_ORBIT without a radius
 log = logging.getLogger("quadsitl.fc")

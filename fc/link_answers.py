@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import time
 
-from common.fastmav import is_bad, is_unknown
-from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink, param_int
-from fc.standard_modes import AVAILABLE, available_modes_fields
+from quadsitl.common.fastmav import is_bad, is_unknown
+from quadsitl.common.mav import FC_COMPONENT, FC_SYSTEM, mavlink, param_int
+from quadsitl.fc.standard_modes import AVAILABLE, available_modes_fields
 
 MAX_MESSAGE_ID = 0xFFFFFF  # MAVLink 2 message ids are 24 bits
 MAX_INTERVAL_US = 1e10

@@ -22,13 +22,13 @@ from __future__ import annotations
 import logging
 import math
 
-from common.fastmav import FastPacker
-from common.geodesy import Origin
-from common.mav import mavlink
-from common.ratelog import Throttle
-from fc.commander import Commander
-from fc.navigator.mission import MissionItem
-from fc.geofence import fence_from_items, rally_from_items
+from quadsitl.common.fastmav import FastPacker
+from quadsitl.common.geodesy import Origin
+from quadsitl.common.mav import mavlink
+from quadsitl.common.ratelog import Throttle
+from quadsitl.fc.commander import Commander
+from quadsitl.fc.navigator.mission import MissionItem
+from quadsitl.fc.geofence import fence_from_items, rally_from_items
 
 log = logging.getLogger("quadsitl.fc")
 

@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from common.vehicle import Vehicle
+from quadsitl.common.vehicle import Vehicle
 
 
 class MixerOutput(NamedTuple):

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fc.trajectory import Reference
+from quadsitl.fc.trajectory import Reference
 
 YAW_TO_CENTRE, YAW_INITIAL, YAW_UNCONTROLLED, YAW_TANGENT, YAW_RC = 0, 1, 2, 3, 4
 MIN_RADIUS_M, MAX_RADIUS_M = 1.0, 1000.0

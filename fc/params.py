@@ -12,9 +12,9 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from common.config import ConfigError
-from fc.controller import ControlGains
-from fc.gains import pole_placement
+from quadsitl.common.config import ConfigError
+from quadsitl.fc.controller import ControlGains
+from quadsitl.fc.gains import pole_placement
 
 # default sliding-surface poles: s^3 + k3 s^2 + k2 s + k1 with roots -1, -1.5, -2
 DEFAULT_POLES = (-1.0, -1.5, -2.0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from common.rotation import wrap_pi
+from quadsitl.common.rotation import wrap_pi
 
 
 def altitude_c1(h: float, h_dot: float, h_ref: float, h_dot_ref: float, h_ddot_ref: float, kp: float, kd: float) -> float:

@@ -18,19 +18,19 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from common.runtime import SpinBudget
-from common.capture import CaptureWriter
-from common.fastmav import BadData, FastPacker, FastParser, Lazy, Skipped, Unknown, fast_type, is_bad, is_unknown
-from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
-from common.ratelog import Throttle
-from common.transport import Link, LinkError
-from fc.core import INTERNAL_FIELDS, FlightComputer, TickResult
-from fc.flight import GIVE_UP_AFTER_S
-from fc.link_answers import LinkAnswers
-from fc.scheduler import DeadlineTicker, LockstepTicker, LoopStats, MissedTicks
-from fc.ground import GroundServices
-from fc.telemetry import Status, Telemetry
-from fc.wire import SimDecoder, actuator_controls
+from quadsitl.common.runtime import SpinBudget
+from quadsitl.common.capture import CaptureWriter
+from quadsitl.common.fastmav import BadData, FastPacker, FastParser, Lazy, Skipped, Unknown, fast_type, is_bad, is_unknown
+from quadsitl.common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
+from quadsitl.common.ratelog import Throttle
+from quadsitl.common.transport import Link, LinkError
+from quadsitl.fc.core import INTERNAL_FIELDS, FlightComputer, TickResult
+from quadsitl.fc.flight import GIVE_UP_AFTER_S
+from quadsitl.fc.link_answers import LinkAnswers
+from quadsitl.fc.scheduler import DeadlineTicker, LockstepTicker, LoopStats, MissedTicks
+from quadsitl.fc.ground import GroundServices
+from quadsitl.fc.telemetry import Status, Telemetry
+from quadsitl.fc.wire import SimDecoder, actuator_controls
 
 log = logging.getLogger("quadsitl.fc")
 FAST_TYPES = frozenset([*(fast_type(n) for n in SimDecoder.FAST), Lazy])

@@ -25,10 +25,10 @@ import struct
 from pathlib import Path
 from typing import Callable
 
-from common.config import ConfigError
-from common.fastmav import FastPacker
-from common.mav import mavlink
-from common.ratelog import Throttle, wire_text
+from quadsitl.common.config import ConfigError
+from quadsitl.common.fastmav import FastPacker
+from quadsitl.common.mav import mavlink
+from quadsitl.common.ratelog import Throttle, wire_text
 
 log = logging.getLogger("quadsitl.fc")
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import math
 
-from fc.commander import OffboardTarget
-from fc.flight import AttitudeTarget
+from quadsitl.fc.commander import OffboardTarget
+from quadsitl.fc.flight import AttitudeTarget
 
 FRAME_LOCAL_NED, FRAME_BODY_NED, FRAME_BODY_OFFSET_NED = 1, 8, 9
 IGNORE_POS, IGNORE_VEL, IGNORE_ACC = 0x007, 0x038, 0x1C0

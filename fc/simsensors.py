@@ -25,12 +25,12 @@ from typing import Callable
 
 import numpy as np
 
-from common.config import spec
-from common.fastmav import Lazy
-from common.geodesy import Home, Origin
-from common.mav import mavlink
-from fc.estimator import BaroReading, GpsReading, MagReading
-from plant.sensors import Baro, BaroConfig, Gps, GpsConfig, Mag, MagConfig, Sensor, Truth
+from quadsitl.common.config import spec
+from quadsitl.common.fastmav import Lazy
+from quadsitl.common.geodesy import Home, Origin
+from quadsitl.common.mav import mavlink
+from quadsitl.fc.estimator import BaroReading, GpsReading, MagReading
+from quadsitl.plant.sensors import Baro, BaroConfig, Gps, GpsConfig, Mag, MagConfig, Sensor, Truth
 
 log = logging.getLogger("quadsitl.fc")
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from common.mav import mavlink as M
-from fc.commander import (PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL, PX4_AUTO_TAKEOFF,
+from quadsitl.common.mav import mavlink as M
+from quadsitl.fc.commander import (PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL, PX4_AUTO_TAKEOFF,
                           PX4_OFFBOARD, PX4_ORBIT, PX4_POSCTL)
 
 

@@ -16,15 +16,15 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from common.fastmav import FastPacker, msg_id
-from common.geodesy import Origin
-from common.mav import mavlink, wire_int
-from common.rotation import euler_from_quat
-from fc.commander import PX4_AUTO_READY
-from fc.core import INTERNAL_FIELDS, TickResult
-from fc.estimator import Estimate
-from fc.health import HealthReport
-from fc.standard_modes import MODES_SEQ, current_mode_fields
+from quadsitl.common.fastmav import FastPacker, msg_id
+from quadsitl.common.geodesy import Origin
+from quadsitl.common.mav import mavlink, wire_int
+from quadsitl.common.rotation import euler_from_quat
+from quadsitl.fc.commander import PX4_AUTO_READY
+from quadsitl.fc.core import INTERNAL_FIELDS, TickResult
+from quadsitl.fc.estimator import Estimate
+from quadsitl.fc.health import HealthReport
+from quadsitl.fc.standard_modes import MODES_SEQ, current_mode_fields
 
 INT32 = (-(2**31) + 1, 2**31 - 1)  # an int32 field's range, for wire_int: an estimate gone wild still packs
 POS_VEL_ACC_MASK = 0  # POSITION_TARGET_LOCAL_NED: position, velocity and acceleration all valid

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from common.vehicle import GRAVITY_M_S2
+from quadsitl.common.vehicle import GRAVITY_M_S2
 
 R_MIN, R_MAX = 0.5, 2.0  # a model off by more than a factor 2 is not a model: r stays within this
 

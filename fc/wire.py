@@ -32,13 +32,13 @@ import logging
 import math
 from typing import NamedTuple
 
-from common.fastmav import FastPacker, Lazy
-from common.geodesy import Origin
-from common.mav import mavlink
-from common.ratelog import Throttle
-from fc.estimator import BaroReading, Estimate, GpsReading, ImuReading, MagReading, PoseReading
-from fc.health import within
-from fc.simsensors import SOURCES as SIM_SOURCES, SimulatedSensors
+from quadsitl.common.fastmav import FastPacker, Lazy
+from quadsitl.common.geodesy import Origin
+from quadsitl.common.mav import mavlink
+from quadsitl.common.ratelog import Throttle
+from quadsitl.fc.estimator import BaroReading, Estimate, GpsReading, ImuReading, MagReading, PoseReading
+from quadsitl.fc.health import within
+from quadsitl.fc.simsensors import SOURCES as SIM_SOURCES, SimulatedSensors
 
 ACCEL_GYRO_BITS = 0b111111
 MAG_BITS = 0b111000000

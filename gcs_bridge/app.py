@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import logging
 
-from common.capture import CaptureWriter
-from common.tlog import TlogWriter
-from common.runtime import on_stop_signal, setup_logging
-from common.signing import SigningError, read_key_file
-from common.transport import LinkError
-from gcs_bridge.server import BridgeServer
+from quadsitl.common.capture import CaptureWriter
+from quadsitl.common.tlog import TlogWriter
+from quadsitl.common.runtime import on_stop_signal, setup_logging
+from quadsitl.common.signing import SigningError, read_key_file
+from quadsitl.common.transport import LinkError
+from quadsitl.gcs_bridge.server import BridgeServer
 
 log = logging.getLogger("quadsitl.bridge")
 

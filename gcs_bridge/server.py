@@ -33,14 +33,14 @@ import socket
 import time
 from typing import Callable
 
-from common import signing as sig
-from common.capture import CaptureWriter
-from common.tlog import TlogWriter
-from common.fastmav import BadData, FastParser, is_bad, is_unknown
-from common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
-from common.ratelog import Throttle
-from common.transport import Link, parse_url
-from gcs_bridge.router import Router
+from quadsitl.common import signing as sig
+from quadsitl.common.capture import CaptureWriter
+from quadsitl.common.tlog import TlogWriter
+from quadsitl.common.fastmav import BadData, FastParser, is_bad, is_unknown
+from quadsitl.common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
+from quadsitl.common.ratelog import Throttle
+from quadsitl.common.transport import Link, parse_url
+from quadsitl.gcs_bridge.router import Router
 
 log = logging.getLogger("quadsitl.bridge")
 

@@ -6,15 +6,15 @@ import argparse
 import logging
 import sys
 
-from common.capture import CaptureWriter
-from common.config import ConfigError
-from common.runtime import on_stop_signal, setup_logging
-from common.scenario import read_scenario
-from common.transport import Link, LinkError, parse_url
-from plant.config import build_plant_config
-from plant.server import PlantServer
-from plant.sim import Simulator
-from common.vehicle import BUILTIN_VEHICLES, load_vehicle
+from quadsitl.common.capture import CaptureWriter
+from quadsitl.common.config import ConfigError
+from quadsitl.common.runtime import on_stop_signal, setup_logging
+from quadsitl.common.scenario import read_scenario
+from quadsitl.common.transport import Link, LinkError, parse_url
+from quadsitl.plant.config import build_plant_config
+from quadsitl.plant.server import PlantServer
+from quadsitl.plant.sim import Simulator
+from quadsitl.common.vehicle import BUILTIN_VEHICLES, load_vehicle
 
 DEFAULT_LINK = "udpin:127.0.0.1:4560"
 log = logging.getLogger("quadsitl.plant")
@@ -90,6 +90,6 @@ def main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    parser = argparse.ArgumentParser(prog="python -m plant.app", description="the 6-DOF plant simulator")
+    parser = argparse.ArgumentParser(prog="python -m quadsitl.plant.app", description="the 6-DOF plant simulator")
     add_arguments(parser)
     sys.exit(main(parser.parse_args()))

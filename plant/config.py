@@ -5,12 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from common.config import ConfigError, build, spec
-from common.geodesy import Home
-from common.vehicle import VehicleScale
-from plant.disturbance import DisturbanceConfig, build_disturbance
-from plant.failures import FailureConfig, build_failures
-from plant.sensors import SensorSuiteConfig
+from quadsitl.common.config import ConfigError, build, spec
+from quadsitl.common.geodesy import Home
+from quadsitl.common.vehicle import VehicleScale
+from quadsitl.plant.disturbance import DisturbanceConfig, build_disturbance
+from quadsitl.plant.failures import FailureConfig, build_failures
+from quadsitl.plant.sensors import SensorSuiteConfig
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 from typing import Literal, NamedTuple, Union
 
 import numpy as np
-from common.config import ConfigError, build, spec
-from common.vehicle import GRAVITY_M_S2
+from quadsitl.common.config import ConfigError, build, spec
+from quadsitl.common.vehicle import GRAVITY_M_S2
 
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)

@@ -22,10 +22,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from common.vehicle import GRAVITY_M_S2, Vehicle
+from quadsitl.common.vehicle import GRAVITY_M_S2, Vehicle
 
 try:  # the optional C build of the same step (setup.py); the Python step below is the reference
-    from plant import _rk4
+    from quadsitl.plant import _rk4
 except ImportError:  # pragma: no cover - no compiler at install time
     _rk4 = None
 if os.environ.get("QUADSITL_PURE_PYTHON"):  # run the reference Python step (same numbers, slower)

@@ -25,8 +25,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from common.config import ConfigError, build, spec
-from common.failure_injection import MOTOR_MODES, InjectionRefused, read_injection
+from quadsitl.common.config import ConfigError, build, spec
+from quadsitl.common.failure_injection import MOTOR_MODES, InjectionRefused, read_injection
 
 log = logging.getLogger("quadsitl.plant")
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plant.config import LinkImpairmentConfig
+from quadsitl.plant.config import LinkImpairmentConfig
 
 
 class LinkImpairments:

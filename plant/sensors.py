@@ -21,10 +21,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from common.config import ConfigError, spec
-from common.geodesy import Home
-from common.rotation import quat_from_rotation_vector, quat_multiply, quat_normalize, rotate_ned_to_body
-from plant.failures import SensorFailure
+from quadsitl.common.config import ConfigError, spec
+from quadsitl.common.geodesy import Home
+from quadsitl.common.rotation import quat_from_rotation_vector, quat_multiply, quat_normalize, rotate_ned_to_body
+from quadsitl.plant.failures import SensorFailure
 
 Vec3 = tuple[float, float, float]
 

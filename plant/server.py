@@ -27,14 +27,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.runtime import SpinBudget
-from common.capture import CaptureWriter
-from common.fastmav import FastPacker, FastParser, is_bad, is_unknown
-from common.mav import FC_SYSTEM, PLANT_COMPONENT, PLANT_SYSTEM, mavlink
-from common.transport import Link
-from plant.impairments import LinkImpairments
-from plant.sim import Simulator, clamp_controls
-from plant.wire import DEBUG_FORCE, DEBUG_GAMMA, DEBUG_TORQUE, DEBUG_WIND, WireEncoder
+from quadsitl.common.runtime import SpinBudget
+from quadsitl.common.capture import CaptureWriter
+from quadsitl.common.fastmav import FastPacker, FastParser, is_bad, is_unknown
+from quadsitl.common.mav import FC_SYSTEM, PLANT_COMPONENT, PLANT_SYSTEM, mavlink
+from quadsitl.common.transport import Link
+from quadsitl.plant.impairments import LinkImpairments
+from quadsitl.plant.sim import Simulator, clamp_controls
+from quadsitl.plant.wire import DEBUG_FORCE, DEBUG_GAMMA, DEBUG_TORQUE, DEBUG_WIND, WireEncoder
 
 log = logging.getLogger("quadsitl.plant")
 

@@ -11,13 +11,13 @@ import math
 
 import numpy as np
 
-from plant.config import PlantConfig
-from plant.disturbance import DisturbanceSample, Disturbances
-from common.vehicle import GRAVITY_M_S2
-from plant.dynamics import BodyInputs, RigidBody, RotorSet, _rk4, initial_state
-from plant.failures import Failures
-from plant.sensors import Truth, build_sensors
-from common.vehicle import Vehicle
+from quadsitl.plant.config import PlantConfig
+from quadsitl.plant.disturbance import DisturbanceSample, Disturbances
+from quadsitl.common.vehicle import GRAVITY_M_S2
+from quadsitl.plant.dynamics import BodyInputs, RigidBody, RotorSet, _rk4, initial_state
+from quadsitl.plant.failures import Failures
+from quadsitl.plant.sensors import Truth, build_sensors
+from quadsitl.common.vehicle import Vehicle
 
 
 def clamp_controls(raw: list[float], n: int) -> tuple[list[float], int]:

@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import math
 
-from common.geodesy import Home
-from common.fastmav import FastPacker
-from common.mav import mavlink, wire_int
-from plant.sensors import BaroSample, GpsSample, ImuSample, MagSample, OdometrySample
+from quadsitl.common.geodesy import Home
+from quadsitl.common.fastmav import FastPacker
+from quadsitl.common.mav import mavlink, wire_int
+from quadsitl.plant.sensors import BaroSample, GpsSample, ImuSample, MagSample, OdometrySample
 
 ACCEL_BITS = 0b111
 GYRO_BITS = 0b111000

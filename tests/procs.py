@@ -35,7 +35,7 @@ class Up:
         self.tcp = free_port(socket.SOCK_STREAM)
         self.out = out
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", "up", "--udp", f"127.0.0.1:{self.qgc}", "--udp", f"127.0.0.1:{self.mavsdk}",
+            [sys.executable, "-m", "quadsitl.tools.cli", "up", "--udp", f"127.0.0.1:{self.qgc}", "--udp", f"127.0.0.1:{self.mavsdk}",
              "--tcp", f"127.0.0.1:{self.tcp}", "--vehicle-port", str(free_port()), "--out", str(out), *extra],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=open(out / "up.err", "w"), text=True)
         line = self.proc.stdout.readline()  # its first line, once all three parts run (or EOF if it failed)
@@ -92,7 +92,7 @@ class Part:
 
     def __init__(self, *args: str, env: dict | None = None) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", *args],
+            [sys.executable, "-m", "quadsitl.tools.cli", *args],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
             env={**os.environ, **(env or {})},
         )

@@ -49,10 +49,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from common.geodesy import Home
-from common.mav import codec, mavlink
-from fc.core import FlightComputer, make_flight_computer
-from fc.estimator import BaroReading, GpsReading, ImuReading, MagReading, PoseReading
+from quadsitl.common.geodesy import Home
+from quadsitl.common.mav import codec, mavlink
+from quadsitl.fc.core import FlightComputer, make_flight_computer
+from quadsitl.fc.estimator import BaroReading, GpsReading, ImuReading, MagReading, PoseReading
 
 PX4_SYSTEM, PX4_COMPONENT = 1, 1  # MAV_SYS_ID, MAV_COMP_ID defaults
 PX4_SIM_TCP_PORT = 4560  # + instance
@@ -389,6 +389,6 @@ class Px4RulesFc:
 
 
 def _plant_sensors(scenario: dict):
-    from plant.config import build_plant_config
+    from quadsitl.plant.config import build_plant_config
 
     return build_plant_config(scenario.get("plant")).sensors

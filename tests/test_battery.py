@@ -5,10 +5,10 @@ import math
 
 import pytest
 
-from common.mav import mavlink as M
-from fc.battery import Battery, CRITICAL, EMERGENCY, LOW, OK
-from fc.params import ParameterStore
-from common.vehicle import load_vehicle
+from quadsitl.common.mav import mavlink as M
+from quadsitl.fc.battery import Battery, CRITICAL, EMERGENCY, LOW, OK
+from quadsitl.fc.params import ParameterStore
+from quadsitl.common.vehicle import load_vehicle
 from tests.station import Station
 
 

@@ -6,8 +6,8 @@ import subprocess
 import sys
 import time
 
-from common.mav import codec, mavlink
-from gcs_bridge.router import Router
+from quadsitl.common.mav import codec, mavlink
+from quadsitl.gcs_bridge.router import Router
 from tests.procs import ROOT, Part
 from tests.test_services import Ground
 
@@ -55,7 +55,7 @@ def test_bridge_routes_between_the_fc_and_every_ground_station():
     tcp_port = int(re.search(r"tcp 127\.0\.0\.1:(\d+)", bridge.first_line).group(1))
     # realtime, as ground stations are used (lockstep would stream telemetry at 30x)
     plant = Part("plant", "--link", "udpin:127.0.0.1:0", "--scenario", "paper-case1", "--realtime")
-    fc = subprocess.Popen([sys.executable, "-m", "tools.cli", "fc", "--scenario", "paper-case1", "--sim-link",
+    fc = subprocess.Popen([sys.executable, "-m", "quadsitl.tools.cli", "fc", "--scenario", "paper-case1", "--sim-link",
                            f"udpout:127.0.0.1:{plant.port()}", "--gcs-link", f"udpout:127.0.0.1:{vehicle_port}",
                            "--realtime"],
                           cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -95,7 +95,7 @@ def test_quadsitl_up_serves_a_ground_station_and_stops_cleanly(tmp_path):
     import signal as sig
 
     qgc = Ground()
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "up", "--out", str(tmp_path / "up"), "--udp",
+    proc = subprocess.Popen([sys.executable, "-m", "quadsitl.tools.cli", "up", "--out", str(tmp_path / "up"), "--udp",
                              f"127.0.0.1:{qgc.port}", "--tcp", "127.0.0.1:0"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

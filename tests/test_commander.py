@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from common.mav import mavlink
-from fc.commander import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_TAKEOFF, PX4_OFFBOARD, PX4_POSCTL
+from quadsitl.common.mav import mavlink
+from quadsitl.fc.commander import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_TAKEOFF, PX4_OFFBOARD, PX4_POSCTL
 from tests.station import NAN7, RATE, Station  # noqa: F401 (RATE: re-exported for other test modules)
 
 def test_arm_take_off_to_mis_takeoff_alt_and_land_then_disarm():

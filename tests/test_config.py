@@ -3,14 +3,15 @@
 import pytest
 import yaml
 
-from common.config import ConfigError
-from common.scenario import apply_override, read_scenario
-from plant.config import build_plant_config
-from common.vehicle import load_vehicle
+from quadsitl.common.config import ConfigError
+from quadsitl.common.scenario import apply_override, read_scenario
+from quadsitl.plant.config import build_plant_config
+from quadsitl.common.vehicle import load_vehicle
+from tests.procs import ROOT
 
 
 def write_vehicle(tmp_path, **changes):
-    data = yaml.safe_load(open(__import__("common").__path__[0] + "/vehicles/paper-plus.yaml"))
+    data = yaml.safe_load((ROOT / "common" / "vehicles" / "paper-plus.yaml").read_text())
     for k, v in changes.items():
         if v is None:
             del data[k]

@@ -5,19 +5,19 @@ import math
 import numpy as np
 import pytest
 
-from common.rotation import euler_from_quat, quat_from_euler
-from fc.attitude import body_torque, euler_rates
-from fc.controller import limit_tilt
-from fc.gains import check_sliding_gains, pole_placement
-from fc.mixer import Mixer
-from fc.params import ParameterStore
-from fc.pd import yaw_accel
-from fc.smc import SlidingModeAxis
-from fc.trajectory import Cubic
-from plant.dynamics import BodyInputs, RigidBody, initial_state
-from common.config import ConfigError
-from common.scenario import read_scenario
-from common.vehicle import load_vehicle
+from quadsitl.common.rotation import euler_from_quat, quat_from_euler
+from quadsitl.fc.attitude import body_torque, euler_rates
+from quadsitl.fc.controller import limit_tilt
+from quadsitl.fc.gains import check_sliding_gains, pole_placement
+from quadsitl.fc.mixer import Mixer
+from quadsitl.fc.params import ParameterStore
+from quadsitl.fc.pd import yaw_accel
+from quadsitl.fc.smc import SlidingModeAxis
+from quadsitl.fc.trajectory import Cubic
+from quadsitl.plant.dynamics import BodyInputs, RigidBody, initial_state
+from quadsitl.common.config import ConfigError
+from quadsitl.common.scenario import read_scenario
+from quadsitl.common.vehicle import load_vehicle
 
 
 def fly_chain(rho, gamma, seconds=20.0, dt=1e-3, kind="sign"):
@@ -75,7 +75,7 @@ def test_table_one_gains_are_not_hurwitz_and_defaults_are():
 
 
 def test_parameter_store_refuses_bad_values():
-    from common.config import ConfigError
+    from quadsitl.common.config import ConfigError
 
     p = ParameterStore()
     for name, value, msg in [("SMC_RHO", float("nan"), "finite"), ("SMC_RHO", -1.0, "outside"),
@@ -88,9 +88,9 @@ def test_parameter_store_refuses_bad_values():
 
 
 def test_live_gain_change_reruns_the_gain_check():
-    from common.config import ConfigError
-    from common.scenario import read_scenario
-    from fc.core import make_flight_computer
+    from quadsitl.common.config import ConfigError
+    from quadsitl.common.scenario import read_scenario
+    from quadsitl.fc.core import make_flight_computer
 
     fc = make_flight_computer(read_scenario("paper-case1"))
     assert fc.gain_check.hurwitz
@@ -127,7 +127,7 @@ def test_mixer_round_trip_and_thrust_priority(vehicle):
 def test_mixer_modes_under_saturation(vehicle):
     """Near full thrust a roll demand the rotors cannot add on top: thrust priority keeps the collective and
     cuts the roll torque; PX4's airmode off (MIX_MODE 1) lowers the collective and gives the roll torque."""
-    from fc.mixer import REDUCE_THRUST, THRUST_PRIORITY
+    from quadsitl.fc.mixer import REDUCE_THRUST, THRUST_PRIORITY
 
     v = load_vehicle(vehicle)
     mixer = Mixer(v)
@@ -158,7 +158,7 @@ def test_mixer_modes_under_saturation(vehicle):
 
 
 def test_mix_mode_parameter_reaches_the_mixer():
-    from fc.core import make_flight_computer
+    from quadsitl.fc.core import make_flight_computer
 
     fc = make_flight_computer(read_scenario("paper-case1", ["fc.params.MIX_MODE=1"]))
     assert fc.params["MIX_MODE"] == 1
@@ -213,7 +213,7 @@ def test_tilt_limit_bounds_the_predicted_total_tilt():
 
 
 def test_switching_functions():
-    from fc.smc import switch
+    from quadsitl.fc.smc import switch
 
     assert [switch(s, "sign", 0.1) for s in (-2.0, 0.0, 3.0)] == [-1.0, 0.0, 1.0]
     assert [switch(s, "saturation", 0.1) for s in (-2.0, 0.05, 3.0)] == [-1.0, pytest.approx(0.5), 1.0]
@@ -224,7 +224,7 @@ def test_switching_functions():
 
 
 def test_thrust_effectiveness_learns_the_models_error_and_ignores_what_it_cannot_judge():
-    from fc.thrust_effectiveness import ThrustEffectiveness
+    from quadsitl.fc.thrust_effectiveness import ThrustEffectiveness
 
     rng = np.random.default_rng(5)
     hte = ThrustEffectiveness()

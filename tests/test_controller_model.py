@@ -17,12 +17,12 @@ import math
 import numpy as np
 import pytest
 
-from common.rotation import quat_from_euler
-from fc.attitude import euler_rates
-from fc.controller import GRAVITY_M_S2, PaperController
-from fc.estimator import Estimate
-from fc.params import ParameterStore
-from fc.trajectory import Reference
+from quadsitl.common.rotation import quat_from_euler
+from quadsitl.fc.attitude import euler_rates
+from quadsitl.fc.controller import GRAVITY_M_S2, PaperController
+from quadsitl.fc.estimator import Estimate
+from quadsitl.fc.params import ParameterStore
+from quadsitl.fc.trajectory import Reference
 
 GRAVITY = GRAVITY_M_S2  # the g the controller models
 

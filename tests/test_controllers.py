@@ -8,12 +8,12 @@ import sys
 
 import pytest
 
-from common.config import ConfigError
-from common.scenario import read_scenario
-from fc.core import make_flight_computer
+from quadsitl.common.config import ConfigError
+from quadsitl.common.scenario import read_scenario
+from quadsitl.fc.core import make_flight_computer
 from tests.procs import ROOT
-from tools.fly import flight_metrics
-from tools.inprocess import Station
+from quadsitl.tools.fly import flight_metrics
+from quadsitl.tools.inprocess import Station
 
 BUILT_INS = ("smc", "px4-pid", "se3")
 USER = "examples.my_controller:MyController"
@@ -75,7 +75,7 @@ BROKEN = {
     "NotFinite": ("class NotFinite:\n    def __init__(self, model, params): pass\n"
                   "    def update(self, e, r, dt): return float('nan'), (0, 0, 0)\n", "non-finite command"),
     "BadParams": ("class BadParams:\n    PARAMS = ('MY_GAIN',)\n    def __init__(self, model, params): pass\n"
-                  "    def update(self, e, r, dt): return 9.8, (0, 0, 0)\n", "PARAMS must be a tuple of fc.params.Param"),
+                  "    def update(self, e, r, dt): return 9.8, (0, 0, 0)\n", "PARAMS must be a tuple of quadsitl.fc.params.Param"),
 }
 
 
@@ -99,7 +99,7 @@ def test_a_controller_that_is_not_there_is_refused(spec, reason):
 
 def test_a_controller_that_fails_mid_flight_flies_its_last_good_command(tmp_path, caplog):
     path = tmp_path / "flaky.py"
-    path.write_text("from fc.controllers.se3 import Se3Controller\n"
+    path.write_text("from quadsitl.fc.controllers.se3 import Se3Controller\n"
                     "class Flaky(Se3Controller):\n"
                     "    ticks = 0\n"
                     "    def update(self, e, r, dt):\n"
@@ -115,7 +115,7 @@ def test_a_controller_that_fails_mid_flight_flies_its_last_good_command(tmp_path
 
 def test_quadsitl_fly_flies_the_example_from_the_repository_folder(tmp_path):
     """As the README shows it: a user's class by import path, found from the folder quadsitl runs in."""
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "fly", "paper-case1", "--in-process", "--out",
+    done = subprocess.run([sys.executable, "-m", "quadsitl.tools.cli", "fly", "paper-case1", "--in-process", "--out",
                            str(tmp_path / "run"), "--set", f"fc.controller={USER}"],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -123,9 +123,9 @@ def test_quadsitl_fly_flies_the_example_from_the_repository_folder(tmp_path):
 
 
 def test_a_sweep_across_controllers_reports_them_side_by_side(tmp_path):
-    from tools.compare import compare
-    from tools.sweep import read_rows
-    from tools.sweep import Axis
+    from quadsitl.tools.compare import compare
+    from quadsitl.tools.sweep import read_rows
+    from quadsitl.tools.sweep import Axis
 
     out = tmp_path / "cmp"
     results = compare("paper-case1", ["smc", "se3"], [Axis.parse("smc.rho=1.2"),
@@ -140,10 +140,22 @@ def test_a_sweep_across_controllers_reports_them_side_by_side(tmp_path):
     assert "| smc | 1.2 | 0, 0.04 | - | - |" in summary and "| se3 | 1.2 | 0 | - | 0.04 |" in summary, summary
     assert (out / "controllers_smc_rho__plant_timing_latency_s.png").stat().st_size > 10_000
     assert set(results) == {"smc", "se3"} and (out / "se3" / "results.csv").exists()
+    # `quadsitl report` rebuilds the comparison from the folders alone
+    from quadsitl.tools.report import report
+    from quadsitl.tools.runs import describe
+
+    (out / "controllers_smc_rho__plant_timing_latency_s.png").unlink()
+    (out / "summary.md").write_text("")
+    printed = []
+    report(str(out), echo=printed.append)
+    assert (out / "summary.md").read_text() == summary and printed == [summary]
+    assert (out / "controllers_smc_rho__plant_timing_latency_s.png").stat().st_size > 10_000
+    info = describe(out)
+    assert info.kind == "compare" and info.scenario == "paper-case1" and info.outcome == "4 points, 0 failed", info
 
 
 def test_a_sweep_names_an_unknown_controller_before_it_starts(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "sweep", "paper-case1", "--vary", "fc.controller=smc,lqr",
+    done = subprocess.run([sys.executable, "-m", "quadsitl.tools.cli", "sweep", "paper-case1", "--vary", "fc.controller=smc,lqr",
                            "--vary", "smc.rho=1.2", "--out", str(tmp_path / "s")], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 2 and "fc.controller: 'lqr' is neither a built-in" in done.stderr, done.stderr
@@ -152,7 +164,7 @@ def test_a_sweep_names_an_unknown_controller_before_it_starts(tmp_path):
 
 def test_a_controller_that_keeps_failing_hands_over_to_smc_and_lands(tmp_path):
     path = tmp_path / "dies.py"
-    path.write_text("from fc.controllers.se3 import Se3Controller\n"
+    path.write_text("from quadsitl.fc.controllers.se3 import Se3Controller\n"
                     "class Dies(Se3Controller):\n"
                     "    ticks = 0\n"
                     "    def update(self, e, r, dt):\n"
@@ -173,7 +185,7 @@ def test_a_user_class_as_a_dataclass_in_a_file_loads(tmp_path):
     path = tmp_path / "dc.py"
     path.write_text("from __future__ import annotations\n"
                     "from dataclasses import dataclass, field\n"
-                    "from fc.controllers.se3 import Se3Controller\n"
+                    "from quadsitl.fc.controllers.se3 import Se3Controller\n"
                     "@dataclass\n"
                     "class Gains:\n"
                     "    k: float = 1.0\n"
@@ -191,7 +203,7 @@ def test_a_user_class_as_a_dataclass_in_a_file_loads(tmp_path):
 ])
 def test_a_user_parameter_that_cannot_join_the_table_is_refused(tmp_path, param, reason):
     path = tmp_path / "p.py"
-    path.write_text("from fc.params import Param\nfrom fc.controllers.se3 import Se3Controller\n"
+    path.write_text("from quadsitl.fc.params import Param\nfrom quadsitl.fc.controllers.se3 import Se3Controller\n"
                     f"class P(Se3Controller):\n    PARAMS = ({param},)\n")
     with pytest.raises(ConfigError, match=reason):
         make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:P"]))
@@ -199,7 +211,7 @@ def test_a_user_parameter_that_cannot_join_the_table_is_refused(tmp_path, param,
 
 def test_a_live_change_the_controller_refuses_keeps_the_old_value(tmp_path):
     path = tmp_path / "picky.py"
-    path.write_text("from fc.params import Param\nfrom fc.controllers.se3 import Se3Controller\n"
+    path.write_text("from quadsitl.fc.params import Param\nfrom quadsitl.fc.controllers.se3 import Se3Controller\n"
                     "class Picky(Se3Controller):\n"
                     "    PARAMS = (Param('PICKY_K', 'float', 1.0, 0.0, 10.0, '', 'x'),)\n"
                     "    def set_params(self, p):\n"
@@ -213,7 +225,7 @@ def test_a_live_change_the_controller_refuses_keeps_the_old_value(tmp_path):
 
 def test_a_gain_check_that_answers_nonsense_is_refused_at_start_up(tmp_path):
     path = tmp_path / "g.py"
-    path.write_text("from fc.controllers.se3 import Se3Controller\n"
+    path.write_text("from quadsitl.fc.controllers.se3 import Se3Controller\n"
                     "class G(Se3Controller):\n    def gain_check(self): return 'fine'\n")
     with pytest.raises(ConfigError, match="gain_check must return a GainVerdict"):
         make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:G"]))
@@ -221,8 +233,8 @@ def test_a_gain_check_that_answers_nonsense_is_refused_at_start_up(tmp_path):
 
 def test_px4_pid_uses_px4s_unit_torques_for_this_airframe():
     """PX4's allocation normalization on paper-plus's '+': a unit roll command drives each roll rotor by 1/sqrt(2)."""
-    from common.vehicle import load_vehicle
-    from fc.controllers.px4_pid import px4_unit_torques
+    from quadsitl.common.vehicle import load_vehicle
+    from quadsitl.fc.controllers.px4_pid import px4_unit_torques
 
     v = load_vehicle("paper-plus")
     f_max = v.thrust_coefficient_n_per_rad2_s2 * v.max_rotor_speed_rad_s ** 2
@@ -233,18 +245,18 @@ def test_px4_pid_uses_px4s_unit_torques_for_this_airframe():
 
 
 def test_a_failed_tick_flies_exactly_the_previous_command(tmp_path):
-    from fc.flight import Setpoint
-    from fc.trajectory import hold
+    from quadsitl.fc.flight import Setpoint
+    from quadsitl.fc.trajectory import hold
 
     path = tmp_path / "once.py"
-    path.write_text("from fc.controllers.se3 import Se3Controller\n"
+    path.write_text("from quadsitl.fc.controllers.se3 import Se3Controller\n"
                     "class Once(Se3Controller):\n"
                     "    fail = False\n"
                     "    def update(self, e, r, dt):\n"
                     "        if Once.fail: raise RuntimeError('now')\n"
                     "        return super().update(e, r, dt)\n")
     fc = make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:Once"]))
-    from fc.estimator import Estimate
+    from quadsitl.fc.estimator import Estimate
 
     est = Estimate(0, (0.1, 0.0, -5.0), (0.2, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.1, 0.0), True)
     sp = Setpoint("hold", True, hold((0.0, 0.0, -5.0)), 0.0, -1.0)
@@ -256,7 +268,7 @@ def test_a_failed_tick_flies_exactly_the_previous_command(tmp_path):
 
 def test_internals_that_are_not_numbers_are_refused_at_start_up(tmp_path):
     path = tmp_path / "odd.py"
-    path.write_text("from fc.controllers.se3 import Se3Controller\n"
+    path.write_text("from quadsitl.fc.controllers.se3 import Se3Controller\n"
                     "class Odd(Se3Controller):\n"
                     "    def update(self, e, r, dt):\n"
                     "        f, t, _ = super().update(e, r, dt)\n"
@@ -280,10 +292,10 @@ def test_a_missing_dependency_of_a_user_module_is_named(tmp_path, monkeypatch):
 
 def test_the_adapter_passes_the_papers_law_through_unchanged():
     """smc through the interface gives the very ControlOutput of PaperController.update on the same inputs."""
-    from fc.controller import PaperController
-    from fc.controllers.interface import FlatReference
-    from fc.estimator import Estimate
-    from fc.trajectory import Reference
+    from quadsitl.fc.controller import PaperController
+    from quadsitl.fc.controllers.interface import FlatReference
+    from quadsitl.fc.estimator import Estimate
+    from quadsitl.fc.trajectory import Reference
 
     fc = make_flight_computer(read_scenario("paper-case1"))
     law = PaperController(fc.vehicle.mass_kg, [float(v) for v in fc.vehicle.inertia_matrix.ravel()],

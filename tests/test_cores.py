@@ -8,9 +8,9 @@ import sys
 
 import pytest
 
-from common.runtime import SpinBudget
-from tools import cores
-from tools.cores import CoreShare
+from quadsitl.common.runtime import SpinBudget
+from quadsitl.tools import cores
+from quadsitl.tools.cores import CoreShare
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
                                 reason="needs Linux and two cores")

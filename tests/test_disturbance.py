@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from plant.config import build_plant_config
-from plant.disturbance import Disturbances, build_disturbance
-from plant.sim import Simulator
-from common.vehicle import GRAVITY_M_S2, load_vehicle
+from quadsitl.plant.config import build_plant_config
+from quadsitl.plant.disturbance import Disturbances, build_disturbance
+from quadsitl.plant.sim import Simulator
+from quadsitl.common.vehicle import GRAVITY_M_S2, load_vehicle
 
 
 def make(entries, seed=5, dt=0.001):
@@ -81,7 +81,7 @@ def test_dryden_turbulence_has_the_model_intensity():
 
 
 def test_bad_disturbance_entries_are_refused_by_key():
-    from common.config import ConfigError
+    from quadsitl.common.config import ConfigError
 
     with pytest.raises(ConfigError, match=r"d\[0\].type: unknown disturbance 'gust'"):
         make([{"type": "gust"}])

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from plant.dynamics import BodyInputs, RigidBody, RotorSet, initial_state
-from common.vehicle import GRAVITY_M_S2, load_vehicle
+from quadsitl.plant.dynamics import BodyInputs, RigidBody, RotorSet, initial_state
+from quadsitl.common.vehicle import GRAVITY_M_S2, load_vehicle
 
 
 @pytest.fixture
@@ -66,7 +66,7 @@ def test_gyroscopic_coupling_is_w_cross_jw(vehicle):
 @pytest.mark.parametrize("roll, pitch", [(0.02, 0.0), (0.0, 0.03), (-0.015, 0.025)])
 def test_small_angle_translation_agrees_with_eq7(vehicle, roll, pitch):
     """Eq. (7) in NED/FRD with h = -z: x'' = -u sin(theta)/m, y'' = u sin(phi)cos(theta)/m, h'' = u c c/m - g."""
-    from common.rotation import quat_from_euler
+    from quadsitl.common.rotation import quat_from_euler
 
     body = RigidBody(vehicle)
     u = 11.0
@@ -146,7 +146,7 @@ def test_yaw_reaction_torque_direction(vehicle):
 
 
 def test_c_step_is_bit_identical_to_the_python_step():
-    from plant import dynamics
+    from quadsitl.plant import dynamics
 
     if dynamics._rk4 is None:
         pytest.skip("the optional C step is not built here")
@@ -176,9 +176,9 @@ def test_c_step_is_bit_identical_to_the_python_step():
 
 def test_c_frame_integration_matches_the_python_frame_loop():
     """Simulator frames through C `integrate` equal the per-step Python loop, floor contact included."""
-    from plant import dynamics
-    from plant.config import build_plant_config
-    from plant.sim import Simulator
+    from quadsitl.plant import dynamics
+    from quadsitl.plant.config import build_plant_config
+    from quadsitl.plant.sim import Simulator
 
     if dynamics._rk4 is None:
         pytest.skip("the optional C step is not built here")

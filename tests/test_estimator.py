@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from common.rotation import quat_from_euler
-from fc.estimator import ALIGN_SAMPLES, Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
+from quadsitl.common.rotation import quat_from_euler
+from quadsitl.fc.estimator import ALIGN_SAMPLES, Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
 
 
 def truth(t, accel):
@@ -20,7 +20,7 @@ def run(pose_delay_s, seconds=4.0, fuse_late=True, gps=False):
     accel = 0.0 if gps else 2.0
     yaw = 0.0 if gps else math.radians(30)
     q = quat_from_euler(0.0, -math.atan2(accel, 9.81), yaw)
-    from common.rotation import rotate_ned_to_body
+    from quadsitl.common.rotation import rotate_ned_to_body
     est = Estimator(EstimatorConfig())
     rng = np.random.default_rng(1)
     pending = []
@@ -95,8 +95,8 @@ def test_falls_back_to_gps_when_motion_capture_stops():
 
 
 def test_gps_only_closed_loop_flies():
-    from common.scenario import read_scenario
-    from tools.inprocess import InProcessFlight
+    from quadsitl.common.scenario import read_scenario
+    from quadsitl.tools.inprocess import InProcessFlight
 
     sc = read_scenario("paper-case1", ["plant.sensors.odometry.enabled=false", "flight.trajectory.type=cubic",
                                        "flight.trajectory.duration_s=10", "flight.trajectory.to_ned_m=[10, 0, 0]"])
@@ -114,8 +114,8 @@ def test_gps_only_closed_loop_flies():
 
 
 def test_magnetometer_brings_the_heading_round_with_the_declination():
-    from common.rotation import euler_from_quat, rotate_ned_to_body
-    from fc.estimator import MagReading
+    from quadsitl.common.rotation import euler_from_quat, rotate_ned_to_body
+    from quadsitl.fc.estimator import MagReading
 
     decl = math.radians(2.71)
     field = (0.48 * math.cos(math.radians(63)) * math.cos(decl), 0.48 * math.cos(math.radians(63)) * math.sin(decl),
@@ -133,7 +133,7 @@ def test_gps_aided_tilt_removes_an_attitude_error_the_accelerometer_cannot_see()
     """Hovering on GPS with a 3 deg roll error: only GPS-aided corrections can see it. Two of them: the
     specific force against the acceleration between fixes, and the horizontal accel bias the position
     filters learn (a tilt shows there as g times the angle), moved into the attitude."""
-    from common.rotation import euler_from_quat
+    from quadsitl.common.rotation import euler_from_quat
 
     def final_roll(**gains):
         est = Estimator(EstimatorConfig(**gains))
@@ -159,7 +159,7 @@ def test_rate_low_pass_is_a_butterworth_at_its_cutoff():
     first sample; 0 Hz passes through; a NaN sample does not poison it."""
     import math
 
-    from fc.rate_filter import LowPass2p, RateFilter
+    from quadsitl.fc.rate_filter import LowPass2p, RateFilter
 
     def gain(freq_hz: float, fs: float = 250.0, fc: float = 20.0) -> float:
         f = LowPass2p(fs, fc)
@@ -178,9 +178,9 @@ def test_rate_low_pass_is_a_butterworth_at_its_cutoff():
 
 
 def test_the_estimator_is_designed_for_the_scenarios_imu_rate():
-    from common.config import ConfigError
-    from common.scenario import read_scenario
-    from fc.core import make_flight_computer
+    from quadsitl.common.config import ConfigError
+    from quadsitl.common.scenario import read_scenario
+    from quadsitl.fc.core import make_flight_computer
 
     assert make_flight_computer(read_scenario("paper-case1")).estimator.dt == pytest.approx(1 / 250)
     fc = make_flight_computer(read_scenario("paper-case1", ["plant.sensors.imu.rate_hz=500"]))
@@ -200,7 +200,7 @@ def test_rate_observer_beats_the_gyro_noise_and_learns_an_unexplained_accelerati
 
     import numpy as np
 
-    from fc.rate_observer import RateObserver
+    from quadsitl.fc.rate_observer import RateObserver
 
     rng = np.random.default_rng(2)
     j, tau_m, dt, sigma = (0.03, 0.03, 0.05), 0.025, 0.004, 0.0054
@@ -228,7 +228,7 @@ def test_rate_observer_beats_the_gyro_noise_and_learns_an_unexplained_accelerati
 def test_case_one_with_the_estimator_is_within_its_floor_and_near_the_truth_fed_figure():
     """Issue 13's floor: paper-case1's steady RMS on this estimator <= 1.2 cm, within 1.25x of the same
     flight fed the true state (lockstep, seed 0: deterministic, whatever the machine's load)."""
-    from tools.fly import flight_metrics
+    from quadsitl.tools.fly import flight_metrics
 
     estimated, _ = flight_metrics("paper-case1", [], 0)
     truth_fed, _ = flight_metrics("paper-case1", ["fc.params.EST_SOURCE=1"], 0)

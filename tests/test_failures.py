@@ -10,12 +10,12 @@ import math
 import numpy as np
 import pytest
 
-from common.fastmav import FastPacker, FastParser
-from common.mav import mavlink
-from common.scenario import read_scenario
-from fc.commander import PX4_AUTO_LAND, PX4_AUTO_LOITER
-from plant.app import build_simulator
-from plant.wire import BARO_BITS, MAG_BITS, WireEncoder
+from quadsitl.common.fastmav import FastPacker, FastParser
+from quadsitl.common.mav import mavlink
+from quadsitl.common.scenario import read_scenario
+from quadsitl.fc.commander import PX4_AUTO_LAND, PX4_AUTO_LOITER
+from quadsitl.plant.app import build_simulator
+from quadsitl.plant.wire import BARO_BITS, MAG_BITS, WireEncoder
 from tests.station import Station
 
 M = mavlink
@@ -290,7 +290,7 @@ def test_same_seed_same_failure_same_flight():
 
 
 def test_plant_failure_keys_are_validated():
-    from common.config import ConfigError
+    from quadsitl.common.config import ConfigError
 
     for bad, words in (
         ("[{at_s: 1, sensor: sonar, mode: off}]", "plant.failures[0].sensor: unknown sensor"),
@@ -309,8 +309,8 @@ def test_without_a_ground_link_failsafe_texts_go_to_the_log(caplog):
     """`quadsitl fly` has no ground link: what a ground station would read must be in the fc's log."""
     import logging
 
-    from common.scenario import read_scenario
-    from tools.inprocess import InProcessFlight
+    from quadsitl.common.scenario import read_scenario
+    from quadsitl.tools.inprocess import InProcessFlight
 
     sc = read_scenario("paper-case1", ["plant.sensors.gps.enabled=false",
                                        "plant.failures=[{at_s: 12, sensor: odometry, mode: off}]"])

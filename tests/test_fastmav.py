@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from common.fastmav import BadData, FastPacker, FastParser, Unknown
-from common.mav import codec, mavlink
+from quadsitl.common.fastmav import BadData, FastPacker, FastParser, Unknown
+from quadsitl.common.mav import codec, mavlink
 
 
 @pytest.fixture

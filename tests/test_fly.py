@@ -10,9 +10,9 @@ import time
 import numpy as np
 import pytest
 
-from common.scenario import read_scenario
+from quadsitl.common.scenario import read_scenario
 from tests.procs import ROOT
-from tools.recorder import McapRecorder, read_mcap
+from quadsitl.tools.recorder import McapRecorder, read_mcap
 
 SHORT = [  # the paper's cubic form over 20 m and 15 s, with short holds: about 30 s of flight
     "flight.trajectory.type=cubic", "flight.trajectory.duration_s=15", "flight.trajectory.to_ned_m=[20, 5, 0]",
@@ -21,12 +21,12 @@ SHORT = [  # the paper's cubic form over 20 m and 15 s, with short holds: about 
 
 
 def quadsitl(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "quadsitl.tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout)
 
 
 def in_process(name, overrides=(), seed=1):
-    from tools.inprocess import InProcessFlight
+    from quadsitl.tools.inprocess import InProcessFlight
 
     flight = InProcessFlight.from_scenario(read_scenario(name, list(overrides)), seed)
     rows = []
@@ -61,7 +61,7 @@ def test_tilt_stays_within_the_limit_on_a_large_step():
     """A 60 m diagonal step in 6 s asks for more than pi/6 of total tilt; the limit holds it."""
     import math
 
-    from tools.inprocess import InProcessFlight
+    from quadsitl.tools.inprocess import InProcessFlight
 
     sc = read_scenario("paper-case1", ["flight.trajectory.type=cubic", "flight.trajectory.to_ned_m=[45, 45, 0]",
                                        "flight.trajectory.duration_s=6", "flight.hold_after_s=8"])
@@ -181,12 +181,12 @@ def test_the_mcap_has_foxglove_channels_and_the_shipped_layout_finds_its_topics(
     t, m = next((t, m) for t, m in tf if m.child_frame_id == "vehicle" and t > 5e9)
     p = truth[t]
     assert (m.translation.x, m.translation.y, m.translation.z) == pytest.approx((p["p_e"], p["p_n"], -p["p_d"]))
-    from tools.foxglove_view import flu_to_enu
+    from quadsitl.tools.foxglove_view import flu_to_enu
 
     q = flu_to_enu((p["q_w"], p["q_x"], p["q_y"], p["q_z"]))  # FRD -> NED turned into FLU -> ENU
     assert (m.rotation.w, m.rotation.x, m.rotation.y, m.rotation.z) == pytest.approx(q)
     # and that conversion is right: the body's forward axis in ENU is the NED forward axis with x and y swapped
-    from common.rotation import rotate_body_to_ned
+    from quadsitl.common.rotation import rotate_body_to_ned
 
     fwd_ned = rotate_body_to_ned((p["q_w"], p["q_x"], p["q_y"], p["q_z"]), (1.0, 0.0, 0.0))
     fwd_enu = rotate_body_to_ned(q, (1.0, 0.0, 0.0))
@@ -212,7 +212,7 @@ def test_same_seed_same_truth_and_metrics(short_run, tmp_path):
     res = quadsitl("fly", "paper-case1", "--out", str(out2), "--seed", "3", "--no-figures",
                    *sum((["--set", s] for s in SHORT), []))
     assert res.returncode == 0, res.stderr
-    from tools.metrics import load_floats
+    from quadsitl.tools.metrics import load_floats
 
     a, b = load_floats(out1 / "plant.cap", "plant/truth"), load_floats(out2 / "plant.cap", "plant/truth")
     assert a.t_us.size > 5000 and np.array_equal(a.t_us, b.t_us) and np.array_equal(a.values, b.values)
@@ -283,7 +283,7 @@ def test_truncated_mcap_reads_back_to_its_last_chunk(short_run, tmp_path):
 
 def test_killed_fly_leaves_captures_that_rebuild_into_an_mcap(tmp_path):
     out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "fly", "paper-case1", "--out", str(out)], cwd=ROOT,
+    proc = subprocess.Popen([sys.executable, "-m", "quadsitl.tools.cli", "fly", "paper-case1", "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 60
@@ -299,7 +299,7 @@ def test_killed_fly_leaves_captures_that_rebuild_into_an_mcap(tmp_path):
     list(read_mcap(out / "flight.mcap", tolerate_truncation=True))  # the partial file reads without error
     res = quadsitl("mcap", str(out))
     assert res.returncode == 0, res.stdout
-    from tools.metrics import load_floats
+    from quadsitl.tools.metrics import load_floats
 
     truth = load_floats(out / "plant.cap", "plant/truth")
     rebuilt = sum(1 for topic, _, _ in read_mcap(out / "flight.mcap") if topic == "/plant/truth")
@@ -313,7 +313,7 @@ def test_fc_and_plant_over_tcp(tmp_path):
     plant = Part("plant", "--link", "tcpin:127.0.0.1:0", "--scenario", "paper-case1",
                  *sum((["--set", s] for s in SHORT), []))
     port = plant.port("tcpin")
-    fc = subprocess.run([sys.executable, "-m", "tools.cli", "fc", "--scenario", "paper-case1", "--sim-link",
+    fc = subprocess.run([sys.executable, "-m", "quadsitl.tools.cli", "fc", "--scenario", "paper-case1", "--sim-link",
                          f"tcp:127.0.0.1:{port}", "--exit-when-done", *sum((["--set", s] for s in SHORT), [])],
                         cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert plant.stop() == 0
@@ -340,8 +340,8 @@ def test_realtime_flight_keeps_its_deadlines(tmp_path):
 
 
 def test_loop_rate_sets_the_frame_rate_and_a_faster_loop_is_refused():
-    from common.config import ConfigError
-    from tools.fly import reconcile_rates
+    from quadsitl.common.config import ConfigError
+    from quadsitl.tools.fly import reconcile_rates
 
     sc = read_scenario("paper-case1", ["fc.params.LOOP_RATE=500"])
     reconcile_rates(sc)

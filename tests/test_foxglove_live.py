@@ -51,7 +51,7 @@ class WsClient:
 
 
 def test_the_live_view_advertises_the_runs_topics_and_sends_their_messages(tmp_path):
-    from tools.foxglove_live import FoxgloveLive
+    from quadsitl.tools.foxglove_live import FoxgloveLive
 
     port = free_port(socket.SOCK_STREAM)
     live = FoxgloveLive(port=port)
@@ -125,15 +125,19 @@ def test_a_bad_or_busy_foxglove_port_is_refused_before_anything_starts(tmp_path)
 
     from tests.procs import ROOT
 
-    def up(*args):
-        return subprocess.run([sys.executable, "-m", "tools.cli", "up", "--out", str(tmp_path / "u"), *args], cwd=ROOT,
-                              capture_output=True, text=True, timeout=60)
+    def run(command, *args):
+        return subprocess.run([sys.executable, "-m", "quadsitl.tools.cli", command, "--out", str(tmp_path / "u"), *args],
+                              cwd=ROOT, capture_output=True, text=True, timeout=60)
 
-    done = up("--foxglove", "70000")
+    done = run("up", "--foxglove", "70000")
     assert done.returncode == 2 and "a port is 1..65535, got 70000" in done.stderr, done.stderr
+    done = run("up", "--foxglove", "paper-case1")  # the scenario read as the port: the message says where it goes
+    assert done.returncode == 2 and "`quadsitl up paper-case1 --foxglove`" in done.stderr, done.stderr
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
-        done = up("--foxglove", str(busy.getsockname()[1]))
-    assert done.returncode == 2 and "--foxglove: cannot serve on 127.0.0.1:" in done.stderr, done.stderr
-    assert not (tmp_path / "u").exists()  # nothing started
+        for command in ("up", "fly"):
+            extra = ["--realtime"] if command == "fly" else []
+            done = run(command, *extra, "--foxglove", str(busy.getsockname()[1]))
+            assert done.returncode == 2 and "--foxglove: cannot serve on 127.0.0.1:" in done.stderr, done.stderr
+            assert not (tmp_path / "u").exists()  # nothing started, no run folder made

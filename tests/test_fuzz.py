@@ -12,10 +12,10 @@ import struct
 import subprocess
 import sys
 
-from common.mav import codec, mavlink
+from quadsitl.common.mav import codec, mavlink
 from tests.procs import ROOT
-from tools import fuzz
-from tools.fuzz import GROUND_KINDS, SIM_KINDS, AnswerCounter, Generator, split_frames
+from quadsitl.tools import fuzz
+from quadsitl.tools.fuzz import GROUND_KINDS, SIM_KINDS, AnswerCounter, Generator, split_frames
 
 SHORT_FLIGHT = ["--set", "flight.trajectory.type=cubic", "--set", "flight.trajectory.duration_s=10",
                 "--set", "flight.trajectory.to_ned_m=[10, 3, 0]", "--set", "flight.takeoff_duration_s=3",
@@ -25,7 +25,7 @@ SHORT_FLIGHT = ["--set", "flight.trajectory.type=cubic", "--set", "flight.trajec
 def run_fuzz(tmp_path, *args: str, timeout_s: float = 150.0) -> dict:
     """`quadsitl fuzz ... --json` as a process; its report, with the printed text under "stdout"."""
     out = tmp_path / "report.json"
-    run = subprocess.run([sys.executable, "-m", "tools.cli", "fuzz", *args, "--json", str(out)], cwd=ROOT,
+    run = subprocess.run([sys.executable, "-m", "quadsitl.tools.cli", "fuzz", *args, "--json", str(out)], cwd=ROOT,
                          capture_output=True, text=True, timeout=timeout_s)
     assert out.exists(), f"no report (exit {run.returncode}):\n{run.stdout}\n{run.stderr}"
     report = json.loads(out.read_text())
@@ -137,7 +137,7 @@ def test_only_invalid_input_is_never_actionable():
                 elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                     assert m.type_mask == 0 and not any(math.isfinite(v) and abs(v) < 1e29 for v in (m.x, m.y, m.z))
                 elif kind == "SET_MODE":
-                    from fc.commander import MODE_OF_CUSTOM
+                    from quadsitl.fc.commander import MODE_OF_CUSTOM
 
                     assert not m.base_mode & 1 or m.custom_mode not in MODE_OF_CUSTOM
                 elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
@@ -159,7 +159,7 @@ def test_answers_of_any_shape_never_raise():
 
 
 def test_refuses_any_host_but_loopback(capsys):
-    from tools.cli import main
+    from quadsitl.tools.cli import main
 
     for argv in (["ground", "--udp", "192.168.1.10:14550"], ["ground", "--tcp", "10.0.0.1:5760"],
                  ["sim-plant", "--plant", "8.8.8.8:4560"], ["sim-fc", "--listen", "0.0.0.0:4560"],

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from common.mav import mavlink as M
-from fc.geofence import Fence, contains
+from quadsitl.common.mav import mavlink as M
+from quadsitl.fc.geofence import Fence, contains
 from tests.station import NAN7, Station
 
 FENCE, RALLY = M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY

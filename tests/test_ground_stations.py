@@ -14,9 +14,9 @@ import time
 
 import pytest
 
-from common.mav import codec, mavlink
-from fc.commander import PX4_POSCTL
-from fc.params import PARAMS
+from quadsitl.common.mav import codec, mavlink
+from quadsitl.fc.commander import PX4_POSCTL
+from quadsitl.fc.params import PARAMS
 from tests.mavsdk3_flows import wait_for as _wait
 from tests.procs import ROOT, MavProxy
 
@@ -193,7 +193,7 @@ def test_qgroundcontrol_style_connect_in_under_5_s(up):
 
 def test_send_trajectory_streams_the_papers_r_of_t_in_offboard(up):
     """`quadsitl send-trajectory paper` over TCP: take-off, 60 s of r(t) with r' and r'', land."""
-    run = subprocess.run([sys.executable, "-m", "tools.cli", "send-trajectory", "paper", "--endpoint",
+    run = subprocess.run([sys.executable, "-m", "quadsitl.tools.cli", "send-trajectory", "paper", "--endpoint",
                           f"tcp:127.0.0.1:{up.tcp}", "--altitude", "4", "--land"],
                          cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert run.returncode == 0, run.stdout + run.stderr
@@ -207,7 +207,7 @@ def test_send_trajectory_streams_the_papers_r_of_t_in_offboard(up):
 
 def test_up_stops_on_ctrl_c_and_leaves_one_mcap_with_the_ground_links(up):
     """Last in this module: Ctrl-C stops all three parts; the run's MCAP holds what the clients said."""
-    from tools.recorder import read_mcap
+    from quadsitl.tools.recorder import read_mcap
 
     rc, out = up.stop()
     assert rc == 0, out

@@ -1,11 +1,11 @@
 """fc/health.py: what the fc receives, what its estimate is worth, and how SYS_STATUS says it."""
 
-from common.fastmav import FastPacker
-from common.mav import mavlink
-from common.scenario import read_scenario
-from fc.estimator import BaroReading, Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
-from fc.health import STUCK_US, TIMEOUT_US, Health
-from fc.telemetry import Status, Telemetry, sys_status_bits
+from quadsitl.common.fastmav import FastPacker
+from quadsitl.common.mav import mavlink
+from quadsitl.common.scenario import read_scenario
+from quadsitl.fc.estimator import BaroReading, Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
+from quadsitl.fc.health import STUCK_US, TIMEOUT_US, Health
+from quadsitl.fc.telemetry import Status, Telemetry, sys_status_bits
 from tests.station import Station
 
 M = mavlink
@@ -97,9 +97,9 @@ def test_plant_silent_clears_health_and_stops_position_telemetry():
     assert (2, "Simulator silent: no sensor data") in events
     present, _, health = sys_status_bits(r)
     assert present & M.MAV_SYS_STATUS_SENSOR_VISION_POSITION and health == 0
-    from fc.core import TickResult
-    from fc.flight import Setpoint
-    from fc.trajectory import hold
+    from quadsitl.fc.core import TickResult
+    from quadsitl.fc.flight import Setpoint
+    from quadsitl.fc.trajectory import hold
 
     tick = TickResult([0.0] * 4, False, Setpoint("ready", False, hold((0.0, 0.0, -1.0)), 0.0, -1.0), None,
                       est.estimate(), r)
@@ -136,7 +136,7 @@ def test_prearm_bit_follows_what_arming_needs():
 def test_failure_injection_parameters_are_read_as_the_dialect_defines_them():
     import pytest
 
-    from common.failure_injection import UNIT_MOTOR, UNIT_SENSOR, InjectionRefused, read_injection
+    from quadsitl.common.failure_injection import UNIT_MOTOR, UNIT_SENSOR, InjectionRefused, read_injection
 
     assert UNIT_SENSOR == {M.FAILURE_UNIT_SENSOR_MAG: "mag", M.FAILURE_UNIT_SENSOR_BARO: "baro",
                            M.FAILURE_UNIT_SENSOR_GPS: "gps", M.FAILURE_UNIT_SENSOR_VIO: "odometry"}
@@ -154,7 +154,7 @@ def test_failure_injection_parameters_are_read_as_the_dialect_defines_them():
 
 def test_the_cached_report_is_the_one_evaluating_every_tick_would_give():
     """Health re-evaluates only when something can change; the reports must be those of a per-tick evaluation."""
-    from tools.inprocess import InProcessFlight
+    from quadsitl.tools.inprocess import InProcessFlight
 
     failures = ("plant.failures=[{at_s: 6, sensor: gps, mode: intermittent}, {at_s: 8, sensor: odometry, mode: off},"
                 " {at_s: 11, sensor: odometry, mode: ok}, {at_s: 13, sensor: baro, mode: stuck},"

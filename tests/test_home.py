@@ -9,11 +9,11 @@ import math
 
 import pytest
 
-from common.config import ConfigError
-from common.geodesy import Home, Origin
-from common.mav import mavlink as M
-from common.scenario import read_scenario
-from fc.core import make_flight_computer
+from quadsitl.common.config import ConfigError
+from quadsitl.common.geodesy import Home, Origin
+from quadsitl.common.mav import mavlink as M
+from quadsitl.common.scenario import read_scenario
+from quadsitl.fc.core import make_flight_computer
 from tests.station import Station
 
 ELSEWHERE = ("plant.home.lat_deg=-33.8568", "plant.home.lon_deg=151.2153", "plant.home.alt_m=12.0")

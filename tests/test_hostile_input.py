@@ -7,8 +7,8 @@ Plant and fc in lockstep in one process (tests/station.py), so every case is det
 import logging
 import math
 
-from common.mav import PLANT_COMPONENT, PLANT_SYSTEM, codec, mavlink
-from fc.estimator import Estimator, EstimatorConfig, Gate, ImuReading, PoseReading
+from quadsitl.common.mav import PLANT_COMPONENT, PLANT_SYSTEM, codec, mavlink
+from quadsitl.fc.estimator import Estimator, EstimatorConfig, Gate, ImuReading, PoseReading
 from tests.station import Station
 
 EXTREMES = (math.nan, math.inf, -math.inf, 1e30, -1e30, -1.0, 3.5, 2.0**31)
@@ -235,7 +235,7 @@ def test_a_dead_plant_in_realtime_is_said_and_position_telemetry_stops():
     ground = Ground()
     plant = Part("plant", "--link", "udpin:127.0.0.1:0", "--scenario", "paper-case1", "--realtime")
     fc = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "fc", "--scenario", "paper-case1", "--realtime", "--sim-link",
+        [sys.executable, "-m", "quadsitl.tools.cli", "fc", "--scenario", "paper-case1", "--realtime", "--sim-link",
          f"udpout:127.0.0.1:{plant.port()}", "--gcs-link", f"udpout:127.0.0.1:{ground.port}"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from plant.config import LinkImpairmentConfig
-from plant.impairments import LinkImpairments
+from quadsitl.plant.config import LinkImpairmentConfig
+from quadsitl.plant.impairments import LinkImpairments
 
 
 def run(cfg, n=20000, seed=1):

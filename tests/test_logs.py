@@ -23,17 +23,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.capture import MAGIC, MAGIC_V1, CaptureReader, CaptureWriter
-from common.mav import mavlink
+from quadsitl.common.capture import MAGIC, MAGIC_V1, CaptureReader, CaptureWriter
+from quadsitl.common.mav import mavlink
 from tests.procs import ROOT, free_port
-from tools.recorder import McapRecorder
+from quadsitl.tools.recorder import McapRecorder
 
 INF, NAN = math.inf, math.nan
 ENV = {**os.environ, "QUADSITL_SPIN_S": "0"}  # no busy polling: the machine is shared
 
 
 def quadsitl(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "quadsitl.tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout, env=ENV)
 
 
@@ -130,10 +130,10 @@ def test_non_finite_and_huge_values_become_null_or_stay_exact(tmp_path):
 
 
 def test_metrics_and_figures_are_written_from_a_run_full_of_inf_and_nan(tmp_path):
-    from tools.figures import make_figures
-    from tools.metrics import Series, compute_metrics, read_metrics, write_metrics
-    from fc.server import INTERNAL_FIELDS, LOOP_FIELDS
-    from plant.server import TRUTH_FIELDS
+    from quadsitl.tools.figures import make_figures
+    from quadsitl.tools.metrics import Series, compute_metrics, read_metrics, write_metrics
+    from quadsitl.fc.server import INTERNAL_FIELDS, LOOP_FIELDS
+    from quadsitl.plant.server import TRUTH_FIELDS
 
     n = 400
     t = np.arange(n, dtype=np.int64) * 4000
@@ -167,7 +167,7 @@ def test_metrics_and_figures_are_written_from_a_run_full_of_inf_and_nan(tmp_path
 
 def test_metrics_of_captures_cut_before_any_channel_was_declared(tmp_path):
     """A part killed before its first flush leaves only the magic: metrics still come out (empty)."""
-    from tools.metrics import compute_metrics, load_floats, write_metrics
+    from quadsitl.tools.metrics import compute_metrics, load_floats, write_metrics
 
     for name in ("plant.cap", "fc.cap"):
         (tmp_path / name).write_bytes(MAGIC)
@@ -310,8 +310,8 @@ def _children(pid: int) -> dict[str, int]:
             argv = (entry / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"tools.cli" in argv:
-            parts[argv[argv.index(b"tools.cli") + 1].decode()] = int(entry.name)
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"quadsitl.tools.cli" in argv:
+            parts[argv[argv.index(b"quadsitl.tools.cli") + 1].decode()] = int(entry.name)
     return parts
 
 
@@ -343,7 +343,7 @@ def _stop_group(proc: subprocess.Popen) -> None:
 
 def _start_fly(out: Path) -> subprocess.Popen:
     # the full paper-case1 (about 80 s of flight): it cannot land before the kill, which comes after a few seconds
-    return subprocess.Popen([sys.executable, "-m", "tools.cli", "fly", "paper-case1", "--out", str(out), "--no-figures"],
+    return subprocess.Popen([sys.executable, "-m", "quadsitl.tools.cli", "fly", "paper-case1", "--out", str(out), "--no-figures"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV,
                             start_new_session=True)
 
@@ -411,7 +411,7 @@ def test_kill_9_of_fly_stops_its_parts_which_close_their_captures(tmp_path):
 
 def _start_up(out: Path, gcs_port: int | None = None) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "up", "--out", str(out), "--udp", f"127.0.0.1:{gcs_port or free_port()}",
+        [sys.executable, "-m", "quadsitl.tools.cli", "up", "--out", str(out), "--udp", f"127.0.0.1:{gcs_port or free_port()}",
          "--tcp", "127.0.0.1:0", "--vehicle-port", str(free_port())],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV, start_new_session=True)
 
@@ -487,8 +487,8 @@ def test_kill_9_of_up_stops_its_parts_and_quadsitl_mcap_rebuilds_the_log(tmp_pat
 
 _WRITER = """
 import math, sys
-from common.capture import CaptureWriter
-from common.mav import mavlink
+from quadsitl.common.capture import CaptureWriter
+from quadsitl.common.mav import mavlink
 m = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
 w = CaptureWriter(sys.argv[1], flush_every=64)
 link = w.channel("gcs/fc_to_gcs")
@@ -524,7 +524,7 @@ def test_kill_9_of_a_writer_of_inf_leaves_a_capture_quadsitl_mcap_turns_into_an_
 
 def test_a_tlog_on_a_full_disk_stops_itself_and_says_why():
     """/dev/full fails every write with ENOSPC: the bridge routing that records into the tlog must go on."""
-    from common.tlog import FLUSH_S, TlogWriter
+    from quadsitl.common.tlog import FLUSH_S, TlogWriter
 
     t = [1.7e9]
 
@@ -540,7 +540,7 @@ def test_a_tlog_on_a_full_disk_stops_itself_and_says_why():
 
 
 def test_a_capture_on_a_full_disk_stops_itself_and_the_part_goes_on(tmp_path):
-    from common.capture import CaptureWriter
+    from quadsitl.common.capture import CaptureWriter
 
     w = CaptureWriter(tmp_path / "x.cap", flush_every=1)
     cid = w.channel("sim/plant_to_fc")

@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-from fc.params import PARAMS
+from quadsitl.fc.params import PARAMS
 from tests.mavsdk3_env import python
 from tests.procs import ROOT, Up, free_port
 

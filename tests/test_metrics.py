@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from fc.core import INTERNAL_FIELDS
-from plant.server import TRUTH_FIELDS
-from tools.metrics import Series, compute_metrics
+from quadsitl.fc.core import INTERNAL_FIELDS
+from quadsitl.plant.server import TRUTH_FIELDS
+from quadsitl.tools.metrics import Series, compute_metrics
 
 TRAJ_PHASE = 4.0  # fc.flight.PHASES.index("trajectory")
 

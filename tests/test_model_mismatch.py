@@ -3,11 +3,11 @@ flown; paper-mismatch flies Case I with both, with and without the thrust learnt
 
 import pytest
 
-from common.config import ConfigError
-from common.scenario import read_scenario
-from fc.core import make_flight_computer
-from plant.app import build_simulator
-from tools.fly import flight_metrics
+from quadsitl.common.config import ConfigError
+from quadsitl.common.scenario import read_scenario
+from quadsitl.fc.core import make_flight_computer
+from quadsitl.plant.app import build_simulator
+from quadsitl.tools.fly import flight_metrics
 
 
 def test_the_scales_reach_only_their_own_side():

@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from fc.moves import Limits, TurningRamp, brake, line, move_to, ramp, smooth_rest_to_rest
-from fc.trajectory import Reference
-from tools.benchmoves import bench_moves
+from quadsitl.fc.moves import Limits, TurningRamp, brake, line, move_to, ramp, smooth_rest_to_rest
+from quadsitl.fc.trajectory import Reference
+from quadsitl.tools.benchmoves import bench_moves
 
 PX4 = Limits(5.0, 3.0, 1.5, 3.0, 4.0, 3.0, 4.0)  # MPC_XY_VEL_MAX 5 here, PX4's accelerations and MPC_JERK_AUTO
 STILL = (0.0, 0.0, 0.0)

@@ -4,10 +4,10 @@ import math
 
 import pytest
 
-from common.mav import mavlink
-from common.rotation import euler_from_quat, quat_from_euler
-from fc.commander import PX4_OFFBOARD
-from fc.setpoints import attitude_target
+from quadsitl.common.mav import mavlink
+from quadsitl.common.rotation import euler_from_quat, quat_from_euler
+from quadsitl.fc.commander import PX4_OFFBOARD
+from quadsitl.fc.setpoints import attitude_target
 from tests.station import Station
 
 IGNORE_RATES, IGNORE_ATTITUDE = 0b111, 128

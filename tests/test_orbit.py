@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from common.mav import mavlink as M
-from fc.orbit import Orbit, orbit_speed
+from quadsitl.common.mav import mavlink as M
+from quadsitl.fc.orbit import Orbit, orbit_speed
 from tests.station import Station
 
 
@@ -48,7 +48,7 @@ def test_do_orbit_flies_the_circle_facing_the_centre():
         n, e = st.truth[0], st.truth[1] - 6.0
         radii.append(math.hypot(n, e))
         speeds.append(math.hypot(*st.truth[3:5]))
-        from common.rotation import euler_from_quat
+        from quadsitl.common.rotation import euler_from_quat
         yaw = euler_from_quat(st.truth[6:10])[2]
         facing.append(abs(math.remainder(yaw - math.atan2(-e, -n), math.tau)))
     assert max(abs(r - 5.0) for r in radii) < 0.15

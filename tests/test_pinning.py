@@ -17,11 +17,11 @@ import threading
 import time
 
 
-from common.mav import FC_COMPONENT, FC_SYSTEM, codec, mavlink
-from common.transport import Link
+from quadsitl.common.mav import FC_COMPONENT, FC_SYSTEM, codec, mavlink
+from quadsitl.common.transport import Link
 from tests.procs import ROOT, Part
 from tests.test_signing import KEY, StandInVehicle, free_port, link_counts, signer
-from tools.standin import StandInFc
+from quadsitl.tools.standin import StandInFc
 
 QUICK = ["flight.trajectory.type=cubic", "flight.trajectory.duration_s=4", "flight.trajectory.to_ned_m=[0.5, 0, 0]",
          "flight.takeoff_duration_s=2", "flight.hold_before_s=0.5", "flight.hold_after_s=0.5",
@@ -278,7 +278,7 @@ def test_a_flood_from_a_stranger_does_not_disturb_a_lockstep_flight(tmp_path):
     plant = Part("plant", "--link", "udpin:127.0.0.1:0", "--scenario", "paper-case1",
                  *sum((["--set", s] for s in QUICK), []))
     port = plant.port()
-    fc = subprocess.Popen([sys.executable, "-m", "tools.cli", "fc", "--scenario", "paper-case1", "--sim-link",
+    fc = subprocess.Popen([sys.executable, "-m", "quadsitl.tools.cli", "fc", "--scenario", "paper-case1", "--sim-link",
                            f"udpout:127.0.0.1:{port}", "--exit-when-done", *sum((["--set", s] for s in QUICK), [])],
                           cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
@@ -445,7 +445,7 @@ def test_a_stranger_cannot_redirect_a_bridge_endpoint():
 
 
 def test_a_signed_bridge_endpoint_is_claimed_only_by_a_signed_datagram():
-    from gcs_bridge.server import PEER_QUIET_S, BridgeServer
+    from quadsitl.gcs_bridge.server import PEER_QUIET_S, BridgeServer
 
     clock = FakeClock()
     station, stranger = udp_socket(), udp_socket()
@@ -483,7 +483,7 @@ def test_the_fc_ground_socket_ignores_a_stranger(tmp_path):
     ground.settimeout(0.2)
     plant = Part("plant", "--link", "udpin:127.0.0.1:0", "--scenario", "paper-case1", "--realtime")
     log = tmp_path / "fc.log"
-    fc = subprocess.Popen([sys.executable, "-m", "tools.cli", "fc", "--scenario", "paper-case1", "--sim-link",
+    fc = subprocess.Popen([sys.executable, "-m", "quadsitl.tools.cli", "fc", "--scenario", "paper-case1", "--sim-link",
                            f"udpout:127.0.0.1:{plant.port()}", "--gcs-link", f"udpout:127.0.0.1:{addr(ground)[1]}",
                            "--realtime", "--set", "flight.auto_start=false", "--log-file", str(log)],
                           cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -533,7 +533,7 @@ def test_the_fc_ground_socket_ignores_a_stranger(tmp_path):
 
 def test_up_names_the_part_that_stopped(tmp_path):
     out = tmp_path / "up"
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "up", "--out", str(out), "--udp", f"127.0.0.1:{free_port()}",
+    proc = subprocess.Popen([sys.executable, "-m", "quadsitl.tools.cli", "up", "--out", str(out), "--udp", f"127.0.0.1:{free_port()}",
                              "--tcp", f"127.0.0.1:{free_port(socket.SOCK_STREAM)}", "--vehicle-port", str(free_port())],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -7,7 +7,7 @@ import time
 import pytest
 
 from tests.procs import Part
-from tools.standin import StandInFc
+from quadsitl.tools.standin import StandInFc
 
 
 @pytest.fixture

@@ -13,8 +13,8 @@ import socket
 
 import pytest
 
-from common.mav import codec, mavlink
-from common.scenario import read_scenario
+from quadsitl.common.mav import codec, mavlink
+from quadsitl.common.scenario import read_scenario
 from tests.procs import Part
 from tests.px4_fc import FLAG_LOCKSTEP, MODE_ARMED, Px4RulesFc
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from fc.scheduler import DeadlineTicker, LockstepTicker, LoopStats
+from quadsitl.fc.scheduler import DeadlineTicker, LockstepTicker, LoopStats
 
 
 def test_lockstep_ticks_when_the_clock_crosses_the_next_tick():

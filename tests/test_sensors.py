@@ -4,12 +4,12 @@
 import numpy as np
 import pytest
 
-from common.fastmav import FastPacker, FastParser
-from plant.config import build_plant_config
-from plant.sensors import BaroSample, GpsSample, ImuSample, MagSample, OdometrySample, isa_altitude_m, isa_pressure_hpa
-from plant.sim import Simulator
-from common.vehicle import GRAVITY_M_S2, load_vehicle
-from plant.wire import WireEncoder
+from quadsitl.common.fastmav import FastPacker, FastParser
+from quadsitl.plant.config import build_plant_config
+from quadsitl.plant.sensors import BaroSample, GpsSample, ImuSample, MagSample, OdometrySample, isa_altitude_m, isa_pressure_hpa
+from quadsitl.plant.sim import Simulator
+from quadsitl.common.vehicle import GRAVITY_M_S2, load_vehicle
+from quadsitl.plant.wire import WireEncoder
 
 
 def sim_with(sensors: dict, seed=3, **plant):
@@ -122,7 +122,7 @@ def test_wire_encoding_round_trips_and_quantizes_gps():
 
 
 def test_rate_that_does_not_divide_physics_is_refused():
-    from common.config import ConfigError
+    from quadsitl.common.config import ConfigError
 
     with pytest.raises(ConfigError, match=r"sensors.imu.rate_hz: 300 Hz does not divide the physics rate 1000 Hz"):
         sim_with({"imu": {"rate_hz": 300}})
@@ -136,7 +136,7 @@ def test_noise_statistics_of_baro_mag_and_gps():
     assert p.std() == pytest.approx(0.01, rel=0.1)
     m = np.array([s.mag_frd_gauss for s in samples if isinstance(s, MagSample)])
     assert m.std(axis=0) == pytest.approx([0.0028] * 3, rel=0.1)
-    from common.geodesy import Home
+    from quadsitl.common.geodesy import Home
 
     g = [s for s in samples if isinstance(s, GpsSample)]
     ned = np.array([Home().to_ned(s.lat_deg, s.lon_deg, s.alt_m) for s in g])

@@ -9,9 +9,9 @@ import time
 
 import pytest
 
-from common.mav import codec, mavlink
-from fc.params import PARAMS
-from fc.services import decode_param, encode_param
+from quadsitl.common.mav import codec, mavlink
+from quadsitl.fc.params import PARAMS
+from quadsitl.fc.services import decode_param, encode_param
 from tests.procs import ROOT, Part
 
 
@@ -50,7 +50,7 @@ def flying(tmp_path):
     plant = Part("plant", "--link", "udpin:127.0.0.1:0", "--scenario", "paper-case1")
     params_file = tmp_path / "params.json"
     fc = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "fc", "--scenario", "paper-case1", "--sim-link",
+        [sys.executable, "-m", "quadsitl.tools.cli", "fc", "--scenario", "paper-case1", "--sim-link",
          f"udpout:127.0.0.1:{plant.port()}", "--gcs-link", f"udpout:127.0.0.1:{ground.port}",
          "--params-file", str(params_file)],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

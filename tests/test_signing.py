@@ -18,8 +18,8 @@ import time
 from collections import Counter
 
 
-from common.mav import codec, mavlink  # sets MAVLINK20 before pymavlink.mavutil is imported
-from common.signing import (BAD_SIGNATURE, OK, REPLAYED, UNSIGNED, Signing, key_from_passphrase,
+from quadsitl.common.mav import codec, mavlink  # sets MAVLINK20 before pymavlink.mavutil is imported
+from quadsitl.common.signing import (BAD_SIGNATURE, OK, REPLAYED, UNSIGNED, Signing, key_from_passphrase,
                             read_key_file, unix_to_timestamp)
 from pymavlink import mavutil
 from tests.procs import ROOT, MavProxy, Part, free_port
@@ -57,7 +57,7 @@ def test_the_key_is_the_passphrase_sha256_as_mavproxy_derives_it(tmp_path):
 
 
 def test_a_key_holders_wild_timestamps_never_make_our_signature_unpackable():
-    from common.signing import MAX_TIMESTAMP, frame_timestamp
+    from quadsitl.common.signing import MAX_TIMESTAMP, frame_timestamp
 
     hb = codec(1, 1).heartbeat_encode(2, 12, 0, 0, 3).pack(codec(1, 1))
     s = Signing(KEY)
@@ -358,7 +358,7 @@ def test_up_with_a_signing_key_obeys_only_signed_ground_messages(tmp_path):
     keyfile.write_text(PASS + "\n")
     gcs = SignedGround("udpin:127.0.0.1:0", KEY, link_id=1)
     out = tmp_path / "up"
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "up", "--out", str(out), "--udp", f"127.0.0.1:{gcs.port}",
+    proc = subprocess.Popen([sys.executable, "-m", "quadsitl.tools.cli", "up", "--out", str(out), "--udp", f"127.0.0.1:{gcs.port}",
                              "--tcp", f"127.0.0.1:{free_port(socket.SOCK_STREAM)}", "--vehicle-port", str(free_port()),
                              "--signing-key", str(keyfile)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -391,14 +391,14 @@ def test_up_with_a_signing_key_obeys_only_signed_ground_messages(tmp_path):
 
 
 def test_mavproxy_signing_module_talks_to_a_signed_vehicle_and_rotates_the_key(tmp_path):
-    from fc.params import PARAMS
+    from quadsitl.fc.params import PARAMS
 
     gcs_port = free_port()
     bridge_keyfile = tmp_path / "key.txt"
     bridge_keyfile.write_text(PASS + "\n")
     tcp_port = free_port(socket.SOCK_STREAM)
     out = tmp_path / "up"
-    up = subprocess.Popen([sys.executable, "-m", "tools.cli", "up", "--out", str(out), "--udp", f"127.0.0.1:{gcs_port}",
+    up = subprocess.Popen([sys.executable, "-m", "quadsitl.tools.cli", "up", "--out", str(out), "--udp", f"127.0.0.1:{gcs_port}",
                            "--tcp", f"127.0.0.1:{tcp_port}", "--vehicle-port", str(free_port()),
                            "--signing-key", str(bridge_keyfile)],
                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

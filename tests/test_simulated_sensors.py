@@ -9,10 +9,10 @@ import math
 
 import pytest
 
-from common.mav import mavlink as M
-from fc.params import ParameterStore
-from fc.simsensors import DETECT_S, SimulatedSensors, SimulatedSensorsConfig
-from common.geodesy import Origin
+from quadsitl.common.mav import mavlink as M
+from quadsitl.fc.params import ParameterStore
+from quadsitl.fc.simsensors import DETECT_S, SimulatedSensors, SimulatedSensorsConfig
+from quadsitl.common.geodesy import Origin
 from tests.station import Station
 
 NO_POSITION = ("plant.sensors.odometry.enabled=false", "plant.sensors.gps.enabled=false")
@@ -94,10 +94,10 @@ def _sim(param: str, mode: int, said: list, seed: int = 1) -> tuple:
 
 def test_a_plant_that_flags_a_sensor_but_sends_zeros_has_none():
     """Flag bits set, fields zero: not a reading (so it does not count as the plant's own either)."""
-    from common.mav import codec
-    from fc.core import make_flight_computer
-    from fc.wire import SimDecoder
-    from common.scenario import read_scenario
+    from quadsitl.common.mav import codec
+    from quadsitl.fc.core import make_flight_computer
+    from quadsitl.fc.wire import SimDecoder
+    from quadsitl.common.scenario import read_scenario
 
     fc = make_flight_computer(read_scenario("paper-case1", []))
     dec = SimDecoder(fc, fc.home)

@@ -1,8 +1,8 @@
 """Issue 11, item 6: MAVLink's standard modes protocol (AVAILABLE_MODES, CURRENT_MODE, DO_SET_STANDARD_MODE), as
 PX4 1.15 answers it and QGroundControl 4.4+ reads it; in-process, on the fc's ground link."""
 
-from common.mav import mavlink as M
-from fc.commander import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_TAKEOFF, PX4_POSCTL
+from quadsitl.common.mav import mavlink as M
+from quadsitl.fc.commander import PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_TAKEOFF, PX4_POSCTL
 from tests.station import Station
 
 

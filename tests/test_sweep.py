@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from tests.test_fly import SHORT
-from tools.metrics import load_floats
-from tools.sweep import Axis, overrides_for, read_rows, run_point, sweep
+from quadsitl.tools.metrics import load_floats
+from quadsitl.tools.sweep import Axis, overrides_for, read_rows, run_point, sweep
 
 pytest.importorskip("distributed")
 
@@ -47,6 +47,18 @@ def test_small_sweep_on_two_workers_with_a_failure_and_a_resume(tmp_path):
     assert len(bad) == 2 and all(r["status"] == "failed" and "SMC_RHO" in r["reason"] for r in bad)
     with (out / "results.csv").open() as f:
         assert len(list(csv.reader(f))) == 7  # one header
+    # `quadsitl report` rebuilds the heatmaps and summary.md from results.csv and sweep.json alone
+    from quadsitl.tools.report import report
+    from quadsitl.tools.runs import describe
+
+    summary = (out / "summary.md").read_text()
+    png.unlink()
+    (out / "summary.md").unlink()
+    printed = []
+    report(str(out), echo=printed.append)
+    assert (out / "summary.md").read_text() == summary and printed == [summary] and mpimg.imread(png).shape[0] > 100
+    info = describe(out)
+    assert info.kind == "sweep" and info.outcome == "6 of 6 points, 2 failed", info
 
 
 def test_the_same_seed_gives_the_same_row(tmp_path):
@@ -69,8 +81,8 @@ def test_the_same_seed_gives_the_same_row(tmp_path):
 
 def test_summary_and_figures_from_rows(tmp_path):
     """The report side alone, from rows as results.csv holds them (one axis: a line plot and a table)."""
-    from tools.sweep import SweepResult
-    from tools.sweep_report import heatmaps, write_summary
+    from quadsitl.tools.sweep import SweepResult
+    from quadsitl.tools.sweep_report import heatmaps, write_summary
 
     axis = Axis.parse("smc.rho=0.4,0.8,1.2")
     rows = [{"smc.rho": str(v), "seed": "0", "status": "ok", "reason": "", "tracking_rms_m": str(rms),
@@ -106,7 +118,7 @@ def test_in_process_and_process_isolation_give_the_same_rows(tmp_path):
 
 
 def test_a_point_past_its_timeout_is_a_row(tmp_path):
-    from tools.sweep import run_point_in_process
+    from quadsitl.tools.sweep import run_point_in_process
 
     row = run_point_in_process("paper-case1", ["smc.rho"], [1.2], 0, None, 0.05, [])
     assert row["status"] == "timeout" and "no landing after 0.05 s" in row["reason"]
@@ -115,7 +127,7 @@ def test_a_point_past_its_timeout_is_a_row(tmp_path):
 def test_the_deadline_stops_a_python_loop_and_is_cancelled_when_the_block_ends():
     import time
 
-    from tools.watchdog import PointTimeout, deadline
+    from quadsitl.tools.watchdog import PointTimeout, deadline
 
     with pytest.raises(PointTimeout):
         with deadline(0.2):
@@ -131,9 +143,9 @@ def test_the_deadline_ends_a_process_stuck_outside_python():
     import sys
 
     from tests.procs import ROOT
-    from tools.watchdog import WORKER_EXIT_CODE
+    from quadsitl.tools.watchdog import WORKER_EXIT_CODE
 
-    code = "import time\nfrom tools.watchdog import deadline\nwith deadline(0.2, 0.3):\n    time.sleep(30)\n"
+    code = "import time\nfrom quadsitl.tools.watchdog import deadline\nwith deadline(0.2, 0.3):\n    time.sleep(30)\n"
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=20)
     assert run.returncode == WORKER_EXIT_CODE and "ending this worker process" in run.stderr
 
@@ -144,7 +156,7 @@ def test_a_point_that_kills_its_worker_is_retried_once_then_a_row(tmp_path):
     import dask
     from distributed import Client, LocalCluster
 
-    from tools.sweep import Point, _columns, _run_points
+    from quadsitl.tools.sweep import Point, _columns, _run_points
 
     tries = tmp_path / "tries"
     tries.mkdir()

@@ -2,11 +2,11 @@
 
 import numpy as np
 
-from common.scenario import read_scenario
-from fc.scheduler import LockstepTicker
-from plant.app import build_simulator
+from quadsitl.common.scenario import read_scenario
+from quadsitl.fc.scheduler import LockstepTicker
+from quadsitl.plant.app import build_simulator
 from tests.test_fly import SHORT
-from tools.inprocess import InProcessFlight
+from quadsitl.tools.inprocess import InProcessFlight
 
 
 def _fly(*overrides, seed=2):

@@ -11,16 +11,16 @@ import sys
 import numpy as np
 import pytest
 
-from common.config import ConfigError
-from common.mav import mavlink
-from common.rotation import euler_from_quat
-from common.scenario import read_scenario
-from common.vehicle import BUILTIN_VEHICLES, load_vehicle
-from fc.core import make_flight_computer
-from fc.mixer import Mixer
+from quadsitl.common.config import ConfigError
+from quadsitl.common.mav import mavlink
+from quadsitl.common.rotation import euler_from_quat
+from quadsitl.common.scenario import read_scenario
+from quadsitl.common.vehicle import BUILTIN_VEHICLES, load_vehicle
+from quadsitl.fc.core import make_flight_computer
+from quadsitl.fc.mixer import Mixer
 from tests.procs import ROOT
 from tests.station import NAN7, Station
-from tools.inprocess import InProcessFlight
+from quadsitl.tools.inprocess import InProcessFlight
 
 # a short plan: climb to 2 m, hold 5 s, a 1 m cubic step, hold, land (no disturbance: the model is on trial)
 HOVER = ["plant.disturbances=[]", "flight.altitude_m=2", "flight.takeoff_duration_s=3", "flight.hold_before_s=5",
@@ -122,7 +122,7 @@ def test_a_bad_vehicle_file_is_refused_with_the_key_the_file_and_the_reason(tmp_
 
 def test_quadsitl_fc_refuses_a_bad_vehicle_before_it_connects():
     # the sim link names a TCP port nobody listens on: the refusal must come first, with its key
-    res = subprocess.run([sys.executable, "-m", "tools.cli", "fc", "--scenario", "paper-case1", "--vehicle", "nope",
+    res = subprocess.run([sys.executable, "-m", "quadsitl.tools.cli", "fc", "--scenario", "paper-case1", "--vehicle", "nope",
                           "--sim-link", "tcp:127.0.0.1:9"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
     assert "--vehicle: 'nope': no such file and not a shipped vehicle" in res.stderr

@@ -41,7 +41,7 @@ _points = _whole("--points", 0, 100_000)  # 0: the throughput bench
 
 def bench_scenario() -> dict:
     """The paper-case1 plant section: default sensors, the paper disturbance (and it costs what it costs)."""
-    from common.scenario import read_scenario
+    from quadsitl.common.scenario import read_scenario
 
     return read_scenario("paper-case1")
 
@@ -55,10 +55,10 @@ def _peak_rss_mb(pid: int) -> float:
 
 
 def bench_plant(seconds: float) -> None:
-    from plant.app import build_simulator
-    from plant.wire import WireEncoder
-    from common.fastmav import FastPacker
-    from tools.standin import StandInFc
+    from quadsitl.plant.app import build_simulator
+    from quadsitl.plant.wire import WireEncoder
+    from quadsitl.common.fastmav import FastPacker
+    from quadsitl.tools.standin import StandInFc
 
     scenario = bench_scenario()
     scenario.setdefault("plant", {})["initial"] = {"position_ned_m": [0.0, 0.0, -1000.0]}  # airborne throughout
@@ -95,10 +95,9 @@ def bench_plant(seconds: float) -> None:
 
     # the plant as its own process, in lockstep against a stand-in fc over UDP
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "plant", "--scenario", "paper-case1", "--link", "udpin:127.0.0.1:0",
+        [sys.executable, "-m", "quadsitl.tools.cli", "plant", "--scenario", "paper-case1", "--link", "udpin:127.0.0.1:0",
          "--seed", "1"],
         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
     )
     try:
         line = proc.stdout.readline()
@@ -160,7 +159,7 @@ def bench_fly_in_process(runs: int) -> None:
     import statistics
     import tempfile
 
-    from tools.fly import flight_metrics, fly
+    from quadsitl.tools.fly import flight_metrics, fly
 
     for label, once in (
         ("fly --in-process (captures written)", lambda tmp: fly("paper-case1", tmp, seed=0, figures=False, mcap=False,
@@ -181,7 +180,7 @@ def bench_fly_in_process(runs: int) -> None:
 def _fly_factors(runs: int, label: str) -> tuple[list[float], dict]:
     import tempfile
 
-    from tools.fly import fly
+    from quadsitl.tools.fly import fly
 
     factors, w = [], {}
     for i in range(max(1, runs)):
@@ -199,7 +198,7 @@ def bench_sweep(workers: int = 2) -> None:
     isolation in the same run; cluster start-up included, as a user waits for it."""
     import tempfile
 
-    from tools.sweep import Axis, sweep
+    from quadsitl.tools.sweep import Axis, sweep
 
     short = ["flight.trajectory.type=cubic", "flight.trajectory.duration_s=15", "flight.trajectory.to_ned_m=[20, 5, 0]",
              "flight.takeoff_duration_s=3", "flight.hold_before_s=1", "flight.hold_after_s=1", "flight.land_duration_s=3"]
@@ -222,7 +221,7 @@ def bench_sweep_memory(points: int, workers: int = 2) -> None:
     it stays flat (rows streamed to CSV, results released, a bounded window of points submitted)."""
     import tempfile
 
-    from tools.sweep import Axis, sweep
+    from quadsitl.tools.sweep import Axis, sweep
 
     tiny = ["flight.trajectory.type=cubic", "flight.trajectory.duration_s=1", "flight.trajectory.to_ned_m=[0.5, 0, 0]",
             "flight.takeoff_duration_s=1", "flight.hold_before_s=0", "flight.hold_after_s=0", "flight.land_duration_s=1",
@@ -266,7 +265,7 @@ def bench_fuzz(count: int) -> int:
     """`count` fuzzed packets on each link, each target started by the fuzzer (tools/fuzz.py --start): the
     ground link over UDP and over TCP (every kind of input), both with only invalid input (the hover must
     hold), and the sim link toward the fc and toward the plant. One line per target."""
-    from tools import fuzz
+    from quadsitl.tools import fuzz
 
     parser = argparse.ArgumentParser()
     fuzz.add_arguments(parser)
@@ -315,7 +314,7 @@ def main(args: argparse.Namespace) -> int:
         else:
             bench_fly(args.runs, args.busy)
     elif args.what == "loop":
-        from tools.benchloop import bench_loop
+        from quadsitl.tools.benchloop import bench_loop
 
         return bench_loop()
     elif args.what == "sweep":
@@ -326,7 +325,7 @@ def main(args: argparse.Namespace) -> int:
     elif args.what == "fuzz":
         return bench_fuzz(args.count)
     elif args.what == "moves":
-        from tools.benchmoves import bench_moves
+        from quadsitl.tools.benchmoves import bench_moves
 
         bench_moves()
     return 0

@@ -19,12 +19,11 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
-from common.mav import mavlink
-from tools.groundclient import GroundClient
+from quadsitl.common.mav import mavlink
+from quadsitl.tools.groundclient import GroundClient
 
 PHASE_S = 12.0  # > the fc's 10 s statistics window
 
@@ -59,13 +58,12 @@ def _loop_p99(client: GroundClient, seconds: float, others: list[GroundClient] =
 
 
 def bench_loop() -> int:
-    root = Path(__file__).resolve().parents[1]
     qgc_port, sdk_port, tcp_port = _free(), _free(), _free(socket.SOCK_STREAM)
     with tempfile.TemporaryDirectory() as tmp:
         up = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", "up", "--udp", f"127.0.0.1:{qgc_port}", "--udp", f"127.0.0.1:{sdk_port}",
+            [sys.executable, "-m", "quadsitl.tools.cli", "up", "--udp", f"127.0.0.1:{qgc_port}", "--udp", f"127.0.0.1:{sdk_port}",
              "--tcp", f"127.0.0.1:{tcp_port}", "--vehicle-port", str(_free()), "--out", tmp],
-            cwd=root, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         try:
             if "quadsitl up: vehicle" not in up.stdout.readline():
                 print("bench loop: quadsitl up did not start", file=sys.stderr)

@@ -12,8 +12,8 @@ from __future__ import annotations
 import math
 from typing import Callable
 
-from common.mav import mavlink as M
-from tools.inprocess import NAN7, Station
+from quadsitl.common.mav import mavlink as M
+from quadsitl.tools.inprocess import NAN7, Station
 
 SETTLE_S = 2.0
 VEL_MASK = 0x0DC7  # SET_POSITION_TARGET_LOCAL_NED: velocity only (and yaw)

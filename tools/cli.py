@@ -7,10 +7,10 @@ import sys
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from fc import app as fc_app
-    from gcs_bridge import app as bridge_app
-    from plant import app as plant_app
-    from tools import bench, fly, fuzz, logcmd, send_trajectory, sweep, up
+    from quadsitl.fc import app as fc_app
+    from quadsitl.gcs_bridge import app as bridge_app
+    from quadsitl.plant import app as plant_app
+    from quadsitl.tools import bench, fly, fuzz, logcmd, report, runs, send_trajectory, sweep, up
 
     parser = argparse.ArgumentParser(prog="quadsitl", description="Quadrotor SITL: plant, fc, ground bridge and tools")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -22,6 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("bridge", bridge_app, "route the fc's ground link to QGroundControl, MAVSDK and MAVProxy endpoints"),
         ("send-trajectory", send_trajectory, "stream the paper's r(t) to a flying vehicle as offboard setpoints"),
         ("sweep", sweep, "fly a grid of lockstep runs on Dask: results.csv, heatmaps, summary.md"),
+        ("runs", runs, "list the runs under ./runs ($QUADSITL_RUNS): scenario, date, outcome, headline figures"),
+        ("report", report, "re-print a run's summary and regenerate its figures"),
         ("mcap", logcmd, "rebuild a run's flight.mcap from its captures (after a crash)"),
         ("fuzz", fuzz, "send hostile input to a ground or sim link (loopback only) and report what it did"),
         ("bench", bench, "print speed and memory figures"),

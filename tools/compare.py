@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.sweep import METRIC_COLUMNS, Axis, SweepResult, sweep
-from tools.sweep_report import TRACKS_M, boundary, draw_grid, grid, rms_norm, slug
+from quadsitl.tools.sweep import METRIC_COLUMNS, Axis, SweepResult, sweep
+from quadsitl.tools.sweep_report import TRACKS_M, boundary, draw_grid, grid, rms_norm, slug
 
 KEY = "fc.controller"
 
@@ -69,7 +69,7 @@ def side_by_side(results: dict[str, SweepResult], axes: list[Axis], out: Path) -
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tools.figures import save_figure
+    from quadsitl.tools.figures import save_figure
 
     files = []
     for i, j in itertools.combinations(range(len(axes)), 2):

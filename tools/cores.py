@@ -59,7 +59,7 @@ class CoreShare:
     @classmethod
     def start(cls, pids: list[int]) -> "CoreShare | None":
         """A watcher, or None where there is nothing to share (one core, no /proc, or no polling to stop)."""
-        from common.runtime import spin_seconds
+        from quadsitl.common.runtime import spin_seconds
 
         if os.environ.get("QUADSITL_SHARE_CORES", "1") == "0" or spin_seconds() <= 0.0:
             return None

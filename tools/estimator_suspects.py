@@ -1,4 +1,4 @@
-"""Issue 13's estimator suspects, each switched alone: `python -m tools.estimator_suspects [--seeds 0,1,2,3,4]`.
+"""Issue 13's estimator suspects, each switched alone: `python -m quadsitl.tools.estimator_suspects [--seeds 0,1,2,3,4]`.
 
 Each variant patches one method of fc.estimator.Estimator in this process only (a measurement, not a
 mode anyone flies), flies paper-case1 in-process per seed (tools/fly.py flight_metrics) and prints the
@@ -12,8 +12,8 @@ import dataclasses
 import math
 from typing import Callable
 
-import fc.estimator as est
-from common.rotation import quat_multiply, quat_normalize, rotate_body_to_ned
+import quadsitl.fc.estimator as est
+from quadsitl.common.rotation import quat_multiply, quat_normalize, rotate_body_to_ned
 
 _on_pose, _fuse, _on_imu, _init = est.Estimator.on_pose, est.Estimator._fuse, est.Estimator.on_imu, est.Estimator.__init__
 
@@ -87,9 +87,9 @@ VARIANTS: dict[str, tuple[dict[str, Callable], list[str]]] = {
 
 
 def main(argv: list[str] | None = None) -> None:
-    from tools.fly import flight_metrics
+    from quadsitl.tools.fly import flight_metrics
 
-    p = argparse.ArgumentParser(prog="python -m tools.estimator_suspects", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m quadsitl.tools.estimator_suspects", description=__doc__.splitlines()[0])
     p.add_argument("--seeds", default="0,1,2,3,4")
     p.add_argument("--scenario", default="paper-case1")
     a = p.parse_args(argv)

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tools.metrics import Series, joined  # noqa: E402
+from quadsitl.tools.metrics import Series, joined  # noqa: E402
 
 
 def save_figure(fig, path: Path, dpi: float | None = 110) -> Path:

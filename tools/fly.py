@@ -24,11 +24,11 @@ from pathlib import Path
 
 import yaml
 
-from common.config import ConfigError
-from common.scenario import read_scenario
-from tools.foxglove_live import LiveViewError, port_arg
+from quadsitl.common.config import ConfigError
+from quadsitl.common.scenario import read_scenario
+from quadsitl.tools.foxglove_live import LiveViewError, port_arg
+from quadsitl.tools.runs import new_run_dir
 
-ROOT = Path(__file__).resolve().parents[1]
 log = logging.getLogger("quadsitl.fly")
 
 
@@ -78,9 +78,9 @@ def reconcile_rates(scenario: dict) -> None:
 
 def validate(scenario: dict) -> tuple[float, float, str]:
     """Build every part's config (raising ConfigError on the first bad key); (L, rho, gain check line)."""
-    from common.vehicle import load_vehicle
-    from fc.core import make_flight_computer
-    from plant.config import build_plant_config
+    from quadsitl.common.vehicle import load_vehicle
+    from quadsitl.fc.core import make_flight_computer
+    from quadsitl.plant.config import build_plant_config
 
     reconcile_rates(scenario)
     plant = build_plant_config(scenario.get("plant"))
@@ -152,8 +152,8 @@ def _die_with_parent() -> None:
 def _start(args: list[str], log: Path) -> subprocess.Popen:
     with open(log, "w") as err:  # the child keeps its own copy of the descriptor
         return subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", *args],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True,
+            [sys.executable, "-m", "quadsitl.tools.cli", *args],
+            stdout=subprocess.PIPE, stderr=err, text=True,  # in the caller's folder: its relative paths hold
             env={**os.environ, "PYTHONUNBUFFERED": "1"}, preexec_fn=_die_with_parent,
         )
 
@@ -215,7 +215,7 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     `in_process`: the same plant and fc in this process, over the in-memory link (tools/inprocess.py);
     the same outputs and, for the same scenario and seed, the same ground truth. Lockstep only.
     """
-    from tools.metrics import load_floats, write_metrics
+    from quadsitl.tools.metrics import load_floats, write_metrics
 
     if in_process and realtime:
         raise ConfigError("--in-process flies lockstep only: realtime (and ground stations) need the two processes")
@@ -224,31 +224,36 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     scenario = read_scenario(scenario_arg, list(overrides))
     bound_L, rho, gain_line = validate(scenario)
     name = scenario.get("name", "scenario")
-    out = Path(out) if out else Path.cwd() / "runs" / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    out.mkdir(parents=True, exist_ok=True)
-    scenario_file = out / "scenario.yaml"
-    scenario_file.write_text(yaml.safe_dump(scenario, sort_keys=False))
-    echo(f"flying {name} (seed {seed}, {'realtime' if realtime else 'lockstep'}"
-         f"{', in one process' if in_process else ''}) -> {out}")
-    if "NOT Hurwitz" in gain_line:
-        echo(f"warning: {gain_line}: motion on s = 0 diverges")
-
-    from tools.recorder import McapRecorder
-
-    # the MCAP is opened at once (a killed run leaves a readable start; `quadsitl mcap` rebuilds the rest)
-    live = None
+    out = Path(out).resolve() if out else new_run_dir(name)
+    live = None  # the live view's port is taken (or refused) before the run folder is made
     if foxglove_port is not None:
-        from tools.foxglove_live import FoxgloveLive
+        from quadsitl.tools.foxglove_live import FoxgloveLive
 
         try:
             live = FoxgloveLive(port=foxglove_port)
         except LiveViewError as exc:
             raise ConfigError(str(exc)) from None
         echo(f"Foxglove live view on ws://127.0.0.1:{live.port}")
+    scenario_file = out / "scenario.yaml"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        scenario_file.write_text(yaml.safe_dump(scenario, sort_keys=False))
+    except OSError:
+        if live is not None:
+            live.close()
+        raise
+    echo(f"flying {name} (seed {seed}, {'realtime' if realtime else 'lockstep'}"
+         f"{', in one process' if in_process else ''}) -> {out}")
+    if "NOT Hurwitz" in gain_line:
+        echo(f"warning: {gain_line}: motion on s = 0 diverges")
+
+    from quadsitl.tools.recorder import McapRecorder
+
+    # the MCAP is opened at once (a killed run leaves a readable start; `quadsitl mcap` rebuilds the rest)
     recorder = McapRecorder(out / "flight.mcap", [out / "plant.cap", out / "fc.cap"], live=live)
     try:
         if in_process:
-            from common.capture import CaptureWriter
+            from quadsitl.common.capture import CaptureWriter
 
             flown = _fly_in_process(read_scenario(str(scenario_file), []), out, seed, timeout_s, echo,
                                     (CaptureWriter(out / "plant.cap"), CaptureWriter(out / "fc.cap")))
@@ -268,10 +273,11 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     loop = load_floats(out / "fc.cap", "fc/loop")
     metrics = _metrics(truth, internals, loop, bound_L, rho, scenario, seed, realtime, gain_line, flown)
     wall = metrics["wall"]
+    metrics["outcome"] = _outcome(flown, metrics)
     write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
     files = []
     if figures and truth.t_us.size and internals.t_us.size:
-        from tools.figures import make_figures
+        from quadsitl.tools.figures import make_figures
 
         files = make_figures(truth, internals, out, name, bound_L)
     rc = 130 if flown.interrupted else (0 if flown.fc_rc == 0 and flown.plant_rc == 0 and not flown.timed_out else 1)
@@ -282,6 +288,17 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
     echo(summary(metrics, out, len(files), recorder.messages))
     return FlightRun(out, metrics, gain_line, rc, flown)
+
+
+def _outcome(flown: Flown, metrics: dict) -> str:
+    """metrics.json's one-word account, as `quadsitl runs` lists it."""
+    if flown.interrupted:
+        return "interrupted"
+    if flown.timed_out:
+        return "timed out"
+    if flown.fc_rc != 0 or flown.plant_rc != 0:
+        return "a part failed"
+    return "diverged" if metrics["diverged"] else "ok"
 
 
 def _record(recorder, mcap: bool, echo) -> None:
@@ -297,7 +314,7 @@ def _record(recorder, mcap: bool, echo) -> None:
 def _write_tlog(out: Path, flown, echo) -> None:
     """flight.tlog: the sim link both ways, as the plant heard and sent it (`fly` has no ground link; this is
     what MAVExplorer and MAVProxy's replay can show of a run), stamped from the run's wall-clock start."""
-    from common.tlog import captures_to_tlog
+    from quadsitl.common.tlog import captures_to_tlog
 
     try:
         n = captures_to_tlog([out / "plant.cap"], out / "flight.tlog", "sim/", time.time() - (time.monotonic() - flown.start))
@@ -312,7 +329,7 @@ def _fly_processes(scenario_file: Path, out: Path, seed: int, realtime: bool, ti
                    recorder) -> Flown:
     """`quadsitl plant` and `quadsitl fc` as processes over UDP, each capturing what it sees, until the fc exits;
     in realtime `recorder` follows the captures live."""
-    from tools.cores import CoreShare
+    from quadsitl.tools.cores import CoreShare
 
     clock = ["--realtime"] if realtime else []
     plant = _start(["plant", "--scenario", str(scenario_file), "--link", "udpin:127.0.0.1:0", "--seed", str(seed),
@@ -382,7 +399,7 @@ def _fly_in_process(scenario: dict, out: Path | None, seed: int, timeout_s: floa
     fc's); their log in out/flight.log (with no `out`, in the caller's log only)."""
     import resource
 
-    from tools.inprocess import InProcessFlight
+    from quadsitl.tools.inprocess import InProcessFlight
 
     root = logging.getLogger("quadsitl")
     handler, quiet = None, []
@@ -431,8 +448,8 @@ def flight_metrics(scenario_arg: str, overrides: list[str] = (), seed: int = 0,
                    timeout_s: float = 900.0) -> tuple[dict, Flown]:
     """An in-process lockstep flight that writes nothing: metrics.json's content from the flight's own
     arrays (common/capture.py FloatCapture), and how it ended. For sweep points; ConfigError as `fly`."""
-    from common.capture import FloatCapture
-    from tools.metrics import memory_floats
+    from quadsitl.common.capture import FloatCapture
+    from quadsitl.tools.metrics import memory_floats
 
     scenario = read_scenario(scenario_arg, list(overrides))
     bound_L, rho, gain_line = validate(scenario)
@@ -447,7 +464,7 @@ def flight_metrics(scenario_arg: str, overrides: list[str] = (), seed: int = 0,
 def _metrics(truth, internals, loop, bound_L: float, rho: float, scenario: dict, seed: int, realtime: bool,
              gain_line: str, flown: Flown) -> dict:
     """metrics.json's content: tools/metrics.py's figures, what was flown, and the wall-clock account."""
-    from tools.metrics import compute_metrics
+    from quadsitl.tools.metrics import compute_metrics
 
     metrics = compute_metrics(truth, internals, loop, bound_L, rho)
     metrics["scenario"] = scenario.get("name", "scenario")
@@ -503,7 +520,7 @@ def summary(m: dict, out: Path, n_figures: int, n_messages: int) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from common.runtime import setup_logging
+    from quadsitl.common.runtime import setup_logging
 
     setup_logging("fly")
     try:

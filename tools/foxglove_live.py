@@ -23,7 +23,8 @@ def port_arg(text: str) -> int:
     try:
         port = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r} (a scenario goes before --foxglove, "
+                                         f"as in `quadsitl up {text} --foxglove` or `quadsitl fly {text} --realtime --foxglove`)") from None
     if not 1 <= port <= 65535:
         raise argparse.ArgumentTypeError(f"a port is 1..65535, got {port}")
     return port

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from typing import Callable, NamedTuple
 
-from common.rotation import quat_from_euler, quat_multiply
+from quadsitl.common.rotation import quat_from_euler, quat_multiply
 
 WORLD = "world"
 NAN = math.nan  # a field the capture lacks (an older or partial one): that message is left out

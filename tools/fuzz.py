@@ -57,9 +57,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from common.fastmav import FastParser, Lazy, is_bad, is_unknown
-from common.fastmav import _crc  # the CRC routine every part uses (fastcrc, or pymavlink's fallback)
-from common.mav import codec, mavlink
+from quadsitl.common.fastmav import FastParser, Lazy, is_bad, is_unknown
+from quadsitl.common.fastmav import _crc  # the CRC routine every part uses (fastcrc, or pymavlink's fallback)
+from quadsitl.common.mav import codec, mavlink
 
 ROOT = Path(__file__).resolve().parents[1]
 NAN, INF = math.nan, math.inf
@@ -229,7 +229,7 @@ def registered_commands() -> list[int]:
 
 def _px4_modes() -> list[int]:
     try:
-        from fc.commander import MODE_OF_CUSTOM
+        from quadsitl.fc.commander import MODE_OF_CUSTOM
 
         return sorted(MODE_OF_CUSTOM)
     except Exception:  # noqa: BLE001 - the fuzzer must run whatever state the fc package is in
@@ -238,7 +238,7 @@ def _px4_modes() -> list[int]:
 
 def _param_names() -> list[tuple[str, str, float, float]]:
     try:
-        from fc.params import PARAMS
+        from quadsitl.fc.params import PARAMS
 
         return [(p.name, p.kind, p.lo, p.hi) for p in PARAMS]
     except Exception:  # noqa: BLE001
@@ -962,7 +962,7 @@ class Monitor:
     while the flood lasts, a cheap watch of the vehicle's LOCAL_POSITION_NED and HEARTBEAT."""
 
     def __init__(self, url: str) -> None:
-        from tools.groundclient import GroundClient
+        from quadsitl.tools.groundclient import GroundClient
 
         self.client = GroundClient(url, MONITOR_SYSTEM, MONITOR_COMPONENT)
         self.url = url
@@ -1100,7 +1100,7 @@ class Monitor:
 def truth_drift(plant_capture: Path, start_ms: int, end_ms: int) -> dict | None:
     """How far the vehicle really moved (the plant's ground truth, not the fc's estimate) between two
     times of the fc's clock, which is the plant's simulation time; None without truth in that span."""
-    from common.capture import CaptureReader
+    from quadsitl.common.capture import CaptureReader
 
     if not plant_capture.exists():
         return None
@@ -1161,13 +1161,13 @@ class Part:
 
 
 def _start_part(name: str, args: list[str], log: Path) -> Part:
-    from tools.fly import _start
+    from quadsitl.tools.fly import _start
 
     return Part(name, _start(args, log), log)
 
 
 def _stop_parts(parts: list[Part], timeout_s: float = 120.0) -> dict:
-    from tools.fly import _stop
+    from quadsitl.tools.fly import _stop
 
     out = {}
     for p in reversed(parts):
@@ -1184,7 +1184,7 @@ def _stop_parts(parts: list[Part], timeout_s: float = 120.0) -> dict:
 
 
 def _first_line(part: Part, timeout_s: float) -> str:
-    from tools.fly import _first_line as first
+    from quadsitl.tools.fly import _first_line as first
 
     return first(part.proc, timeout_s)
 
@@ -1192,8 +1192,8 @@ def _first_line(part: Part, timeout_s: float) -> str:
 def _scenario_file(run_dir: Path, scenario: str, overrides: list[str]) -> tuple[Path, dict]:
     import yaml
 
-    from common.scenario import read_scenario
-    from tools.fly import validate
+    from quadsitl.common.scenario import read_scenario
+    from quadsitl.tools.fly import validate
 
     data = read_scenario(scenario, list(overrides))
     validate(data)
@@ -1244,7 +1244,7 @@ def run_ground(args: argparse.Namespace, run_dir: Path | None, parts: list[Part]
     answers = AnswerCounter()
     monitor = None
     links: list = []
-    from tools.groundclient import GroundClientError
+    from quadsitl.tools.groundclient import GroundClientError
 
     try:
         if monitor_url and monitor_url != "none":
@@ -1332,10 +1332,10 @@ class SimFcPlant:
     them, every answer parsed by FastParser (so no answer can raise)."""
 
     def __init__(self, scenario: dict, seed: int, host: str, port: int) -> None:
-        from common.fastmav import FastPacker
-        from common.mav import PLANT_COMPONENT, PLANT_SYSTEM
-        from plant.app import build_simulator
-        from plant.wire import WireEncoder
+        from quadsitl.common.fastmav import FastPacker
+        from quadsitl.common.mav import PLANT_COMPONENT, PLANT_SYSTEM
+        from quadsitl.plant.app import build_simulator
+        from quadsitl.plant.wire import WireEncoder
 
         self.sim = build_simulator(None, scenario, seed)
         self.enc = WireEncoder(FastPacker(PLANT_SYSTEM, PLANT_COMPONENT), self.sim.cfg.home)
@@ -1424,7 +1424,7 @@ class SimFcPlant:
 
     def wait_answer(self, timeout_s: float, alive: Callable[[], bool]) -> bool:
         """Lockstep: wait for the controls of this frame (re-sending its marker every 0.5 s), then step."""
-        from plant.sim import clamp_controls
+        from quadsitl.plant.sim import clamp_controls
 
         sim = self.sim
         t = sim.time_us
@@ -1481,7 +1481,7 @@ def run_sim_fc(args: argparse.Namespace, run_dir: Path | None, parts: list[Part]
     if args.start:
         scen_path, scenario = _scenario_file(run_dir, args.scenario, args.set)
     else:
-        from common.scenario import read_scenario
+        from quadsitl.common.scenario import read_scenario
 
         scenario = read_scenario(args.scenario, list(args.set))
     plant = SimFcPlant(scenario, args.seed, host, port)

@@ -11,8 +11,8 @@ import math
 import time
 from typing import Callable
 
-from common.mav import codec, mavlink
-from common.transport import Link
+from quadsitl.common.mav import codec, mavlink
+from quadsitl.common.transport import Link
 
 
 class GroundClientError(RuntimeError):
@@ -119,7 +119,7 @@ class GroundClient:
 
     def take_off(self, altitude_m: float, timeout_s: float = 60.0) -> None:
         """Arm, take off to `altitude_m` (through MIS_TAKEOFF_ALT, as MAVSDK does) and wait for Hold there."""
-        from fc.commander import PX4_AUTO_LOITER
+        from quadsitl.fc.commander import PX4_AUTO_LOITER
 
         self.set_param("MIS_TAKEOFF_ALT", altitude_m)
         self.require(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")

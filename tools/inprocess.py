@@ -11,14 +11,14 @@ import math
 import time
 from dataclasses import dataclass
 
-from common.mav import codec, mavlink
-from common.scenario import read_scenario
-from common.transport import MemoryLink
-from fc.core import make_flight_computer
-from fc.scheduler import LockstepTicker
-from fc.server import FcServer
-from plant.app import build_simulator
-from plant.server import PlantServer
+from quadsitl.common.mav import codec, mavlink
+from quadsitl.common.scenario import read_scenario
+from quadsitl.common.transport import MemoryLink
+from quadsitl.fc.core import make_flight_computer
+from quadsitl.fc.scheduler import LockstepTicker
+from quadsitl.fc.server import FcServer
+from quadsitl.plant.app import build_simulator
+from quadsitl.plant.server import PlantServer
 
 
 @dataclass

@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from tools.recorder import McapRecorder
+from quadsitl.tools.recorder import McapRecorder
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.capture import CaptureReader
+from quadsitl.common.capture import CaptureReader
 
 SKIP_FIRST_S = 10.0  # the transient window: the paper's figures settle within the first seconds
 DIVERGED_M = 1.0

@@ -25,9 +25,9 @@ from typing import Iterator
 
 from mcap.writer import CompressionType, Writer
 
-from common.capture import CaptureReader, Channel
-from common.fastmav import FastParser, is_bad, is_unknown
-from common.mav import mavlink
+from quadsitl.common.capture import CaptureReader, Channel
+from quadsitl.common.fastmav import FastParser, is_bad, is_unknown
+from quadsitl.common.mav import mavlink
 
 _NUMBER = ["number", "null"]  # null: a non-finite float
 _JSON_TYPES = {
@@ -99,7 +99,7 @@ class McapRecorder:
         self._channel_info: dict[int, tuple[str, str, str, bytes]] = {}  # cid -> topic, encoding, schema name, schema
         self.view = None
         if foxglove:
-            from tools.foxglove_view import FoxgloveView
+            from quadsitl.tools.foxglove_view import FoxgloveView
 
             self.view = FoxgloveView(self._foxglove)
 

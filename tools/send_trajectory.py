@@ -19,10 +19,10 @@ import time
 
 import numpy as np
 
-from common.mav import mavlink
-from fc.commander import PX4_AUTO_LOITER, PX4_OFFBOARD
-from fc.trajectory import Cubic, PAPER_T_S
-from tools.groundclient import GroundClient, GroundClientError
+from quadsitl.common.mav import mavlink
+from quadsitl.fc.commander import PX4_AUTO_LOITER, PX4_OFFBOARD
+from quadsitl.fc.trajectory import Cubic, PAPER_T_S
+from quadsitl.tools.groundclient import GroundClient, GroundClientError
 
 TRAJECTORY_MASK = 0x0800  # use position, velocity, acceleration and yaw; ignore yaw rate
 AXES = {"paper": (1.0, 0.0, 0.0), "paper_xy": (1.0, 1.0, 0.0)}

@@ -10,7 +10,7 @@ import select
 import socket
 import time
 
-from common.mav import FC_COMPONENT, FC_SYSTEM, codec, mavlink
+from quadsitl.common.mav import FC_COMPONENT, FC_SYSTEM, codec, mavlink
 
 
 class StandInFc:

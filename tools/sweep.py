@@ -32,10 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.metrics import read_metrics
-from tools.sweep_report import heatmaps, write_summary
+from quadsitl.tools.metrics import read_metrics
+from quadsitl.tools.sweep_report import heatmaps, write_summary
+from quadsitl.tools.runs import new_run_dir
 
-ROOT = Path(__file__).resolve().parents[1]
 ALIASES = {
     "smc.rho": ["fc.params.SMC_RHO={v}"], "smc.phi": ["fc.params.SMC_PHI={v}"],
     "smc.switch": ["fc.params.SMC_SWITCH={v}"], "smc.k1": ["fc.params.SMC_K1={v}"],
@@ -116,14 +116,14 @@ def run_point(scenario: str, keys: list[str], values: list[float], seed: int, ou
 
     `--isolation process`: a point that crashes or hangs the interpreter costs only its subprocess.
     """
-    cmd = [sys.executable, "-m", "tools.cli", "fly", scenario, "--out", out_dir, "--seed", str(seed), "--no-figures", "--no-mcap",
+    cmd = [sys.executable, "-m", "quadsitl.tools.cli", "fly", scenario, "--out", out_dir, "--seed", str(seed), "--no-figures", "--no-mcap",
            "--timeout", str(timeout_s), *sum((["--set", s] for s in _sets(keys, values, extra)), [])]
     row: dict = {k: v for k, v in zip(keys, values)}
     row.update(seed=seed, status="ok", reason="")
     start = time.monotonic()
     try:
         env = {**os.environ, "QUADSITL_SPIN_S": "0"}  # no busy polling: parallel flights share the cores
-        run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s + 60.0, env=env)
+        run = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s + 60.0, env=env)
     except subprocess.TimeoutExpired:
         row.update(status="timeout", reason=f"no result after {timeout_s + 60:g} s of wall time")
         return row
@@ -147,9 +147,9 @@ def run_point_in_process(scenario: str, keys: list[str], values: list[float], se
     that raises is a failed row with the reason; one that runs past `timeout_s` is stopped (tools/watchdog.py)
     and is a timeout row; one stuck where Python cannot stop it ends its worker, which Dask retries once.
     """
-    from common.config import ConfigError
-    from tools.fly import fly, flight_metrics
-    from tools.watchdog import PointTimeout, deadline
+    from quadsitl.common.config import ConfigError
+    from quadsitl.tools.fly import fly, flight_metrics
+    from quadsitl.tools.watchdog import PointTimeout, deadline
 
     row: dict = {k: v for k, v in zip(keys, values)}
     row.update(seed=seed, status="ok", reason="")
@@ -332,11 +332,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from common.config import ConfigError
-    from common.scenario import read_scenario
+    from quadsitl.common.config import ConfigError
+    from quadsitl.common.scenario import read_scenario
 
-    from fc.controllers import controller_class
-    from tools.compare import compare, controller_axis
+    from quadsitl.fc.controllers import controller_class
+    from quadsitl.tools.compare import compare, controller_axis
 
     try:
         controllers, vary = controller_axis(args.vary)
@@ -352,7 +352,7 @@ def main(args: argparse.Namespace) -> int:
     except (ValueError, ConfigError) as exc:
         print(f"quadsitl sweep: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else Path.cwd() / "runs" / f"sweep-{Path(args.scenario).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = Path(args.out).resolve() if args.out else new_run_dir(f"sweep-{Path(args.scenario).stem}")
 
     def bar(done: int, total: int, failed: int, elapsed: float, running: int) -> None:
         eta = elapsed / done * (total - done) if done else float("nan")

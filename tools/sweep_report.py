@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from tools.sweep import Axis, SweepResult
+    from quadsitl.tools.sweep import Axis, SweepResult
 
 
 def grid(result: SweepResult, axes: list[Axis], i: int, j: int):
@@ -47,7 +47,7 @@ def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tools.figures import save_figure
+    from quadsitl.tools.figures import save_figure
 
     files = []
     for i in range(len(axes)) if len(axes) == 1 else ():  # one key: RMS against it

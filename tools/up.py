@@ -17,11 +17,12 @@ import sys
 import time
 from pathlib import Path
 
-from common.config import ConfigError
-from common.scenario import read_scenario
-from common.signing import SigningError, read_key_file
-from tools.fly import FlightError, _first_line, _hold_interrupts, _raise_interrupt, _start, _stop, validate
-from tools.foxglove_live import LiveViewError, port_arg
+from quadsitl.common.config import ConfigError
+from quadsitl.common.scenario import read_scenario
+from quadsitl.common.signing import SigningError, read_key_file
+from quadsitl.tools.fly import FlightError, _first_line, _hold_interrupts, _raise_interrupt, _start, _stop, validate
+from quadsitl.tools.foxglove_live import LiveViewError, port_arg
+from quadsitl.tools.runs import new_run_dir
 
 VEHICLE_PORT = 14580
 
@@ -44,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from common.runtime import setup_logging
+    from quadsitl.common.runtime import setup_logging
 
     setup_logging("up")
     try:
@@ -58,7 +59,7 @@ def main(args: argparse.Namespace) -> int:
         return 2
     live = None
     if args.foxglove is not None:  # the port is taken before anything starts, or refused at once
-        from tools.foxglove_live import FoxgloveLive
+        from quadsitl.tools.foxglove_live import FoxgloveLive
 
         try:
             live = FoxgloveLive(port=args.foxglove)
@@ -67,7 +68,7 @@ def main(args: argparse.Namespace) -> int:
             return 2
     import yaml
 
-    out = Path(args.out) if args.out else Path.cwd() / "runs" / f"up-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = Path(args.out).resolve() if args.out else new_run_dir("up")
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.yaml"
     scenario_file.write_text(yaml.safe_dump(scenario, sort_keys=False))
@@ -130,14 +131,14 @@ def main(args: argparse.Namespace) -> int:
 
 def _live_recorder(out: Path, live):
     """run.mcap written as the parts capture, every message also served to Foxglove (tools/foxglove_live.py)."""
-    from tools.recorder import McapRecorder
+    from quadsitl.tools.recorder import McapRecorder
 
     return McapRecorder(out / "run.mcap", [out / "plant.cap", out / "fc.cap", out / "bridge.cap"], live=live)
 
 
 def _write_mcap(out: Path, live_rec=None) -> None:
     """The run's captures as one MCAP (also after a crash: `quadsitl mcap` can redo it)."""
-    from tools.recorder import McapRecorder
+    from quadsitl.tools.recorder import McapRecorder
 
     captures = [c for c in (out / "plant.cap", out / "fc.cap", out / "bridge.cap") if c.exists()]
     if not captures:

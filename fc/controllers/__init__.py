@@ -16,13 +16,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from common.config import ConfigError
-from fc.controllers.interface import ControllerModel, FlatReference, finite, read_command
+from quadsitl.common.config import ConfigError
+from quadsitl.fc.controllers.interface import ControllerModel, FlatReference, finite, read_command
 
 BUILT_INS = {
-    "smc": "fc.controllers.smc:SmcController",
-    "px4-pid": "fc.controllers.px4_pid:Px4PidController",
-    "se3": "fc.controllers.se3:Se3Controller",
+    "smc": "quadsitl.fc.controllers.smc:SmcController",
+    "px4-pid": "quadsitl.fc.controllers.px4_pid:Px4PidController",
+    "se3": "quadsitl.fc.controllers.se3:Se3Controller",
 }
 KEY = "fc.controller"
 
@@ -44,10 +44,10 @@ def controller_class(spec: str) -> type:
     if not callable(getattr(cls, "update", None)):
         raise ConfigError(f"{KEY}: {spec}: {class_name} has no update(estimate, reference, dt_s) method")
     params = getattr(cls, "PARAMS", ())
-    from fc.params import Param
+    from quadsitl.fc.params import Param
 
     if not isinstance(params, tuple) or not all(isinstance(p, Param) for p in params):
-        raise ConfigError(f"{KEY}: {spec}: {class_name}.PARAMS must be a tuple of fc.params.Param")
+        raise ConfigError(f"{KEY}: {spec}: {class_name}.PARAMS must be a tuple of quadsitl.fc.params.Param")
     for p in params:
         problem = _param_problem(p)
         if problem:
@@ -114,7 +114,7 @@ def _import(module_name: str, spec: str) -> Any:
 def make_controller(spec: str, model: ControllerModel, params, cls: type | None = None) -> Any:
     """A controller `spec` names (`cls`: the class already resolved from it), built for `model` and checked
     with its optional members and one probe tick at hover; ConfigError naming it and the reason if not."""
-    from fc.estimator import Estimate
+    from quadsitl.fc.estimator import Estimate
 
     cls = cls or controller_class(spec)
     name = f"{KEY}: {spec}"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from common.rotation import cross, dot, normalized, quat_from_dcm
+from quadsitl.common.rotation import cross, dot, normalized, quat_from_dcm
 
 
 def quat_between(src: tuple, dst: tuple) -> tuple:

@@ -10,7 +10,7 @@
 - `thrust_n` is the collective thrust in N along the body's -z, `torque_frd_nm` the body torque in N m;
 - `internals` (optional) is a mapping of name -> float worth logging (`tilt_limited` is read if present).
 
-Optional members: `PARAMS` (a tuple of fc.params.Param: the class's own parameters, added to the fc's table and
+Optional members: `PARAMS` (a tuple of quadsitl.fc.params.Param: the class's own parameters, added to the fc's table and
 settable over MAVLink like any other), `set_params(params)` (called after any parameter change),
 `gain_check() -> GainVerdict` (the fc logs it at start and after changes, and warns when not ok), `reset()`
 (called on the first tick after arming, or after offboard attitude control gave the vehicle back; `dt_s` is
@@ -25,9 +25,9 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple, Protocol
 
-from fc.controller import ControlOutput
-from fc.estimator import Estimate
-from fc.trajectory import Reference
+from quadsitl.fc.controller import ControlOutput
+from quadsitl.fc.estimator import Estimate
+from quadsitl.fc.trajectory import Reference
 
 
 class FlatReference(NamedTuple):

@@ -32,12 +32,12 @@ import math
 
 import numpy as np
 
-from common.rotation import dcm_from_quat, dot, normalized, quat_conjugate, quat_multiply
-from common.vehicle import GRAVITY_M_S2
-from fc.controllers.geometry import bodyz_to_attitude, limit_tilt, quat_between
-from fc.controllers.interface import ControllerModel, FlatReference, GainVerdict
-from fc.estimator import Estimate
-from fc.rate_filter import LowPass2p
+from quadsitl.common.rotation import dcm_from_quat, dot, normalized, quat_conjugate, quat_multiply
+from quadsitl.common.vehicle import GRAVITY_M_S2
+from quadsitl.fc.controllers.geometry import bodyz_to_attitude, limit_tilt, quat_between
+from quadsitl.fc.controllers.interface import ControllerModel, FlatReference, GainVerdict
+from quadsitl.fc.estimator import Estimate
+from quadsitl.fc.rate_filter import LowPass2p
 
 
 class _Derivative:

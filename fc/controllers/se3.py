@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import math
 
-from common.rotation import cross, dcm_from_quat, normalized
-from common.vehicle import GRAVITY_M_S2
-from fc.controllers.geometry import limit_tilt
-from fc.controllers.interface import ControllerModel, FlatReference, GainVerdict
-from fc.estimator import Estimate
+from quadsitl.common.rotation import cross, dcm_from_quat, normalized
+from quadsitl.common.vehicle import GRAVITY_M_S2
+from quadsitl.fc.controllers.geometry import limit_tilt
+from quadsitl.fc.controllers.interface import ControllerModel, FlatReference, GainVerdict
+from quadsitl.fc.estimator import Estimate
 
 
 class Se3Controller:

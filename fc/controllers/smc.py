@@ -6,10 +6,10 @@ sliding polynomial's Routh-Hurwitz test (fc/gains.py).
 
 from __future__ import annotations
 
-from fc.controller import ControlOutput, PaperController
-from fc.controllers.interface import ControllerModel, FlatReference
-from fc.estimator import Estimate
-from fc.gains import GainCheck, check_sliding_gains
+from quadsitl.fc.controller import ControlOutput, PaperController
+from quadsitl.fc.controllers.interface import ControllerModel, FlatReference
+from quadsitl.fc.estimator import Estimate
+from quadsitl.fc.gains import GainCheck, check_sliding_gains
 
 
 class SmcController:

@@ -6,10 +6,10 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fc.flight import heading_of
-from fc.moves import Limits, Path, brake, move_to
-from fc.orbit import Orbit
-from fc.trajectory import Reference, hold
+from quadsitl.fc.flight import heading_of
+from quadsitl.fc.moves import Limits, Path, brake, move_to
+from quadsitl.fc.orbit import Orbit
+from quadsitl.fc.trajectory import Reference, hold
 
 SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
 REBASE_POS_M, REBASE_VEL_M_S = 1.0, 1.0  # reference and vehicle this far apart: a stop or move starts from the vehicle

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from fc.flight import LAND_SINK_M
-from fc.navigator.base import OK, Answer, SEVERITY_CRITICAL
-from fc.trajectory import Reference
+from quadsitl.fc.flight import LAND_SINK_M
+from quadsitl.fc.navigator.base import OK, Answer, SEVERITY_CRITICAL
+from quadsitl.fc.trajectory import Reference
 
 DESCEND_PRESS_M_S = 1.0  # landed after a blind descent: asked to sink this much faster than it seems to
 

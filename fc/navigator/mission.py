@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from fc.moves import Limits
-from fc.navigator.base import OK, SEVERITY_INFO, Answer, _Leg
+from quadsitl.fc.moves import Limits
+from quadsitl.fc.navigator.base import OK, SEVERITY_INFO, Answer, _Leg
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from fc.flight import AttitudeTarget, heading_of
-from fc.moves import TurningRamp, move_to, ramp
-from fc.navigator.base import IN_AIR_HEIGHT_M
-from fc.trajectory import Reference, hold
+from quadsitl.fc.flight import AttitudeTarget, heading_of
+from quadsitl.fc.moves import TurningRamp, move_to, ramp
+from quadsitl.fc.navigator.base import IN_AIR_HEIGHT_M
+from quadsitl.fc.trajectory import Reference, hold
 
 LIFTOFF_REF_M = 0.1  # offboard: a reference this far above the ground lifts the vehicle off
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-from fc.navigator.base import OK, Answer
-from fc.orbit import orbit_speed
+from quadsitl.fc.navigator.base import OK, Answer
+from quadsitl.fc.orbit import orbit_speed
 
 
 class OrbitMode:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from fc.navigator.base import Answer, OK
+from quadsitl.fc.navigator.base import Answer, OK
 
 
 class TakeoffMode:
