@@ -132,21 +132,37 @@ def test_fly_writes_a_readable_mcap_metrics_and_figures(short_run):
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
-def test_fly_writes_the_sim_link_as_a_tlog_that_pymavlink_reads(short_run):
-    """flight.tlog: pymavlink's format (MAVExplorer, MAVProxy's replay); the same HIL_ACTUATOR_CONTROLS the MCAP has."""
+def _tlog(path) -> tuple[dict[str, list], list[float]]:
     from pymavlink import mavutil
 
-    out, _ = short_run
-    log = mavutil.mavlink_connection(str(out / "flight.tlog"), dialect="common")
-    counts: dict[str, int] = {}
+    log = mavutil.mavlink_connection(str(path), dialect="common")
+    messages: dict[str, list] = {}
     stamps = []
     while (m := log.recv_match()) is not None:
-        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+        messages.setdefault(m.get_type(), []).append(m)
         stamps.append(m._timestamp)
-    assert counts.get("BAD_DATA", 0) == 0
-    mcap = sum(1 for topic, _, _ in read_mcap(out / "flight.mcap") if topic == "/sim/fc_to_plant/HIL_ACTUATOR_CONTROLS")
-    assert counts["HIL_ACTUATOR_CONTROLS"] == mcap > 1000 and counts["HIL_SENSOR"] > 1000
+    return messages, stamps
+
+
+def test_fly_writes_the_ground_link_and_the_sim_link_as_tlogs_that_pymavlink_reads(short_run):
+    """flight.tlog: the telemetry a ground station would have heard, in pymavlink's format (MAVExplorer, MAVProxy
+    and QGroundControl replay it); sim.tlog: the sim link, the same HIL_ACTUATOR_CONTROLS the MCAP has."""
+    out, _ = short_run
+    ground, stamps = _tlog(out / "flight.tlog")
+    assert "BAD_DATA" not in ground
+    assert {m.get_srcSystem() for m in ground["HEARTBEAT"]} == {1} and len(ground["HEARTBEAT"]) > 20
+    mcap = sum(1 for topic, _, _ in read_mcap(out / "flight.mcap") if topic == "/gcs/fc_to_gcs/GLOBAL_POSITION_INT")
+    positions = ground["GLOBAL_POSITION_INT"]
+    assert len(positions) == mcap > 100
+    assert max(m.relative_alt for m in positions) > 1500  # mm: the vehicle took off, as the ground saw it
+    moved_m = (max(m.lat for m in positions) - min(m.lat for m in positions)) * 1e-7 * 111_000
+    assert moved_m > 15.0, moved_m  # the 20 m trajectory north, on the map
     assert stamps == sorted(stamps) and 1.7e9 < stamps[0] and stamps[-1] - stamps[0] > 10.0  # Unix time, simulated span
+    sim, stamps = _tlog(out / "sim.tlog")
+    assert "BAD_DATA" not in sim
+    mcap = sum(1 for topic, _, _ in read_mcap(out / "flight.mcap") if topic == "/sim/fc_to_plant/HIL_ACTUATOR_CONTROLS")
+    assert len(sim["HIL_ACTUATOR_CONTROLS"]) == mcap > 1000 and len(sim["HIL_SENSOR"]) > 1000
+    assert stamps == sorted(stamps) and 1.7e9 < stamps[0] and stamps[-1] - stamps[0] > 10.0
 
 
 def _protobuf_messages(path) -> dict[str, list]:

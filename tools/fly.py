@@ -312,17 +312,20 @@ def _record(recorder, mcap: bool, echo) -> None:
 
 
 def _write_tlog(out: Path, flown, echo) -> None:
-    """flight.tlog: the sim link both ways, as the plant heard and sent it (`fly` has no ground link; this is
-    what MAVExplorer and MAVProxy's replay can show of a run), stamped from the run's wall-clock start."""
+    """flight.tlog: the fc's ground link, the telemetry a ground station would have heard (HEARTBEAT, ATTITUDE,
+    GLOBAL_POSITION_INT, ...), which MAVExplorer, MAVProxy and QGroundControl replay; sim.tlog: the sim link
+    both ways, as the plant heard and sent it. Stamped from the run's wall-clock start plus its capture time."""
     from quadsitl.common.tlog import captures_to_tlog
 
-    try:
-        n = captures_to_tlog([out / "plant.cap"], out / "flight.tlog", "sim/", time.time() - (time.monotonic() - flown.start))
-    except OSError as exc:
-        echo(f"note: flight.tlog not written: {exc}")
-        return
-    if n == 0:
-        (out / "flight.tlog").unlink(missing_ok=True)
+    epoch_s = time.time() - (time.monotonic() - flown.start)
+    for name, capture, prefix in (("flight.tlog", "fc.cap", "gcs/"), ("sim.tlog", "plant.cap", "sim/")):
+        try:
+            n = captures_to_tlog([out / capture], out / name, prefix, epoch_s)
+        except OSError as exc:
+            echo(f"note: {name} not written: {exc}")
+            continue
+        if n == 0:
+            (out / name).unlink(missing_ok=True)
 
 
 def _fly_processes(scenario_file: Path, out: Path, seed: int, realtime: bool, timeout_s: float, echo,
