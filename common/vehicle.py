@@ -93,6 +93,11 @@ class Vehicle:
         return len(self.rotors) * self.thrust_coefficient_n_per_rad2_s2 * self.max_rotor_speed_rad_s**2
 
     @property
+    def hover_thrust_fraction(self) -> float:
+        """Fraction of max_thrust_n that holds the weight (PX4's MPC_THR_HOVER for this vehicle)."""
+        return self.mass_kg * GRAVITY_M_S2 / self.max_thrust_n
+
+    @property
     def hover_control(self) -> float:
         """Rotor-speed fraction that holds the weight with all rotors equal."""
         f_hover = self.mass_kg * GRAVITY_M_S2 / len(self.rotors)

@@ -152,11 +152,11 @@ class FlightComputer:
 
     def controller_model(self) -> ControllerModel:
         """The fc's vehicle model as a controller sees it (mass, inertia, thrust and torque ranges)."""
-        a, f_max = self.vehicle.allocation_matrix(), self.mixer.f_max
+        v = self.vehicle
         return ControllerModel(
-            mass_kg=self.vehicle.mass_kg, inertia_kgm2=tuple(float(v) for v in self.vehicle.inertia_matrix.ravel()),
-            max_thrust_n=f_max * self.mixer.n, hover_thrust=self.vehicle.mass_kg * GRAVITY_M_S2 / (f_max * self.mixer.n),
-            rotor_max_thrust_n=f_max, allocation=tuple(tuple(float(v) for v in row) for row in a))
+            mass_kg=v.mass_kg, inertia_kgm2=tuple(float(x) for x in v.inertia_matrix.ravel()),
+            max_thrust_n=v.max_thrust_n, hover_thrust=v.hover_thrust_fraction, rotor_max_thrust_n=self.mixer.f_max,
+            allocation=tuple(tuple(float(x) for x in row) for row in v.allocation_matrix()))
 
     def apply_params(self) -> GainCheck | GainVerdict:
         """Push the parameters into the controllers (start-up and every change) and check the gains."""
@@ -376,7 +376,6 @@ def make_flight_computer(scenario: dict, vehicle_arg: str | None = None) -> Flig
                 raise ConfigError(f"plant.sensors.imu.rate_hz, as the fc's EST_IMU_RATE: {exc}") from None
     if "MPC_THR_HOVER" not in (fc_cfg.params or {}):  # the model's hover thrust, unless the scenario says otherwise
         # set before the controllers read their parameters (px4-pid scales its thrust by it)
-        full_n = vehicle.thrust_coefficient_n_per_rad2_s2 * vehicle.max_rotor_speed_rad_s ** 2 * len(vehicle.rotors)
-        params.set("MPC_THR_HOVER", min(max(round(vehicle.mass_kg * GRAVITY_M_S2 / full_n, 4), 0.1), 0.8))
+        params.set("MPC_THR_HOVER", min(max(round(vehicle.hover_thrust_fraction, 4), 0.1), 0.8))
     return FlightComputer(vehicle, params, flight, home, fc_cfg.timing, fc_cfg.simulated_sensors, fc_cfg.controller,
                           controller_cls)
