@@ -303,3 +303,18 @@ def test_the_adapter_passes_the_papers_law_through_unchanged():
     est = Estimate(0, (0.3, -0.2, -4.8), (1.0, 0.5, -0.1), (0.99, 0.05, -0.08, 0.1), (0.1, -0.2, 0.05), True)
     ref = Reference((0.0, 0.0, -5.0), (1.2, 0.3, 0.0), (0.4, 0.0, 0.1), (-0.01, 0.02, 0.0), (0.001, 0.0, 0.0))
     assert fc.controller.update(est, FlatReference.of(ref, 0.3, 0.1), 0.004) == law.update(est, ref, 0.3, 0.1)
+
+
+def test_a_user_module_importing_the_fc_by_its_bare_name_is_told_the_name_to_use(tmp_path):
+    """From the repository folder `fc` is also reachable bare: a second copy whose Param fails every check.
+    The loader refuses the import with the name to use (common/imports.py)."""
+    path = tmp_path / "bare.py"
+    path.write_text("from fc.controllers.se3 import Se3Controller\nclass Bare(Se3Controller):\n    pass\n")
+    with pytest.raises(ConfigError, match=r"bare.py:Bare: importing .* raised ImportError: import quadsitl.fc, not fc"):
+        make_flight_computer(read_scenario("paper-case1", [f"fc.controller={path}:Bare"]))
+    # where `fc` is not reachable at all (an installed quadsitl, another folder), the message still says it
+    done = subprocess.run([sys.executable, "-m", "quadsitl.tools.cli", "fly", "paper-case1", "--in-process",
+                           "--set", f"fc.controller={path}:Bare"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 2 and "No module named 'fc'" in done.stderr, done.stderr
+    assert "install under quadsitl: import quadsitl.fc)" in done.stderr, done.stderr

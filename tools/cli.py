@@ -35,6 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from quadsitl.common.imports import guard_bare_imports
+
+    guard_bare_imports()  # run from the repository folder, `import fc` would load a second copy of everything
     parser = build_parser()
     args = parser.parse_args(argv)
     return int(args.run(args) or 0)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from quadsitl.common.config import ConfigError
+from quadsitl.common.imports import bare_import_hint, guard_bare_imports
 from quadsitl.fc.controllers.interface import ControllerModel, FlatReference, finite, read_command
 
 BUILT_INS = {
@@ -74,6 +75,7 @@ def _param_problem(p) -> str:
 
 
 def _import(module_name: str, spec: str) -> Any:
+    guard_bare_imports()  # a user's `from fc.params import Param` is refused with the name to use
     if module_name.endswith(".py"):  # a file anywhere
         path = Path(module_name).expanduser()
         if not path.is_file():
@@ -88,7 +90,8 @@ def _import(module_name: str, spec: str) -> Any:
             loader_spec.loader.exec_module(module)
         except Exception as exc:
             del sys.modules[name]
-            raise ConfigError(f"{KEY}: {spec}: importing {path} raised {type(exc).__name__}: {exc}") from None
+            raise ConfigError(f"{KEY}: {spec}: importing {path} raised {type(exc).__name__}: {exc}"
+                              f"{bare_import_hint(exc)}") from None
         return module
     try:
         return importlib.import_module(module_name)
@@ -96,14 +99,16 @@ def _import(module_name: str, spec: str) -> Any:
         cwd = os.getcwd()
         if exc.name is None or not (module_name == exc.name or module_name.startswith(exc.name + ".")):
             # the module was found, and something it imports was not
-            raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised ModuleNotFoundError: {exc}") from None
+            raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised ModuleNotFoundError: {exc}"
+                              f"{bare_import_hint(exc)}") from None
         if cwd not in sys.path:
             sys.path.append(cwd)  # `examples.my_controller` from the folder the user runs in, as `python -m` would
             try:
                 return importlib.import_module(module_name)
             except ModuleNotFoundError as exc2:
                 if exc2.name is not None and not (module_name == exc2.name or module_name.startswith(exc2.name + ".")):
-                    raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised ModuleNotFoundError: {exc2}") from None
+                    raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised ModuleNotFoundError: {exc2}"
+                                      f"{bare_import_hint(exc2)}") from None
             except Exception as exc2:
                 raise ConfigError(f"{KEY}: {spec}: importing {module_name} raised {type(exc2).__name__}: {exc2}") from None
         raise ConfigError(f"{KEY}: {spec}: no module {module_name} (from {cwd} or the installed packages)") from None
