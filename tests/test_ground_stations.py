@@ -240,6 +240,7 @@ def test_up_left_a_tlog_that_pymavlink_reads_back(up):
         sources.add((m.get_srcSystem(), m.get_type()))
     assert len(stamps) > 1000, len(stamps)
     assert (1, "HEARTBEAT") in sources and (1, "ATTITUDE") in sources  # the vehicle's telemetry
+    assert (1, "GLOBAL_POSITION_INT") in sources  # what MAVExplorer and QGroundControl's replay put on the map
     assert "SET_POSITION_TARGET_LOCAL_NED" in kinds and "PARAM_REQUEST_LIST" in kinds  # the clients' side
     assert 1.7e9 < stamps[0] <= stamps[-1] <= time.time() + 1.0  # Unix time, as pymavlink's readers expect
     assert all(b >= a - 0.5 for a, b in zip(stamps, stamps[1:]))  # wall time, in the order heard
