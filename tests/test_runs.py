@@ -90,8 +90,10 @@ def test_damaged_run_folders_are_rows_that_say_why_and_report_names_the_file(tmp
            results_csv="k,seed,status,reason,tracking_rms_m,diverged\n1,0,ok,,nan,False\n1,1,ok,,0.02,False\n"
                        "1,2,ok,,oops,False\n")
     folder("nothing-20261215-101013")
+    folder("fly-objects-20261215-101014", metrics_json='{"disturbance": 5, "tracking": {}, "tracking_rms_m": [],'
+                                                      ' "scenario": "s", "gain_check": "g"}')
     rows = {r.path.name: r for r in list_runs(tmp_path)}
-    assert len(rows) == 4
+    assert len(rows) == 5
     truncated = rows["fly-truncated-20261215-101010"]
     assert truncated.kind == "fly" and truncated.outcome == "incomplete: unreadable metrics.json", truncated
     shape = rows["fly-shape-20261215-101011"]
@@ -106,7 +108,8 @@ def test_damaged_run_folders_are_rows_that_say_why_and_report_names_the_file(tmp
 
     for name, says in (("fly-truncated-20261215-101010", "neither metrics.json nor both captures"),
                        ("fly-shape-20261215-101011", "not a flight's metrics (no disturbance"),
-                       ("sweep-bad-20261215-101012", "axes unreadable")):
+                       ("sweep-bad-20261215-101012", "axes unreadable"),
+                       ("fly-objects-20261215-101014", "tracking_rms_m must be objects")):
         args = Args()
         args.run_dir = str(tmp_path / name)
         err = io.StringIO()

@@ -59,6 +59,9 @@ def report_flight(path: Path, figures: bool = True, echo=print) -> list[Path]:
         missing = [k for k in ("disturbance", "tracking", "tracking_rms_m", "scenario", "gain_check") if k not in m]
         if missing:
             raise ReportError(f"{path / 'metrics.json'}: not a flight's metrics (no {', '.join(missing)})")
+        if not all(isinstance(m[k], dict) for k in ("disturbance", "tracking", "tracking_rms_m")):
+            raise ReportError(f"{path / 'metrics.json'}: not a flight's metrics (disturbance, tracking and "
+                              "tracking_rms_m must be objects)")
         bound_L = float(m["disturbance"].get("bound_L") or 0.0)
     elif have_caps and (path / "scenario.yaml").exists():  # killed before the end: the captures still hold it
         scenario = read_scenario(str(path / "scenario.yaml"), [])
@@ -179,7 +182,7 @@ def main(args: argparse.Namespace) -> int:
     except (ReportError, ConfigError) as exc:
         print(f"quadsitl report: {exc}", file=sys.stderr)
         return 2
-    except (OSError, ValueError, KeyError, TypeError) as exc:  # a file damaged in a way no check above foresaw
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:  # damaged in a way no check foresaw
         print(f"quadsitl report: {args.run_dir}: cannot be read: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     return 0
