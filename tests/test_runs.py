@@ -116,3 +116,12 @@ def test_damaged_run_folders_are_rows_that_say_why_and_report_names_the_file(tmp
         with contextlib.redirect_stderr(err):
             assert report_main(args) == 2
         assert err.getvalue().startswith("quadsitl report: ") and says in err.getvalue(), err.getvalue()
+
+
+def test_a_run_folder_that_cannot_be_written_is_refused_with_its_path(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    done = quadsitl("fly", "paper-case1", "--in-process", "--out", str(blocker / "run"), env=dict(os.environ))
+    last = done.stderr.strip().splitlines()[-1]
+    assert done.returncode == 2 and last.startswith(f"quadsitl fly: run folder {blocker / 'run'}: cannot be written"), \
+        done.stderr

@@ -238,10 +238,10 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     try:
         out.mkdir(parents=True, exist_ok=True)
         scenario_file.write_text(yaml.safe_dump(scenario, sort_keys=False))
-    except OSError:
+    except OSError as exc:  # an --out that cannot be written: said before anything starts
         if live is not None:
             live.close()
-        raise
+        raise ConfigError(f"run folder {out}: cannot be written: {exc.strerror or exc}") from None
     echo(f"flying {name} (seed {seed}, {'realtime' if realtime else 'lockstep'}"
          f"{', in one process' if in_process else ''}) -> {out}")
     if "NOT Hurwitz" in gain_line:
