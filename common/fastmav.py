@@ -8,6 +8,10 @@ fields have pymavlink's names. Messages without a fast decoder are handed to pym
 so every message type still works. MAVLink 1 frames are framed and checked the same way.
 
 Bad CRCs, truncated frames and junk are returned as `BadData` (counted by the caller, never raised).
+
+The framing itself (trim, header and CRC when packing; the scan for start bytes, lengths and CRCs when
+parsing) has a C twin, common/_framing.c, that makes the same decisions byte for byte; the Python below
+is the reference and runs where the C was not built (common/native.py).
 """
 
 from __future__ import annotations
@@ -17,6 +21,9 @@ from collections import namedtuple
 from typing import Any, Iterable
 
 from quadsitl.common.mav import mavlink
+from quadsitl.common.native import optional_extension
+
+_framing = optional_extension("quadsitl.common._framing")
 
 try:  # the fast CRC pymavlink itself uses when present
     from fastcrc.crc16 import mcrf4xx as _crc
@@ -143,6 +150,7 @@ class _Spec:
 
 
 _SPECS: dict[int, _Spec] = {}
+_CRC_EXTRAS: dict[int, int] = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}  # what C checks by
 
 
 def _spec(msgid: int) -> _Spec | None:
@@ -171,11 +179,12 @@ def _named(name: str) -> tuple[int, _Spec]:
 
 
 class FastPacker:
-    """Packs messages as MAVLink 2 with its own sequence counter."""
+    """Packs messages as MAVLink 2 with its own sequence counter (`use_c` False: the Python framing)."""
 
-    def __init__(self, system: int, component: int) -> None:
+    def __init__(self, system: int, component: int, use_c: bool | None = None) -> None:
         self.system, self.component = system, component
         self.seq = 0
+        self.use_c = _framing is not None and (use_c is None or use_c)
 
     def pack(self, name: str, *values: Any) -> bytes:
         """Pack message `name` from its fields in pymavlink's declaration order (arrays as lists)."""
@@ -183,6 +192,11 @@ class FastPacker:
         if len(values) < len(spec.defaults):
             values = values + tuple(spec.defaults[len(values):])
         payload = spec.pack_payload(values)
+        if self.use_c:
+            frame = _framing.frame_v2(payload, self.seq, self.system, self.component, mid, spec.crc_extra)
+            if frame is not None:  # None: a header field out of range, which struct.pack below refuses
+                self.seq = (self.seq + 1) & 0xFF
+                return frame
         n = len(payload)
         while n > 1 and payload[n - 1] == 0:
             n -= 1
@@ -197,7 +211,7 @@ class FastParser:
     """Splits datagrams (or a stream) into decoded messages; `fast` names get named tuples."""
 
     def __init__(self, fast: Iterable[str] = (), stream: bool = False, skip: Iterable[str] = (),
-                 lazy: Iterable[str] = ()) -> None:
+                 lazy: Iterable[str] = (), use_c: bool | None = None) -> None:
         self.fast = {msg_id(n) for n in fast}
         self.skip = {msg_id(n) for n in skip}  # checked, counted by the caller as Skipped, not decoded
         self.lazy = {msg_id(n) for n in lazy}  # checked; unpacked on demand (see Lazy)
@@ -208,12 +222,54 @@ class FastParser:
         self._tail = b""
         self._slow = mavlink.MAVLink(None)
         self._slow.robust_parsing = True
+        self.use_c = _framing is not None and (use_c is None or use_c)
 
     def parse(self, data: bytes) -> list:
         """Messages of a datagram (or the next stream chunk), with junk and bad frames as BadData."""
         if self.stream and self._tail:
             data = self._tail + data
             self._tail = b""
+        if not self.use_c:
+            return self._parse_python(data)
+        if type(data) is not bytes:
+            data = bytes(data)
+        items, pos = _framing.split(data, self.stream, _CRC_EXTRAS)
+        out: list = []
+        decode = self._decode
+        for item in items:
+            code = item[0]
+            if code == 2:  # (2, msgid, payload, start, end): its CRC checked
+                out.append(decode(item[1], item[2], data, item[3], item[4]))
+            elif code == 0:  # (0, start, end)
+                out.append(BadData(data[item[1]:item[2]], "junk"))
+            else:  # (1, msgid)
+                out.append(Unknown(item[1]))
+        return self._rest(data, pos, out)
+
+    def _decode(self, mid: int, payload: bytes, data: bytes, pos: int, end: int):
+        """What a checked frame (data[pos:end], its payload given) is read as: the reader's choice by id."""
+        if mid in self.fast:
+            return _spec(mid).unpack(payload)
+        if mid in self.lazy:
+            return Lazy(_spec(mid), payload)
+        if mid in self.skip:
+            return SKIPPED
+        try:
+            return self._slow.decode(bytearray(data[pos:end]))
+        except Exception as exc:  # pymavlink raises MAVError, struct.error and others on odd frames
+            return BadData(data[pos:end], f"{type(exc).__name__}: {exc}")
+
+    def _rest(self, data: bytes, pos: int, out: list) -> list:
+        """After the scan stopped at `pos`: a stream keeps the frame still arriving; a datagram's rest is bad."""
+        if pos < len(data):
+            if self.stream:
+                self._tail = data[pos:]  # a frame still arriving
+            else:
+                out.append(BadData(data[pos:], "truncated"))
+        return out
+
+    def _parse_python(self, data: bytes) -> list:
+        """The reference scan (common/_framing.c's split makes the same decisions)."""
         out: list = []
         n = len(data)
         pos = 0
@@ -278,26 +334,10 @@ class FastParser:
                 pos += 1  # resynchronise on the next start byte
                 continue
             junk_until(pos)
-            payload = data[pos + head:crc_end]
-            if mid in self.fast:
-                out.append(spec.unpack(payload))
-            elif mid in self.lazy:
-                out.append(Lazy(spec, payload))
-            elif mid in self.skip:
-                out.append(SKIPPED)
-            else:
-                try:
-                    out.append(self._slow.decode(bytearray(data[pos:end])))
-                except Exception as exc:  # pymavlink raises MAVError, struct.error and others on odd frames
-                    out.append(BadData(data[pos:end], f"{type(exc).__name__}: {exc}"))
+            out.append(self._decode(mid, data[pos + head:crc_end], data, pos, end))
             pos = end
         junk_until(pos)
-        if pos < n:
-            if self.stream:
-                self._tail = data[pos:]  # a frame still arriving
-            else:
-                out.append(BadData(data[pos:], "truncated"))
-        return out
+        return self._rest(data, pos, out)
 
     def reset(self) -> None:
         """Forget a partial frame (a stream's peer changed)."""

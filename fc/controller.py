@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from quadsitl.common.native import optional_extension
 from quadsitl.common.rotation import euler_from_quat
 from quadsitl.common.vehicle import GRAVITY_M_S2
 from quadsitl.fc.attitude import body_torque, euler_rates
@@ -37,6 +38,8 @@ from quadsitl.fc.smc import SlidingModeAxis, SmcOutput, Switching
 from quadsitl.fc.trajectory import Reference
 
 TILT_HORIZON_S = 0.25  # look-ahead of the tilt limit
+_control = optional_extension("quadsitl.fc._control")
+_SWITCH_CODE = {"sign": 0.0, "saturation": 1.0}  # fc/_control.c's codes; anything else is tanh (2)
 
 
 @dataclass
@@ -58,6 +61,8 @@ class ControlGains:
 
 
 class ControlOutput(NamedTuple):
+    """The law's answer: what the mixer needs and the internals worth logging."""
+
     thrust_n: float
     torque_frd_nm: tuple[float, float, float]
     c1: float
@@ -108,23 +113,72 @@ class AttitudeGains(NamedTuple):
 
 
 NO_SMC = SmcOutput(0.0, 0.0, 0.0)
+if _control is not None:
+    _control.set_type("ControlOutput", ControlOutput)
+    _control.set_type("SmcOutput", SmcOutput)
 
 
 class PaperController:
-    def __init__(self, mass_kg: float, inertia: list[float], gains: ControlGains) -> None:
-        self.mass_kg = mass_kg
-        self.inertia = inertia
+    """The law, stateless between ticks; `update` runs fc/_control.c where it was built (same numbers)."""
+
+    def __init__(self, mass_kg: float, inertia: list[float], gains: ControlGains, use_c: bool | None = None) -> None:
+        self._mass_kg = mass_kg
+        self._inertia = inertia
+        self.use_c = _control is not None and (use_c is None or use_c)
         self.smc_f = SlidingModeAxis(gains.k1, gains.k2, gains.k3, gains.rho, gains.switching, gains.boundary)
         self.smc_r = SlidingModeAxis(gains.k1, gains.k2, gains.k3, gains.rho, gains.switching, gains.boundary)
         self.set_gains(gains)
+
+    @property
+    def mass_kg(self) -> float:
+        return self._mass_kg
+
+    @mass_kg.setter
+    def mass_kg(self, value: float) -> None:
+        self._mass_kg = value
+        self._consts = self._c_consts()
+
+    @property
+    def inertia(self) -> list[float]:
+        """The model's inertia [kg m^2], row-major 3x3; assign a new one (the C reads a copy)."""
+        return self._inertia
+
+    @inertia.setter
+    def inertia(self, value: list[float]) -> None:
+        self._inertia = value
+        self._consts = self._c_consts()
 
     def set_gains(self, gains: ControlGains) -> None:
         """The one path by which gains change (start-up and parameter updates)."""
         self.gains = gains
         for axis in (self.smc_f, self.smc_r):
             axis.set_gains(gains.k1, gains.k2, gains.k3, gains.rho, gains.switching, gains.boundary)
+        self._consts = self._c_consts()
+
+    def _c_consts(self) -> tuple:
+        """What fc/_control.c's paper_update reads: model, gains and both axes, as floats (exact for ints).
+        Made again whenever gains, mass or inertia are set."""
+        g = self.gains
+        axes = tuple((float(a.k1), float(a.k2), float(a.k3), float(a.rho), float(a.boundary),
+                      _SWITCH_CODE.get(a.kind, 2.0)) for a in (self.smc_f, self.smc_r))
+        try:
+            return (float(self.mass_kg), GRAVITY_M_S2, TILT_HORIZON_S, float(g.alt_kp), float(g.alt_kd), float(g.c1_min),
+                    float(g.c1_max), float(g.yaw_kp), float(g.yaw_kd), float(g.tilt_max_rad), float(g.max_angular_accel),
+                    tuple(float(v) for v in self.inertia), *axes)
+        except (TypeError, ValueError):  # not numbers: the Python law answers (and says what is wrong)
+            return ()
 
     def update(self, est: Estimate, ref: Reference, yaw_ref: float, yaw_rate_ref: float = 0.0) -> ControlOutput:
+        """Thrust, body torque and internals for this estimate and reference (C where built, else Python)."""
+        if self.use_c and self._consts:
+            out = _control.paper_update(self._consts, est.position_ned, est.velocity_ned, est.quat, est.rates_frd,
+                                        ref.pos, ref.vel, ref.acc, ref.jerk, ref.snap, yaw_ref, yaw_rate_ref)
+            if out is not None:  # None: an input where only the Python knows the answer (not finite, ...)
+                return out
+        return self.update_python(est, ref, yaw_ref, yaw_rate_ref)
+
+    def update_python(self, est: Estimate, ref: Reference, yaw_ref: float, yaw_rate_ref: float = 0.0) -> ControlOutput:
+        """The reference law (fc/_control.c does the same arithmetic in the same order)."""
         g = self.gains
         roll, pitch, yaw = euler_from_quat(est.quat)
         roll_rate, pitch_rate, yaw_rate = euler_rates(roll, pitch, est.rates_frd)  # phi', theta', psi'

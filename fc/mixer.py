@@ -22,7 +22,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from quadsitl.common.native import optional_extension
 from quadsitl.common.vehicle import Vehicle
+
+_control = optional_extension("quadsitl.fc._control")  # Mixer.mix's thrust priority in C (same numbers)
 
 
 class MixerOutput(NamedTuple):
@@ -31,6 +34,9 @@ class MixerOutput(NamedTuple):
     torque_scale_rp: float  # 1 when roll/pitch torque fit, less when scaled down
     torque_scale_yaw: float
 
+
+if _control is not None:
+    _control.set_type("MixerOutput", MixerOutput)
 
 THRUST_PRIORITY = 0
 REDUCE_THRUST = 1  # PX4's airmode off
@@ -65,7 +71,9 @@ def desaturate(sp: list[float], direction: list[float], lo: float, hi: float, on
 
 
 class Mixer:
-    def __init__(self, vehicle: Vehicle) -> None:
+    """Allocation of one vehicle model, fixed at construction; `use_c` False runs the Python reference."""
+
+    def __init__(self, vehicle: Vehicle, use_c: bool | None = None) -> None:
         a = vehicle.allocation_matrix()  # 4 x n: f -> (T, Mx, My, Mz)
         self._alloc = a
         b = np.linalg.pinv(a)  # n x 4
@@ -80,6 +88,12 @@ class Mixer:
         self.f_min = self.kf * vehicle.min_rotor_speed_rad_s**2
         self._col_xy = list(zip(self._col_x, self._col_y))
         self._inv_full = 1.0 / (self.kf * self.w_max * self.w_max)
+        self.use_c = _control is not None and (use_c is None or use_c)
+        try:  # what fc/_control.c's mix_thrust_priority reads
+            self._consts = (float(self.f_min), float(self.f_max), float(self._inv_full),
+                            *(tuple(float(v) for v in c) for c in (self._col_t, self._col_x, self._col_y, self._col_z)))
+        except (TypeError, ValueError):
+            self.use_c = False
 
     @staticmethod
     def _fit(base: list[float], extra: list[float], lo: float, hi: float) -> float:
@@ -97,6 +111,14 @@ class Mixer:
         """Rotor-speed fractions for a collective thrust [N] and body FRD torque [N m]; `mode` is MIX_MODE."""
         if mode == REDUCE_THRUST:
             return self._mix_reduce_thrust(thrust_n, torque_frd_nm)
+        if self.use_c:
+            out = _control.mix_thrust_priority(self._consts, thrust_n, torque_frd_nm)
+            if out is not None:  # None: an input only the Python answers (not finite)
+                return out
+        return self.mix_thrust_priority_python(thrust_n, torque_frd_nm)
+
+    def mix_thrust_priority_python(self, thrust_n: float, torque_frd_nm: tuple[float, float, float]) -> MixerOutput:
+        """MIX_MODE 0, the reference (fc/_control.c does the same arithmetic in the same order)."""
         lo, hi = self.f_min, self.f_max
         t = min(max(thrust_n, lo * self.n), hi * self.n)
         mx, my, mz = torque_frd_nm

@@ -17,19 +17,15 @@ at rest, holding its heading (no sinking, no bouncing); it lifts off as soon as 
 from __future__ import annotations
 
 import math
-import os
 from typing import NamedTuple
 
 import numpy as np
 
 from quadsitl.common.vehicle import GRAVITY_M_S2, Vehicle
 
-try:  # the optional C build of the same step (setup.py); the Python step below is the reference
-    from quadsitl.plant import _rk4
-except ImportError:  # pragma: no cover - no compiler at install time
-    _rk4 = None
-if os.environ.get("QUADSITL_PURE_PYTHON"):  # run the reference Python step (same numbers, slower)
-    _rk4 = None
+from quadsitl.common.native import optional_extension
+
+_rk4 = optional_extension("quadsitl.plant._rk4")  # the C build of the same step; the Python step below is the reference
 
 STATE_SIZE = 13
 IX_POS, IX_VEL, IX_QUAT, IX_RATE = 0, 3, 6, 10

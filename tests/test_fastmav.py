@@ -91,3 +91,79 @@ def test_a_stream_stalled_on_a_stray_start_byte_resynchronises(frames):
     assert p.pending
     out = p.resync()  # what the loops do when no more bytes come
     assert types(out)[0] == "BAD_DATA" and types(out)[-1] == "HIL_SENSOR" and not p.pending
+
+
+def described(msgs):
+    """A parse result as plain values: every message's type and fields, junk with its bytes and reason."""
+    out = []
+    for m in msgs:
+        if isinstance(m, BadData):
+            out.append(("BAD", m.data, m.reason))
+        elif isinstance(m, Unknown):
+            out.append(("UNKNOWN", m.msgid))
+        elif hasattr(m, "_asdict"):
+            out.append((m.get_type(), tuple(m)))
+        elif hasattr(m, "decode"):  # Lazy
+            out.append((m.get_type(), m.time_usec, tuple(m.decode())))
+        elif hasattr(m, "get_msgbuf"):
+            out.append((m.get_type(), bytes(m.get_msgbuf())))
+        else:
+            out.append((m.get_type(),))
+    return out
+
+
+def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
+    """common/_framing.c against the Python scan: fuzzed datagrams and streams, cut anywhere, give the same
+    messages, junk (bytes and reason), tails and pending state; packed frames are the same bytes."""
+    from quadsitl.common import fastmav
+
+    if fastmav._framing is None:
+        pytest.skip("the optional C framing is not built here")
+    rng = np.random.default_rng(11)
+    m1 = mavlink.MAVLink(None, srcSystem=255, srcComponent=0)
+    m1.WIRE_PROTOCOL_VERSION = "1.0"
+    parts = list(frames.values()) + [m1.heartbeat_encode(6, 8, 0, 0, 4).pack(m1, force_mavlink1=True),
+                                     bytes([0xFD, 2, 0, 0, 0, 1, 1]) + (40000).to_bytes(3, "little") + b"\x01\x02\x00\x00",
+                                     b"\xfd", b"\xfe", b"\xfd\xff", b"\xfd\x05\x00\x00\x00\x01"]
+    kinds = dict(fast=["HIL_SENSOR"], lazy=["HIL_ACTUATOR_CONTROLS"], skip=["DEBUG_VECT"])
+    scanned = 0
+    for stream in (False, True):
+        c, py = FastParser(stream=stream, use_c=True, **kinds), FastParser(stream=stream, use_c=False, **kinds)
+        assert c.use_c and not py.use_c
+        for _ in range(1500):
+            pieces = []
+            for _ in range(int(rng.integers(1, 7))):
+                r = rng.random()
+                if r < 0.5:
+                    pieces.append(parts[int(rng.integers(len(parts)))])
+                elif r < 0.8:
+                    pieces.append(rng.integers(0, 256, size=int(rng.integers(1, 40)), dtype=np.uint8).tobytes())
+                else:  # a real frame with one byte flipped or cut short
+                    f = bytearray(parts[int(rng.integers(4))])
+                    if rng.random() < 0.5:
+                        f[int(rng.integers(len(f)))] ^= 1 << int(rng.integers(8))
+                    else:
+                        f = f[: int(rng.integers(1, len(f)))]
+                    pieces.append(bytes(f))
+            data = b"".join(pieces)
+            cuts = sorted(rng.integers(0, len(data) + 1, size=int(rng.integers(0, 3))).tolist()) if stream else []
+            for a, b in zip([0, *cuts], [*cuts, len(data)]):
+                assert described(c.parse(data[a:b])) == described(py.parse(data[a:b])), data
+                assert c.pending == py.pending and c._tail == py._tail
+                scanned += 1
+            if stream and rng.random() < 0.3:
+                assert described(c.resync()) == described(py.resync())
+        assert described(c.parse(bytearray(frames["sensor"]))) == described(py.parse(bytearray(frames["sensor"])))
+    assert scanned > 3000
+    pc, pp = FastPacker(1, 51, use_c=True), FastPacker(1, 51, use_c=False)
+    for i in range(600):  # every sequence number wraps; zero payloads keep one byte
+        values = rng.normal(0, 10, 13).tolist() if i % 3 else [0.0] * 13
+        args = (int(rng.integers(0, 2**40)), *values, int(rng.integers(0, 2**31)), int(rng.integers(0, 255)))
+        assert pc.pack("HIL_SENSOR", *args) == pp.pack("HIL_SENSOR", *args)
+        assert pc.pack("HEARTBEAT", 2, 12, 0, 0, 0) == pp.pack("HEARTBEAT", 2, 12, 0, 0, 0)
+    assert pc.seq == pp.seq
+    for packer in (pc, pp):  # a header field out of range is struct's error either way
+        packer.system = 300
+        with pytest.raises(Exception) as err:
+            packer.pack("HEARTBEAT", 2, 12, 0, 0, 0)
+        assert type(err.value).__name__ == "error"

@@ -1,0 +1,180 @@
+/* MAVLink framing in C for common/fastmav.py: FastPacker.pack's MAVLink 2 frame (trailing zeros trimmed,
+ * header, X.25 CRC with the message's CRC extra) and FastParser.parse's scan of a datagram or stream chunk
+ * into frames, unknown ids and junk. Byte for byte what the Python beside it does (tests compare the two);
+ * the Python decodes the payloads it is handed. Optional: without this extension the Python runs. */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+
+#define STX_V2 0xFD
+#define STX_V1 0xFE
+
+static uint16_t crc_x25(const unsigned char *p, Py_ssize_t n, uint16_t crc)
+{
+    for (Py_ssize_t i = 0; i < n; i++) {
+        uint8_t t = (uint8_t)(p[i] ^ (uint8_t)(crc & 0xFF));
+        t ^= (uint8_t)(t << 4);
+        crc = (uint16_t)((crc >> 8) ^ ((uint16_t)t << 8) ^ ((uint16_t)t << 3) ^ (t >> 4));
+    }
+    return crc;
+}
+
+/* frame_v2(payload, seq, system, component, msgid, crc_extra) -> bytes, or None for a field out of range
+ * (the Python's struct.pack then raises, as it always did) */
+static PyObject *frame_v2(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 6 || !PyBytes_CheckExact(args[0])) {
+        PyErr_SetString(PyExc_TypeError, "frame_v2(payload: bytes, seq, system, component, msgid, crc_extra)");
+        return NULL;
+    }
+    long v[5];
+    for (int i = 0; i < 5; i++) {
+        if (!PyLong_CheckExact(args[1 + i])) Py_RETURN_NONE;
+        v[i] = PyLong_AsLong(args[1 + i]);
+        if (v[i] == -1 && PyErr_Occurred()) {
+            PyErr_Clear();
+            Py_RETURN_NONE;
+        }
+    }
+    long seq = v[0], sys = v[1], comp = v[2], mid = v[3], extra = v[4];
+    if (seq < 0 || seq > 255 || sys < 0 || sys > 255 || comp < 0 || comp > 255 || mid < 0 || mid > 0xFFFFFF
+        || extra < 0 || extra > 255)
+        Py_RETURN_NONE;
+    const unsigned char *pl = (const unsigned char *)PyBytes_AS_STRING(args[0]);
+    Py_ssize_t n = PyBytes_GET_SIZE(args[0]);
+    while (n > 1 && pl[n - 1] == 0) n--; /* MAVLink 2 trims trailing zeros, keeping one byte */
+    if (n > 255) Py_RETURN_NONE;
+    PyObject *out = PyBytes_FromStringAndSize(NULL, 10 + n + 2);
+    if (out == NULL) return NULL;
+    unsigned char *o = (unsigned char *)PyBytes_AS_STRING(out);
+    o[0] = STX_V2;
+    o[1] = (unsigned char)n;
+    o[2] = 0;
+    o[3] = 0;
+    o[4] = (unsigned char)seq;
+    o[5] = (unsigned char)sys;
+    o[6] = (unsigned char)comp;
+    o[7] = (unsigned char)(mid & 0xFF);
+    o[8] = (unsigned char)((mid >> 8) & 0xFF);
+    o[9] = (unsigned char)((mid >> 16) & 0xFF);
+    memcpy(o + 10, pl, (size_t)n);
+    unsigned char e = (unsigned char)extra;
+    uint16_t crc = crc_x25(&e, 1, crc_x25(o + 1, 9 + n, 0xFFFF));
+    o[10 + n] = (unsigned char)(crc & 0xFF);
+    o[11 + n] = (unsigned char)(crc >> 8);
+    return out;
+}
+
+static int append_steal(PyObject *list, PyObject *item)
+{
+    if (item == NULL) return -1;
+    int r = PyList_Append(list, item);
+    Py_DECREF(item);
+    return r;
+}
+
+/* split(data, stream, crc_extras) -> (items, stop)
+ * items, in order: (0, start, end) junk; (1, msgid) a well-formed frame of an id crc_extras lacks;
+ * (2, msgid, payload, start, end) a frame whose CRC checks. stop: where the scan ended (stream mode: the
+ * start of a frame still arriving). FastParser.parse's loop, the same decisions in the same order. */
+static PyObject *split(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 3 || !PyBytes_CheckExact(args[0]) || !PyDict_CheckExact(args[2])) {
+        PyErr_SetString(PyExc_TypeError, "split(data: bytes, stream: bool, crc_extras: dict)");
+        return NULL;
+    }
+    const unsigned char *d = (const unsigned char *)PyBytes_AS_STRING(args[0]);
+    const Py_ssize_t n = PyBytes_GET_SIZE(args[0]);
+    const int stream = PyObject_IsTrue(args[1]);
+    if (stream < 0) return NULL;
+    PyObject *extras = args[2];
+    PyObject *items = PyList_New(0);
+    if (items == NULL) return NULL;
+    Py_ssize_t pos = 0, junk = -1;
+#define JUNK_HERE() do { if (junk < 0) junk = pos; pos++; } while (0)
+#define JUNK_UNTIL(P) do { \
+        if (junk >= 0) { \
+            if (append_steal(items, Py_BuildValue("(inn)", 0, junk, (Py_ssize_t)(P))) < 0) goto fail; \
+            junk = -1; \
+        } \
+    } while (0)
+    while (pos < n) {
+        const unsigned char b0 = d[pos];
+        Py_ssize_t head;
+        if (b0 == STX_V2) head = 10;
+        else if (b0 == STX_V1) head = 6;
+        else { JUNK_HERE(); continue; }
+        if (pos + head > n) {
+            if (stream) break; /* the rest of the header is still to come */
+            JUNK_HERE();
+            continue;
+        }
+        const Py_ssize_t mlen = d[pos + 1];
+        Py_ssize_t end;
+        long mid;
+        if (b0 == STX_V2) {
+            end = pos + 12 + mlen + ((d[pos + 2] & 0x01) ? 13 : 0);
+            mid = (long)d[pos + 7] | ((long)d[pos + 8] << 8) | ((long)d[pos + 9] << 16);
+        } else {
+            end = pos + 8 + mlen;
+            mid = d[pos + 5];
+        }
+        if (end > n) {
+            if (stream) break; /* the rest of the frame is still to come */
+            JUNK_HERE(); /* a datagram holds whole frames: this start byte was junk */
+            continue;
+        }
+        const Py_ssize_t crc_end = pos + head + mlen;
+        PyObject *key = PyLong_FromLong(mid);
+        if (key == NULL) goto fail;
+        PyObject *extra = PyDict_GetItemWithError(extras, key); /* borrowed */
+        Py_DECREF(key);
+        if (extra == NULL) {
+            if (PyErr_Occurred()) goto fail;
+            /* no CRC extra to check it by: believe it only if another frame (or the end) follows */
+            if (end == n || d[end] == STX_V1 || d[end] == STX_V2) {
+                JUNK_UNTIL(pos);
+                if (append_steal(items, Py_BuildValue("(il)", 1, mid)) < 0) goto fail;
+                pos = end;
+            } else {
+                JUNK_HERE();
+            }
+            continue;
+        }
+        long ex = PyLong_AsLong(extra);
+        if (ex == -1 && PyErr_Occurred()) goto fail;
+        unsigned char e = (unsigned char)(ex & 0xFF);
+        uint16_t crc = crc_x25(&e, 1, crc_x25(d + pos + 1, crc_end - pos - 1, 0xFFFF));
+        uint16_t wire = (uint16_t)(d[crc_end] | (d[crc_end + 1] << 8));
+        if (crc != wire) {
+            JUNK_HERE(); /* resynchronise on the next start byte */
+            continue;
+        }
+        JUNK_UNTIL(pos);
+        if (append_steal(items, Py_BuildValue("(ily#nn)", 2, mid, (const char *)(d + pos + head),
+                                              (Py_ssize_t)mlen, pos, end)) < 0)
+            goto fail;
+        pos = end;
+    }
+    JUNK_UNTIL(pos);
+#undef JUNK_HERE
+#undef JUNK_UNTIL
+    return Py_BuildValue("(Nn)", items, pos);
+fail:
+    Py_DECREF(items);
+    return NULL;
+}
+
+static PyMethodDef methods[] = {
+    {"frame_v2", (PyCFunction)(void (*)(void))frame_v2, METH_FASTCALL,
+     "A MAVLink 2 frame of a packed payload (trailing zeros trimmed), or None for a field out of range."},
+    {"split", (PyCFunction)(void (*)(void))split, METH_FASTCALL,
+     "A datagram's frames, unknown ids and junk, in order, and where the scan stopped."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_framing", "MAVLink framing in C.", -1, methods};
+
+PyMODINIT_FUNC PyInit__framing(void) { return PyModule_Create(&module); }
