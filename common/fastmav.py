@@ -21,7 +21,7 @@ from collections import namedtuple
 from typing import Any, Iterable
 
 from quadsitl.common.mav import mavlink
-from quadsitl.common.native import optional_extension
+from quadsitl.common.native import optional_extension, wanted
 
 _framing = optional_extension("quadsitl.common._framing")
 
@@ -184,7 +184,7 @@ class FastPacker:
     def __init__(self, system: int, component: int, use_c: bool | None = None) -> None:
         self.system, self.component = system, component
         self.seq = 0
-        self.use_c = _framing is not None and (use_c is None or use_c)
+        self.use_c = wanted(_framing) and (use_c is None or use_c)
 
     def pack(self, name: str, *values: Any) -> bytes:
         """Pack message `name` from its fields in pymavlink's declaration order (arrays as lists)."""
@@ -222,7 +222,7 @@ class FastParser:
         self._tail = b""
         self._slow = mavlink.MAVLink(None)
         self._slow.robust_parsing = True
-        self.use_c = _framing is not None and (use_c is None or use_c)
+        self.use_c = wanted(_framing) and (use_c is None or use_c)
 
     def parse(self, data: bytes) -> list:
         """Messages of a datagram (or the next stream chunk), with junk and bad frames as BadData."""

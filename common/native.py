@@ -8,9 +8,13 @@ time the install still succeeds and the Python runs; QUADSITL_PURE_PYTHON=1 asks
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 from types import ModuleType
+from typing import Iterator
+
+_python_only = False  # python_only() in force: objects made now run their Python reference
 
 
 def pure_python() -> bool:
@@ -26,3 +30,19 @@ def optional_extension(name: str) -> ModuleType | None:
         return importlib.import_module(name)
     except ImportError:  # pragma: no cover - no compiler at install time
         return None
+
+
+def wanted(extension: ModuleType | None) -> bool:
+    """An object being made now should use `extension`: it was built, and python_only() is not in force."""
+    return extension is not None and not _python_only
+
+
+@contextlib.contextmanager
+def python_only() -> Iterator[None]:
+    """Objects made inside run the Python reference (for `quadsitl bench`'s same-run baseline and tests)."""
+    global _python_only
+    before, _python_only = _python_only, True
+    try:
+        yield
+    finally:
+        _python_only = before

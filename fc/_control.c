@@ -8,9 +8,7 @@
  * zero, where Python raises, a NaN in the result, whose bits Python's math module may choose otherwise);
  * the caller then runs its Python code, which answers as it always did. Python's min and
  * max keep their argument order (min(a, b) is b only when b < a), so NaN goes the same way here. */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
-#include <math.h>
+#include "_native.h"
 
 static PyObject *ControlOutput, *SmcOutput, *MixerOutput; /* namedtuple types, set by set_type */
 
@@ -43,35 +41,6 @@ static double py_mod(Guard *g, double a, double m)
         r = copysign(0.0, m);
     }
     return r;
-}
-
-/* n exact, finite floats from a tuple or list of exactly n items; 0 if it is anything else */
-static int floats(PyObject *seq, double *out, Py_ssize_t n)
-{
-    PyObject **items;
-    if (PyTuple_CheckExact(seq)) {
-        if (PyTuple_GET_SIZE(seq) != n) return 0;
-        items = &PyTuple_GET_ITEM(seq, 0);
-    } else if (PyList_CheckExact(seq)) {
-        if (PyList_GET_SIZE(seq) != n) return 0;
-        items = ((PyListObject *)seq)->ob_item;
-    } else {
-        return 0;
-    }
-    for (Py_ssize_t i = 0; i < n; i++) {
-        if (!PyFloat_CheckExact(items[i])) return 0;
-        out[i] = PyFloat_AS_DOUBLE(items[i]);
-        if (!isfinite(out[i])) return 0;
-    }
-    return 1;
-}
-
-/* an exact, finite float */
-static int one_float(PyObject *o, double *out)
-{
-    if (!PyFloat_CheckExact(o)) return 0;
-    *out = PyFloat_AS_DOUBLE(o);
-    return isfinite(*out);
 }
 
 static int any_nan(const double *v, int n)
@@ -136,16 +105,16 @@ static PyObject *paper_update(PyObject *self, PyObject *const *args, Py_ssize_t 
         return NULL;
     }
     for (int i = 0; i < 11; i++) {
-        if (!one_float(PyTuple_GET_ITEM(consts, i), &k[i])) Py_RETURN_NONE;
+        if (!qs_float(PyTuple_GET_ITEM(consts, i), &k[i])) Py_RETURN_NONE;
     }
-    if (!floats(PyTuple_GET_ITEM(consts, 11), j, 9) || !floats(PyTuple_GET_ITEM(consts, 12), fa, 6)
-        || !floats(PyTuple_GET_ITEM(consts, 13), ra, 6))
+    if (!qs_floats(PyTuple_GET_ITEM(consts, 11), j, 9) || !qs_floats(PyTuple_GET_ITEM(consts, 12), fa, 6)
+        || !qs_floats(PyTuple_GET_ITEM(consts, 13), ra, 6))
         Py_RETURN_NONE;
     double pos[3], vel[3], q[4], w[3], rp[3], rv[3], racc[3], rj[3], rs[3], yaw_ref, yaw_rate_ref;
-    if (!floats(args[1], pos, 3) || !floats(args[2], vel, 3) || !floats(args[3], q, 4) || !floats(args[4], w, 3)
-        || !floats(args[5], rp, 3) || !floats(args[6], rv, 3) || !floats(args[7], racc, 3)
-        || !floats(args[8], rj, 3) || !floats(args[9], rs, 3) || !one_float(args[10], &yaw_ref)
-        || !one_float(args[11], &yaw_rate_ref))
+    if (!qs_floats(args[1], pos, 3) || !qs_floats(args[2], vel, 3) || !qs_floats(args[3], q, 4) || !qs_floats(args[4], w, 3)
+        || !qs_floats(args[5], rp, 3) || !qs_floats(args[6], rv, 3) || !qs_floats(args[7], racc, 3)
+        || !qs_floats(args[8], rj, 3) || !qs_floats(args[9], rs, 3) || !qs_float(args[10], &yaw_ref)
+        || !qs_float(args[11], &yaw_rate_ref))
         Py_RETURN_NONE;
     const double mass = k[0], G = k[1], horizon = k[2], alt_kp = k[3], alt_kd = k[4], c1_min = k[5];
     const double c1_max = k[6], yaw_kp = k[7], yaw_kd = k[8], tilt_max = k[9], amax = k[10];
@@ -285,16 +254,16 @@ static PyObject *mix_thrust_priority(PyObject *self, PyObject *const *args, Py_s
         return NULL;
     }
     double lo, hi, inv, thrust, m[3];
-    if (!one_float(PyTuple_GET_ITEM(consts, 0), &lo) || !one_float(PyTuple_GET_ITEM(consts, 1), &hi)
-        || !one_float(PyTuple_GET_ITEM(consts, 2), &inv) || !one_float(args[1], &thrust) || !floats(args[2], m, 3))
+    if (!qs_float(PyTuple_GET_ITEM(consts, 0), &lo) || !qs_float(PyTuple_GET_ITEM(consts, 1), &hi)
+        || !qs_float(PyTuple_GET_ITEM(consts, 2), &inv) || !qs_float(args[1], &thrust) || !qs_floats(args[2], m, 3))
         Py_RETURN_NONE;
     PyObject *ct = PyTuple_GET_ITEM(consts, 3);
     if (!PyTuple_CheckExact(ct)) Py_RETURN_NONE;
     Py_ssize_t n = PyTuple_GET_SIZE(ct);
     if (n < 1 || n > N_MAX) Py_RETURN_NONE;
     double col_t[N_MAX], col_x[N_MAX], col_y[N_MAX], col_z[N_MAX];
-    if (!floats(ct, col_t, n) || !floats(PyTuple_GET_ITEM(consts, 4), col_x, n)
-        || !floats(PyTuple_GET_ITEM(consts, 5), col_y, n) || !floats(PyTuple_GET_ITEM(consts, 6), col_z, n))
+    if (!qs_floats(ct, col_t, n) || !qs_floats(PyTuple_GET_ITEM(consts, 4), col_x, n)
+        || !qs_floats(PyTuple_GET_ITEM(consts, 5), col_y, n) || !qs_floats(PyTuple_GET_ITEM(consts, 6), col_z, n))
         Py_RETURN_NONE;
     double t = py_min(py_max(thrust, lo * (double)n), hi * (double)n);
     double base[N_MAX], rp[N_MAX], yaw[N_MAX];

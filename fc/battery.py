@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from quadsitl.common.vehicle import Vehicle
+from quadsitl.fc.params import ParameterStore
 
 OK, LOW, CRITICAL, EMERGENCY = 0, 1, 2, 3  # MAV_BATTERY_CHARGE_STATE is these + 1
 LEVEL_NAMES = ("ok", "low", "critical", "emergency")
@@ -37,6 +38,8 @@ class Battery:
 
     def __init__(self, params, vehicle: Vehicle) -> None:
         self.params = params
+        # the store's own dict, read afresh every step (PARAM_SET changes it in place); a plain mapping as is
+        self._values = params.values if isinstance(params, ParameterStore) else params
         self.km = vehicle.torque_coefficient_nm_per_rad2_s2
         self.w_max = vehicle.max_rotor_speed_rad_s
         self.consumed_mah = 0.0
@@ -49,7 +52,7 @@ class Battery:
         """Drain for the time since the last step at the present controls; the new state."""
         dt = 0.0 if self.last_us < 0 else max(0.0, (t_us - self.last_us) * 1e-6)
         self.last_us = t_us
-        p = self.params
+        p = self._values
         cap_mah = p["BAT1_CAPACITY"]
         drain_s = p["SIM_BAT_DRAIN"]
         if drain_s > 0.0:  # PX4's simulator: a linear drain while armed, never below SIM_BAT_MIN_PCT
@@ -62,7 +65,12 @@ class Battery:
         power_w = p["BAT_SIM_IDLE_W"]
         if armed:
             k = self.km * self.w_max ** 3 / p["BAT_SIM_EFF"]
-            power_w += k * sum(max(0.0, min(1.0, u)) ** 3 for u in controls)
+            cubes = 0.0  # sum of clamp(u, 0, 1)^3, in order (as sum() adds floats on Python 3.11)
+            for u in controls:
+                u = u if u < 1.0 else 1.0  # min(1.0, u)
+                u = u if u > 0.0 else 0.0  # max(0.0, u)
+                cubes += u ** 3
+            power_w += k * cubes
         volts = max(self._open_circuit_v() - self.current_a * p["BAT1_R_INTERNAL"], 1.0)
         self.current_a = power_w / volts
         self.consumed_mah = min(cap_mah, self.consumed_mah + self.current_a * dt / 3.6)
@@ -71,14 +79,15 @@ class Battery:
         return self.state
 
     def _open_circuit_v(self) -> float:
-        p = self.params
+        p = self._values
         soc = max(0.0, 1.0 - self.consumed_mah / p["BAT1_CAPACITY"])
         empty, full = p["BAT1_V_EMPTY"], p["BAT1_V_CHARGED"]
         return p["BAT1_N_CELLS"] * (empty + (full - empty) * soc)
 
     def _state(self, current_a: float) -> BatteryState:
-        p = self.params
-        remaining = max(0.0, 1.0 - self.consumed_mah / p["BAT1_CAPACITY"])
+        p = self._values
+        cap_mah = p["BAT1_CAPACITY"]
+        remaining = max(0.0, 1.0 - self.consumed_mah / cap_mah)
         level = OK
         if remaining <= p["BAT_EMERGEN_THR"]:
             level = EMERGENCY
@@ -88,6 +97,6 @@ class Battery:
             level = LOW
         volts = max(self._open_circuit_v() - current_a * p["BAT1_R_INTERNAL"], 0.0)
         # at the present current, to empty (0: not draining)
-        left_s = (p["BAT1_CAPACITY"] - self.consumed_mah) * 3.6 / current_a if current_a > 0.0 else 0.0
+        left_s = (cap_mah - self.consumed_mah) * 3.6 / current_a if current_a > 0.0 else 0.0
         return BatteryState(remaining, volts, current_a, self.consumed_mah, self.energy_j, level, int(p["BAT1_N_CELLS"]),
                             left_s)

@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from quadsitl.common.native import optional_extension
+from quadsitl.common.native import optional_extension, wanted
 from quadsitl.common.rotation import euler_from_quat
 from quadsitl.common.vehicle import GRAVITY_M_S2
 from quadsitl.fc.attitude import body_torque, euler_rates
@@ -124,7 +124,7 @@ class PaperController:
     def __init__(self, mass_kg: float, inertia: list[float], gains: ControlGains, use_c: bool | None = None) -> None:
         self._mass_kg = mass_kg
         self._inertia = inertia
-        self.use_c = _control is not None and (use_c is None or use_c)
+        self.use_c = wanted(_control) and (use_c is None or use_c)
         self.smc_f = SlidingModeAxis(gains.k1, gains.k2, gains.k3, gains.rho, gains.switching, gains.boundary)
         self.smc_r = SlidingModeAxis(gains.k1, gains.k2, gains.k3, gains.rho, gains.switching, gains.boundary)
         self.set_gains(gains)

@@ -79,8 +79,11 @@ from quadsitl.common.rotation import (
     rotate_ned_to_body,
     wrap_pi,
 )
+from quadsitl.common.native import optional_extension, wanted
 from quadsitl.common.vehicle import GRAVITY_M_S2
 from quadsitl.fc.rate_filter import RateFilter
+
+_estimation = optional_extension("quadsitl.fc._estimation")  # on_imu's arithmetic in C (fc/_estimation.c)
 
 HISTORY_S = 0.5
 GPS_NOISE_GRID_M = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)  # the GPS noise levels gains are computed for
@@ -247,6 +250,7 @@ class Estimator:
         self.dt = 1.0 / cfg.imu_rate_hz
         self.rate_filter = RateFilter(cfg.imu_rate_hz, cfg.gyro_cutoff_hz)
         self.rate_observer = None  # fc/rate_observer.py, set by the fc when EST_RATE_OBS = 1
+        self.use_c = wanted(_estimation)  # False: on_imu runs its Python reference (the same numbers)
         self.accel_frd: tuple[float, float, float] | None = None
         steps_pose = max(1, int(round(cfg.imu_rate_hz / cfg.pose_rate_hz)))
         steps_gps = max(1, int(round(cfg.imu_rate_hz / cfg.gps_rate_hz)))
@@ -330,26 +334,41 @@ class Estimator:
         else:
             self.rates = self.rate_filter.apply((wx, wy, wz))
         self.accel_frd = r.accel_frd  # the latest specific force (fc/thrust_effectiveness.py reads it)
-        qw, qx, qy, qz = self.quat
-        if dt > 0.0:  # q <- q * exp(w dt / 2), written out (this runs at the IMU rate)
-            angle = math.sqrt(wx * wx + wy * wy + wz * wz) * dt
-            if angle > 1e-12:
-                c, k = math.cos(0.5 * angle), math.sin(0.5 * angle) / angle * dt
-            else:
-                c, k = 1.0, 0.5 * dt
-            dx, dy, dz = wx * k, wy * k, wz * k
-            qw, qx, qy, qz = (qw * c - qx * dx - qy * dy - qz * dz, qw * dx + qx * c + qy * dz - qz * dy,
-                              qw * dy - qx * dz + qy * c + qz * dx, qw * dz + qx * dy - qy * dx + qz * c)
-            n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            qw, qx, qy, qz = qw * n, qx * n, qy * n, qz * n
-            self.quat = (qw, qx, qy, qz)
+        if dt > 0.0:  # q <- q * exp(w dt / 2)
+            stepped = _estimation.quat_step(self.quat, wx, wy, wz, dt) if self.use_c else None
+            self.quat = stepped if stepped is not None else self._quat_step_python(wx, wy, wz, dt)
         if not self.have_attitude or (self.at_rest and not self.pose_fresh) or (not self.have_pose and not self.have_position):
             # gravity shows the tilt only at rest: before any position source aids the attitude, and on the
             # ground (the fc says so, `at_rest`: a hovering multirotor's accelerometer reads level whatever
             # its tilt); motion capture's attitude beats it when fresh
             self._tilt_from_accel(r.accel_frd)
-            qw, qx, qy, qz = self.quat
-        ax, ay, az = r.accel_frd
+        a_ned = _estimation.propagate_ned(self.x, self.quat, r.accel_frd, dt, GRAVITY_M_S2) if self.use_c else None
+        if a_ned is None:  # no C, or an input only the Python answers: the reference
+            a_ned = self._imu_propagate_python(r.accel_frd, dt)
+        self.time_us = r.time_us
+        self._took("imu", r.time_us)
+        self.history.append((r.time_us, self.quat, tuple(self.x), a_ned, dt, r.accel_frd))
+        if len(self.history) > self.max_history:
+            self.history.popleft()
+
+    def _quat_step_python(self, wx: float, wy: float, wz: float, dt: float) -> tuple[float, float, float, float]:
+        """The attitude one gyro sample on, written out (fc/_estimation.c's quat_step, the same numbers)."""
+        qw, qx, qy, qz = self.quat
+        angle = math.sqrt(wx * wx + wy * wy + wz * wz) * dt
+        if angle > 1e-12:
+            c, k = math.cos(0.5 * angle), math.sin(0.5 * angle) / angle * dt
+        else:
+            c, k = 1.0, 0.5 * dt
+        dx, dy, dz = wx * k, wy * k, wz * k
+        qw, qx, qy, qz = (qw * c - qx * dx - qy * dy - qz * dz, qw * dx + qx * c + qy * dz - qz * dy,
+                          qw * dy - qx * dz + qy * c + qz * dx, qw * dz + qx * dy - qy * dx + qz * c)
+        n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        return qw * n, qx * n, qy * n, qz * n
+
+    def _imu_propagate_python(self, accel_frd: tuple[float, float, float], dt: float) -> tuple[float, float, float]:
+        """R(q) f + g and the state carried dt ahead (fc/_estimation.c's propagate_ned, the same numbers)."""
+        qw, qx, qy, qz = self.quat
+        ax, ay, az = accel_frd
         a_ned = (  # R(q) f + g, written out (it runs at the IMU rate; common/rotation.py has it as a call)
             (1 - 2 * (qy * qy + qz * qz)) * ax + 2 * (qx * qy - qw * qz) * ay + 2 * (qx * qz + qw * qy) * az,
             2 * (qx * qy + qw * qz) * ax + (1 - 2 * (qx * qx + qz * qz)) * ay + 2 * (qy * qz - qw * qx) * az,
@@ -357,11 +376,7 @@ class Estimator:
             + GRAVITY_M_S2,
         )
         self._propagate(self.x, a_ned, dt)
-        self.time_us = r.time_us
-        self._took("imu", r.time_us)
-        self.history.append((r.time_us, self.quat, tuple(self.x), a_ned, dt, r.accel_frd))
-        if len(self.history) > self.max_history:
-            self.history.popleft()
+        return a_ned
 
     def _tilt_from_accel(self, accel: tuple[float, float, float]) -> None:
         n = math.sqrt(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2)

@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from quadsitl.common.native import optional_extension
+from quadsitl.common.native import optional_extension, wanted
 from quadsitl.common.vehicle import Vehicle
 
 _control = optional_extension("quadsitl.fc._control")  # Mixer.mix's thrust priority in C (same numbers)
@@ -88,7 +88,7 @@ class Mixer:
         self.f_min = self.kf * vehicle.min_rotor_speed_rad_s**2
         self._col_xy = list(zip(self._col_x, self._col_y))
         self._inv_full = 1.0 / (self.kf * self.w_max * self.w_max)
-        self.use_c = _control is not None and (use_c is None or use_c)
+        self.use_c = wanted(_control) and (use_c is None or use_c)
         try:  # what fc/_control.c's mix_thrust_priority reads
             self._consts = (float(self.f_min), float(self.f_max), float(self._inv_full),
                             *(tuple(float(v) for v in c) for c in (self._col_t, self._col_x, self._col_y, self._col_z)))

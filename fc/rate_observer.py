@@ -18,6 +18,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from quadsitl.common.native import optional_extension, wanted
+
+_estimation = optional_extension("quadsitl.fc._estimation")  # the filter step in C (fc/_estimation.c, same numbers)
+
 
 @dataclass
 class RateObserver:
@@ -33,9 +37,19 @@ class RateObserver:
     accel: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     p: list[list[float]] = field(default_factory=lambda: [[1.0, 0.0, 0.0, 1.0] for _ in range(3)])  # P11 P12 P21 P22
     started: bool = False
+    use_c: bool = field(default_factory=lambda: wanted(_estimation))  # False: the Python reference below
 
     def update(self, gyro: tuple[float, float, float], dt_s: float) -> tuple[float, float, float]:
         """One gyro sample (rad/s, bias removed) dt_s after the previous one; the rates to fly on."""
+        if self.use_c and self.started and 0.0 < dt_s < 0.1:
+            out = _estimation.observe(self.torque, self.torque_cmd, self.rate, self.accel, self.p, self.inertia_diag,
+                                      self.motor_time_constant_s, gyro, dt_s, self.accel_walk, self.gyro_noise_rad_s)
+            if out is not None:  # None: nothing changed; an input only the Python answers (not finite, ...)
+                return out
+        return self.update_python(gyro, dt_s)
+
+    def update_python(self, gyro: tuple[float, float, float], dt_s: float) -> tuple[float, float, float]:
+        """The reference step (fc/_estimation.c's observe does the same arithmetic in the same order)."""
         if not all(math.isfinite(g) for g in gyro):
             return tuple(self.rate)
         if not self.started or not (0.0 < dt_s < 0.1):

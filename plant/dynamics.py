@@ -23,7 +23,7 @@ import numpy as np
 
 from quadsitl.common.vehicle import GRAVITY_M_S2, Vehicle
 
-from quadsitl.common.native import optional_extension
+from quadsitl.common.native import optional_extension, wanted
 
 _rk4 = optional_extension("quadsitl.plant._rk4")  # the C build of the same step; the Python step below is the reference
 
@@ -60,7 +60,7 @@ class RigidBody:
         j = vehicle.inertia_matrix
         self._j = [float(v) for v in j.ravel()]
         self._jinv = [float(v) for v in np.linalg.inv(j).ravel()]
-        self.use_c = _rk4 is not None
+        self.use_c = wanted(_rk4)
 
     def _c_step(self, s: list[float], u: BodyInputs, dt: float) -> list[float]:
         """The same RK4 step in C (plant/_rk4.c): same operations in the same order, same result."""
@@ -224,7 +224,7 @@ class RotorSet:
         self._arm_x = [-r.position_frd_m[1] for r in vehicle.rotors]
         self._arm_y = [r.position_frd_m[0] for r in vehicle.rotors]
         self._arm_z = [r.spin_sign * ratio for r in vehicle.rotors]
-        self.use_c = _rk4 is not None
+        self.use_c = wanted(_rk4)
 
     def command_speeds(self, controls: list[float], armed: bool) -> list[float]:
         """Commanded speeds of PX4 controls in [0, 1] (already clamped): w = u * w_max, floored at w_min."""

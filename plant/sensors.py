@@ -23,8 +23,11 @@ import numpy as np
 
 from quadsitl.common.config import ConfigError, spec
 from quadsitl.common.geodesy import Home
+from quadsitl.common.native import optional_extension, wanted
 from quadsitl.common.rotation import quat_from_rotation_vector, quat_multiply, quat_normalize, rotate_ned_to_body
 from quadsitl.plant.failures import SensorFailure
+
+_sensing = optional_extension("quadsitl.plant._sensing")  # Imu.measure in C (plant/_sensing.c, the same samples)
 
 Vec3 = tuple[float, float, float]
 
@@ -310,8 +313,22 @@ class Imu(Sensor):
         super().__init__(cfg, physics_rate_hz, rng, path)
         self.accel_bias = [0.0, 0.0, 0.0]
         self.gyro_bias = [0.0, 0.0, 0.0]
+        self.use_c = wanted(_sensing)  # False: the Python reference below
 
     def measure(self, time_us: int, truth: Truth) -> ImuSample:
+        if self.use_c:
+            c, nm = self.cfg, self.normals
+            out = _sensing.imu_measure(
+                nm.buf, nm.pos, self.accel_bias, self.gyro_bias, c.accel_bias_walk_m_s2_sqrt_s,
+                c.gyro_bias_walk_rad_s_sqrt_s, self.sample_dt_s, c.accel_noise_std_m_s2, c.accel_quantization_m_s2,
+                c.gyro_noise_std_rad_s, c.gyro_quantization_rad_s, truth.specific_force_frd_m_s2, truth.state)
+            if out is not None:  # None: nothing drawn or walked; the Python answers (a new block, not finite, ...)
+                nm.pos = out[0]
+                return ImuSample(time_us, out[1], out[2])
+        return self.measure_python(time_us, truth)
+
+    def measure_python(self, time_us: int, truth: Truth) -> ImuSample:
+        """The reference measurement (plant/_sensing.c's imu_measure, the same arithmetic and draws)."""
         c = self.cfg
         self._walk(self.accel_bias, c.accel_bias_walk_m_s2_sqrt_s)
         self._walk(self.gyro_bias, c.gyro_bias_walk_rad_s_sqrt_s)

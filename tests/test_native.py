@@ -153,9 +153,139 @@ def test_c_thrust_priority_mixer_gives_the_python_mixers_bits(vehicle):
 
 def test_pure_python_switch_is_honoured(monkeypatch):
     from quadsitl.common import native
+    from quadsitl.common.fastmav import FastPacker, FastParser
+    from quadsitl.plant.dynamics import RigidBody, RotorSet
+
+    v = load_vehicle("paper-plus")
+    with native.python_only():  # what objects made inside run
+        made = [controllers("sign")[0], Mixer(v, use_c=True), FastParser(use_c=True), FastPacker(1, 1), RigidBody(v),
+                RotorSet(v, 0.001)]
+        assert not any(m.use_c for m in made)
+    if _control is not None:
+        assert controllers("sign")[0].use_c and Mixer(v).use_c and FastParser().use_c and RigidBody(v).use_c
 
     monkeypatch.setenv("QUADSITL_PURE_PYTHON", "1")
     assert native.optional_extension("quadsitl.fc._control") is None
     monkeypatch.setenv("QUADSITL_PURE_PYTHON", "0")
     assert native.pure_python() is False
     assert native.optional_extension("quadsitl.no_such_module") is None
+
+
+def test_a_flight_with_the_c_pieces_is_the_python_references_flight():
+    """The whole short paper flight, in process, both ways: the same metrics to the last bit (wall time aside)."""
+    from quadsitl.common.native import python_only
+    from quadsitl.tools.fly import flight_metrics
+    from tests.test_fly import SHORT
+
+    with python_only():
+        reference, _ = flight_metrics("paper-case1", SHORT, 3)
+    fast, _ = flight_metrics("paper-case1", SHORT, 3)
+    for m in (reference, fast):
+        m.pop("wall")
+    assert fast == reference
+    assert reference["tracking"]["steady"]["samples"] > 1000  # it flew
+
+
+def state_bits(obj, names):
+    return {n: bits(getattr(obj, n)) for n in names}
+
+
+_estimation = optional_extension("quadsitl.fc._estimation")
+
+
+@pytest.mark.skipif(_estimation is None, reason="the optional C pieces are not built here")
+def test_c_rate_observer_gives_the_python_observers_bits_and_state():
+    from quadsitl.fc.rate_observer import RateObserver
+
+    rng = np.random.default_rng(5)
+    for tc in (0.0, 0.02):
+        c = RateObserver((0.0123, 0.0131, 0.0234), tc, use_c=True)
+        py = RateObserver((0.0123, 0.0131, 0.0234), tc, use_c=False)
+        for i in range(6000):
+            gyro = tuple(rng.normal(0.0, 10.0 ** rng.uniform(-3, 1), 3).tolist())
+            dt = float(rng.choice([0.004, 0.004, 0.0039, 0.0, 0.2, -0.004]))
+            if i % 7 == 0:
+                gyro = tuple(HOSTILE[int(rng.integers(len(HOSTILE)))] if k == i % 3 else g for k, g in enumerate(gyro))
+            cmd = tuple(rng.normal(0.0, 0.05, 3).tolist())
+            if i % 11 == 0:
+                cmd = (1e300, -1e300, 0.0)  # a command whose model acceleration overflows
+            c.torque_cmd = py.torque_cmd = cmd
+            assert outcome(c.update, gyro, dt) == outcome(py.update, gyro, dt), (i, gyro, dt)
+            names = ("torque", "rate", "accel", "p", "started")
+            assert state_bits(c, names) == state_bits(py, names), i
+            if i % 500 == 0:  # a fresh start now and then: a fault's NaNs must not stay for good
+                for o in (c, py):
+                    o.started = False
+
+
+@pytest.mark.skipif(_estimation is None, reason="the optional C pieces are not built here")
+def test_c_imu_step_gives_the_python_estimators_bits_and_state():
+    from quadsitl.fc.estimator import Estimator, EstimatorConfig, ImuReading
+
+    rng = np.random.default_rng(8)
+    c, py = Estimator(EstimatorConfig()), Estimator(EstimatorConfig())
+    py.use_c = False
+    assert c.use_c
+    t = 0
+    names = ("quat", "x", "rates", "time_us", "have_attitude")
+    for i in range(6000):
+        t += int(rng.choice([4000, 4000, 3999, 0, 60000, -4000]))
+        accel = tuple((np.array([0.0, 0.0, -9.80665]) + rng.normal(0, 10.0 ** rng.uniform(-2, 1.5), 3)).tolist())
+        gyro = tuple(rng.normal(0, 10.0 ** rng.uniform(-3, 1.5), 3).tolist())
+        if i % 9 == 0:
+            pick = int(rng.integers(6))
+            values = list(accel + gyro)
+            values[pick] = HOSTILE[int(rng.integers(len(HOSTILE)))]
+            accel, gyro = tuple(values[:3]), tuple(values[3:])
+        reading = ImuReading(t, accel, gyro)
+        assert outcome(c.on_imu, reading) == outcome(py.on_imu, reading), (i, reading)
+        assert state_bits(c, names) == state_bits(py, names), (i, reading)
+        assert bits(c.history[-1] if c.history else None) == bits(py.history[-1] if py.history else None), i
+        if i % 100 == 0:
+            assert bits(list(c.history)) == bits(list(py.history)), i
+        if i % 700 == 0:  # the estimate restarts now and then (a plant restart), so NaNs do not stay
+            c.reset()
+            py.reset()
+            py.use_c = False
+    assert c.use_c
+
+
+_sensing = optional_extension("quadsitl.plant._sensing")
+
+
+@pytest.mark.skipif(_sensing is None, reason="the optional C pieces are not built here")
+@pytest.mark.parametrize("cfg", [{}, {"accel_bias_walk_m_s2_sqrt_s": 0.0, "gyro_quantization_rad_s": 0.0},
+                                 {"gyro_bias_walk_rad_s_sqrt_s": 0.0, "accel_noise_std_m_s2": 2.0}])
+def test_c_imu_measurement_gives_the_python_samples_and_streams(cfg):
+    """Both ways from one seed: the same samples, biases and random streams, across the normals' block ends
+    (where the C hands over to the Python's refill) and through hostile truth."""
+    from dataclasses import replace
+
+    from quadsitl.plant.sensors import Imu, ImuConfig, Truth
+
+    config = replace(ImuConfig(), **cfg)
+    c = Imu(config, 1000.0, np.random.default_rng(4), "sensors.imu")
+    py = Imu(config, 1000.0, np.random.default_rng(4), "sensors.imu")
+    py.use_c = False
+    assert c.use_c
+    rng = np.random.default_rng(6)
+    state = [0.0] * 13
+    for i in range(4000):  # two 2048-normal blocks at 12 draws a sample: several block ends
+        state = list(rng.normal(0.0, 1.0, 13).tolist())
+        force = tuple(rng.normal(0.0, 10.0, 3).tolist())
+        if i % 13 == 0:
+            where = int(rng.integers(6))
+            bad = HOSTILE[int(rng.integers(len(HOSTILE)))]
+            if where < 3:
+                force = tuple(bad if k == where else v for k, v in enumerate(force))
+            else:
+                state[7 + where] = bad
+        truth = Truth(state if i % 2 else tuple(state), force)
+        assert outcome(c.measure, i, truth) == outcome(py.measure, i, truth), (i, truth)
+        assert bits(c.accel_bias) == bits(py.accel_bias) and bits(c.gyro_bias) == bits(py.gyro_bias), i
+        assert c.normals.pos == py.normals.pos and c.normals.buf is not py.normals.buf, i
+        if i % 100 == 0:  # both streams drew the same blocks
+            assert bits(c.normals.buf) == bits(py.normals.buf), i
+        if i % 500 == 0:  # a fault's NaN in a bias would otherwise stay
+            for imu in (c, py):
+                imu.accel_bias[:] = imu.gyro_bias[:] = [0.0, 0.0, 0.0]

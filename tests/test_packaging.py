@@ -16,6 +16,7 @@ from tests.procs import ROOT
 from tests.test_fly import SHORT
 
 FOLDERS = ("common", "plant", "fc", "gcs_bridge", "tools")
+C_PIECES = ("plant._rk4", "plant._sensing", "fc._control", "fc._estimation", "common._framing")  # setup.py's extensions, as modules under quadsitl
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +43,10 @@ def test_the_wheel_holds_every_module_and_data_file_under_quadsitl(wheel):
             assert f"quadsitl/{rel}" in names, f"{rel} is not in the wheel"
     for data in ("tools/foxglove-layout.json", "common/scenarios/paper-case1.yaml", "common/vehicles/paper-plus.yaml"):
         assert f"quadsitl/{data}" in names, data
-    if shutil.which("cc") or shutil.which("gcc"):  # the optional C step is built where a compiler is
-        assert any(n.startswith("quadsitl/plant/_rk4") and n.endswith((".so", ".pyd")) for n in names), names
+    if shutil.which("cc") or shutil.which("gcc"):  # the optional C pieces are built where a compiler is
+        for ext in C_PIECES:
+            assert any(n.startswith(f"quadsitl/{ext.replace('.', '/')}") and n.endswith((".so", ".pyd"))
+                       for n in names), (ext, names)
     tops = {n.split("/")[0] for n in names}
     assert tops == {"quadsitl", wheel.name.split("-")[0] + "-" + wheel.name.split("-")[1] + ".dist-info"}, tops
 
@@ -68,11 +71,12 @@ def test_a_fresh_venv_flies_from_an_empty_folder_into_runs_there(wheel, tmp_path
     def run(*args, timeout=300):
         return subprocess.run(list(args), cwd=here, env=env, capture_output=True, text=True, timeout=timeout)
 
+    loads = "; ".join(f"import quadsitl.{ext}" for ext in C_PIECES)
     where = run(str(py), "-c", "import quadsitl.fc.core as m, quadsitl.plant.dynamics as d; print(m.__file__); "
-                             "print(d._rk4 is not None)")
+                             f"print(d._rk4 is not None); {loads}")
     assert where.returncode == 0 and where.stdout.startswith(str(venv)), where.stdout + where.stderr
     if shutil.which("cc") or shutil.which("gcc"):
-        assert where.stdout.split()[-1] == "True", where.stdout  # the wheel's C step loads
+        assert where.stdout.split()[-1] == "True", where.stdout  # the wheel's C pieces load
     for name in FOLDERS:
         bare = run(str(py), "-c", f"import {name}")
         assert bare.returncode != 0 and "ModuleNotFoundError" in bare.stderr, (name, bare.stdout, bare.stderr)

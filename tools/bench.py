@@ -155,16 +155,24 @@ def bench_fly(runs: int, busy: int = 0) -> None:
 
 def bench_fly_in_process(runs: int) -> None:
     """`fly --in-process` (captures written, as a user runs it) and a sweep point (nothing written), each
-    `runs` times; the median wall time per 4 ms frame, first frame to landing."""
+    `runs` times; the median wall time per 4 ms frame, first frame to landing. Then the sweep point again
+    on the Python reference (common/native.py python_only: every optional C piece off), in the same run."""
     import statistics
     import tempfile
 
+    from quadsitl.common.native import python_only
     from quadsitl.tools.fly import flight_metrics, fly
 
+    def python_reference(tmp: str) -> dict:
+        with python_only():
+            return flight_metrics("paper-case1", [], 0)[0]
+
+    medians = {}
     for label, once in (
         ("fly --in-process (captures written)", lambda tmp: fly("paper-case1", tmp, seed=0, figures=False, mcap=False,
                                                                  echo=lambda *_: None, in_process=True).metrics),
         ("a sweep point (nothing written)", lambda tmp: flight_metrics("paper-case1", [], 0)[0]),
+        ("a sweep point on the Python reference, C pieces off", python_reference),
     ):
         per_frame, factors = [], []
         for _ in range(max(1, runs)):
@@ -173,8 +181,12 @@ def bench_fly_in_process(runs: int) -> None:
             frames = w["flight_sim_seconds"] * 250.0  # LOOP_RATE: one frame per tick
             per_frame.append(w["seconds"] / frames * 1e6)
             factors.append(w["real_time_factor"])
-        print(f"in-process flight per frame: {statistics.median(per_frame):.0f} us "
+        medians[label] = statistics.median(per_frame)
+        print(f"in-process flight per frame: {medians[label]:.0f} us "
               f"({label}; {statistics.median(factors):.1f}x real time; median of {len(per_frame)})")
+    point, reference = medians["a sweep point (nothing written)"], medians[
+        "a sweep point on the Python reference, C pieces off"]
+    print(f"C pieces / Python reference, same run: {point / reference:.2f} of the time per frame")
 
 
 def _fly_factors(runs: int, label: str) -> tuple[list[float], dict]:

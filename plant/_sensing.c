@@ -1,0 +1,81 @@
+/* The plant's IMU measurement in C: Imu.measure with Sensor._walk and quantize (plant/sensors.py), on the
+ * normals Normals has already drawn. The same operations in the same order, so both give bit-identical
+ * samples and leave the same random streams; build flags forbid FMA contraction and builtin math.
+ *
+ * Only a fast path: it returns None, having changed nothing, whenever the Python might answer otherwise (an
+ * input that is not a float, a value that is not finite, where round() raises; fewer normals left in the
+ * block than the sample needs, where Normals draws the next block); the caller then runs its Python code. */
+#include "_native.h"
+
+/* quantize(value, step): round(value / step) * step (round half to even; round() returns an int, so -0.5..0
+ * gives +0.0), or value for step <= 0 */
+static int quantize(double value, double step, double *out)
+{
+    if (!(step > 0.0)) {
+        *out = value;
+        return 1;
+    }
+    double x = value / step;
+    if (!isfinite(x)) return 0; /* round() raises on NaN and inf */
+    double r = rint(x);
+    if (r == 0.0) r = 0.0; /* round() gives the int 0: no negative zero */
+    *out = r * step;
+    return 1;
+}
+
+/* imu_measure(normals, pos, accel_bias, gyro_bias, accel_walk, gyro_walk, sample_dt_s, accel_std, accel_q,
+ *             gyro_std, gyro_q, specific_force_frd, state) -> (pos, accel_frd, gyro_frd) or None
+ * normals: Normals.buf (a list of floats), pos: Normals.pos; the bias lists are walked in place */
+static PyObject *imu_measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 13) {
+        PyErr_SetString(PyExc_TypeError, "imu_measure takes 13 arguments");
+        return NULL;
+    }
+    PyObject *buf = args[0], *abias = args[2], *gbias = args[3];
+    if (!PyList_CheckExact(buf) || !PyLong_CheckExact(args[1]) || !PyList_CheckExact(abias) || !PyList_CheckExact(gbias))
+        Py_RETURN_NONE;
+    Py_ssize_t pos = PyLong_AsSsize_t(args[1]);
+    if (pos == -1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    double ab[3], gb[3], wa, wg, dt, sa, qa, sg, qg, f[3], w[3];
+    if (!qs_floats_at(abias, ab, 3, 0, 0) || !qs_floats_at(gbias, gb, 3, 0, 0) || !qs_float(args[4], &wa) || !qs_float(args[5], &wg)
+        || !qs_float(args[6], &dt) || !qs_float(args[7], &sa) || !qs_float(args[8], &qa) || !qs_float(args[9], &sg)
+        || !qs_float(args[10], &qg) || !qs_floats_at(args[11], f, 3, 0, 0) || !qs_floats_at(args[12], w, 3, 10, 0))
+        Py_RETURN_NONE;
+    const Py_ssize_t need = (wa > 0.0 ? 3 : 0) + (wg > 0.0 ? 3 : 0) + 6;
+    double n[12];
+    if (!qs_floats_at(buf, n, need, pos, 0)) Py_RETURN_NONE; /* the block runs out: Normals draws the next one */
+    int k = 0;
+    if (wa > 0.0) { /* Sensor._walk */
+        double s = wa * sqrt(dt);
+        for (int i = 0; i < 3; i++) ab[i] = ab[i] + s * n[k++];
+    }
+    if (wg > 0.0) {
+        double s = wg * sqrt(dt);
+        for (int i = 0; i < 3; i++) gb[i] = gb[i] + s * n[k++];
+    }
+    double acc[3], gyr[3];
+    for (int i = 0; i < 3; i++) {
+        if (!quantize((f[i] + ab[i]) + sa * n[k + i], qa, &acc[i])) Py_RETURN_NONE;
+        if (!quantize((w[i] + gb[i]) + sg * n[k + 3 + i], qg, &gyr[i])) Py_RETURN_NONE;
+    }
+    for (int i = 0; i < 3; i++) {
+        if (!isfinite(ab[i]) || !isfinite(gb[i]) || !isfinite(acc[i]) || !isfinite(gyr[i])) Py_RETURN_NONE;
+    }
+    if (qs_store(abias, ab, 3) < 0 || qs_store(gbias, gb, 3) < 0) return NULL;
+    return Py_BuildValue("(n(ddd)(ddd))", pos + need, acc[0], acc[1], acc[2], gyr[0], gyr[1], gyr[2]);
+}
+
+static PyMethodDef methods[] = {
+    {"imu_measure", (PyCFunction)(void (*)(void))imu_measure, METH_FASTCALL,
+     "One IMU sample from drawn normals, biases walked in place; None where the Python must answer."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_sensing", "The plant's IMU measurement in C.", -1, methods};
+
+PyMODINIT_FUNC PyInit__sensing(void) { return PyModule_Create(&module); }
