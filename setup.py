@@ -2,6 +2,7 @@
 
 - plant/_rk4.c: the plant's RK4 step, rotors and floor;
 - plant/_sensing.c: the plant's IMU measurement;
+- plant/_wire.c: the plant's ground-truth message (HIL_STATE_QUATERNION's payload);
 - fc/_control.c: the fc's controller law and thrust-priority mixer;
 - fc/_estimation.c: the estimator's attitude step and propagation per IMU sample, and the rate observer;
 - common/_framing.c: MAVLink 2 framing and the scan of datagrams (common/fastmav.py).
@@ -20,6 +21,7 @@ setup(
     ext_modules=[
         Extension("quadsitl.plant._rk4", sources=["plant/_rk4.c"], **BUILD),
         Extension("quadsitl.plant._sensing", sources=["plant/_sensing.c"], **BUILD),
+        Extension("quadsitl.plant._wire", sources=["plant/_wire.c"], **BUILD),
         Extension("quadsitl.fc._control", sources=["fc/_control.c"], **BUILD),
         Extension("quadsitl.fc._estimation", sources=["fc/_estimation.c"], **BUILD),
         Extension("quadsitl.common._framing", sources=["common/_framing.c"], **BUILD),

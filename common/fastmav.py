@@ -191,7 +191,14 @@ class FastPacker:
         mid, spec = _named(name)
         if len(values) < len(spec.defaults):
             values = values + tuple(spec.defaults[len(values):])
-        payload = spec.pack_payload(values)
+        return self._frame(mid, spec, spec.pack_payload(values))
+
+    def frame(self, name: str, payload: bytes) -> bytes:
+        """A message `name` whose payload is already packed (full length, wire order), framed as pack frames it."""
+        mid, spec = _named(name)
+        return self._frame(mid, spec, payload)
+
+    def _frame(self, mid: int, spec: _Spec, payload: bytes) -> bytes:
         if self.use_c:
             frame = _framing.frame_v2(payload, self.seq, self.system, self.component, mid, spec.crc_extra)
             if frame is not None:  # None: a header field out of range, which struct.pack below refuses

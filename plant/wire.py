@@ -17,6 +17,7 @@ import math
 from quadsitl.common.geodesy import Home
 from quadsitl.common.fastmav import FastPacker
 from quadsitl.common.mav import mavlink, wire_int
+from quadsitl.common.native import optional_extension, wanted
 from quadsitl.plant.sensors import BaroSample, GpsSample, ImuSample, MagSample, OdometrySample
 
 ACCEL_BITS = 0b111
@@ -24,6 +25,8 @@ GYRO_BITS = 0b111000
 MAG_BITS = 0b111000000
 BARO_BITS = (1 << 9) | (1 << 11) | (1 << 12)  # abs_pressure, pressure_alt, temperature
 NAN_COV = [math.nan] + [0.0] * 20  # "unknown covariance" per the ODOMETRY spec
+
+_wire = optional_extension("quadsitl.plant._wire")  # ground_truth's payload in C (plant/_wire.c, the same bytes)
 
 DEBUG_GAMMA = "gamma"  # DEBUG_VECT name: x, y = paper gamma on x and y [m/s^4]
 DEBUG_FORCE = "dist_f"  # external force, NED [N]
@@ -34,9 +37,12 @@ DEBUG_WIND = "wind"  # wind, NED [m/s]
 class WireEncoder:
     """Packs plant samples into MAVLink bytes with one codec (sequence numbers in order)."""
 
-    def __init__(self, packer: FastPacker, home: Home) -> None:
+    def __init__(self, packer: FastPacker, home: Home, use_c: bool | None = None) -> None:
         self.packer = packer
         self.home = home
+        self.use_c = wanted(_wire) and (use_c is None or use_c) and type(home) is Home
+        if self.use_c:  # what plant/_wire.c reads: Home.to_geodetic's origin and radii
+            self._geo = (float(home.lat_deg), float(home.lon_deg), float(home.alt_m), *map(float, home._radii))
 
     def frame_messages(self, samples: list, frame_time_us: int) -> list[tuple[str, bytes]]:
         """A frame's sensor messages: its HIL_SENSOR at frame_time_us first, then the rest in time order."""
@@ -54,7 +60,11 @@ class WireEncoder:
     def sensor_messages(self, samples: list) -> list[tuple[str, bytes]]:
         """(message type, packed bytes) for time-ordered samples."""
         if len(samples) == 1 and type(samples[0]) is ImuSample:  # the usual frame: one IMU sample
-            return [("HIL_SENSOR", self._hil_sensor({"time_us": samples[0].time_us, "ImuSample": samples[0]}))]
+            imu = samples[0]
+            acc, gyr = imu.accel_frd_m_s2, imu.gyro_frd_rad_s  # what _hil_sensor packs for it, without the dict
+            return [("HIL_SENSOR", self.packer.pack(
+                "HIL_SENSOR", imu.time_us, acc[0], acc[1], acc[2], gyr[0], gyr[1], gyr[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                0.0, ACCEL_BITS | GYRO_BITS, 0))]
         return [(kind, data) for kind, data, _ in self._timed(samples)]
 
     def _timed(self, samples: list) -> list[tuple[str, bytes, int]]:
@@ -125,6 +135,14 @@ class WireEncoder:
 
     def ground_truth(self, time_us: int, state: list[float], specific_force_frd: tuple[float, float, float]) -> bytes:
         """HIL_STATE_QUATERNION of the true state (the lockstep frame marker); acc = body specific force."""
+        if self.use_c:
+            payload = _wire.state_quaternion_payload(time_us, state, specific_force_frd, self._geo)
+            if payload is not None:  # None: a value only the Python answers (not finite, out of a field's range)
+                return self.packer.frame("HIL_STATE_QUATERNION", payload)
+        return self.ground_truth_python(time_us, state, specific_force_frd)
+
+    def ground_truth_python(self, time_us: int, state: list[float], specific_force_frd: tuple[float, float, float]) -> bytes:
+        """The reference encoding (plant/_wire.c gives the same payload)."""
         lat, lon, alt = self.home.to_geodetic(state[0], state[1], state[2])
         speed = math.sqrt(state[3] ** 2 + state[4] ** 2 + state[5] ** 2) * 100.0
         mg = 1000.0 / 9.80665

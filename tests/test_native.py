@@ -289,3 +289,38 @@ def test_c_imu_measurement_gives_the_python_samples_and_streams(cfg):
         if i % 500 == 0:  # a fault's NaN in a bias would otherwise stay
             for imu in (c, py):
                 imu.accel_bias[:] = imu.gyro_bias[:] = [0.0, 0.0, 0.0]
+
+
+_wire = optional_extension("quadsitl.plant._wire")
+
+
+@pytest.mark.skipif(_wire is None, reason="the optional C pieces are not built here")
+def test_c_ground_truth_message_is_the_python_encoders_bytes():
+    """HIL_STATE_QUATERNION of random and hostile true states: the same frame both ways, or the same error
+    (round() of NaN or inf, struct's range of 'i' and 'f')."""
+    from quadsitl.common.fastmav import FastPacker
+    from quadsitl.common.geodesy import Home
+    from quadsitl.plant.wire import WireEncoder
+
+    for home in (Home(), Home(-33.9, 151.2, 12.0)):
+        c, py = WireEncoder(FastPacker(1, 51), home, use_c=True), WireEncoder(FastPacker(1, 51), home, use_c=False)
+        assert c.use_c and not py.use_c
+        rng = np.random.default_rng(12)
+        for i in range(5000):
+            state = rng.normal(0.0, 10.0 ** rng.uniform(-2, 4), 13).tolist()
+            sf = tuple(rng.normal(0.0, 10.0 ** rng.uniform(-1, 5), 3).tolist())
+            t = int(rng.integers(0, 2**40))
+            if i % 5 == 0:
+                extreme = [*HOSTILE, 1e38, 4e38, 3e5, 2.2e6, 1e15, -1e16]
+                where = int(rng.integers(16))
+                bad = extreme[int(rng.integers(len(extreme)))]
+                if where < 13:
+                    state[where] = bad
+                else:
+                    sf = tuple(bad if k == where - 13 else v for k, v in enumerate(sf))
+            if i % 97 == 0:
+                t = -1  # struct's 'Q' refuses it
+            if i % 50 == 1:  # exact halves: round() goes to even (12.5 -> 12, 37.5 -> 38, -12.5 -> -12)
+                state[3:6] = [0.125, 0.375, -0.125]
+            assert outcome(c.ground_truth, t, state, sf) == outcome(py.ground_truth, t, state, sf), (i, t, state, sf)
+            assert c.packer.seq == py.packer.seq

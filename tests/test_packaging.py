@@ -16,7 +16,7 @@ from tests.procs import ROOT
 from tests.test_fly import SHORT
 
 FOLDERS = ("common", "plant", "fc", "gcs_bridge", "tools")
-C_PIECES = ("plant._rk4", "plant._sensing", "fc._control", "fc._estimation", "common._framing")  # setup.py's extensions, as modules under quadsitl
+C_PIECES = ("plant._rk4", "plant._sensing", "plant._wire", "fc._control", "fc._estimation", "common._framing")  # setup.py's extensions, as modules under quadsitl
 
 
 @pytest.fixture(scope="module")
