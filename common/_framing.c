@@ -19,15 +19,16 @@ static uint16_t crc_x25(const unsigned char *p, Py_ssize_t n, uint16_t crc)
     return crc;
 }
 
-/* frame_v2(payload, seq, system, component, msgid, crc_extra) -> bytes, or None for a field out of range
- * (the Python's struct.pack then raises, as it always did) */
+/* frame_v2(payload, seq, system, component, msgid, crc_extra) -> bytes, or None for a payload that is not
+ * bytes or a field out of range (the Python then frames it, or its struct.pack raises, as it always did) */
 static PyObject *frame_v2(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 6 || !PyBytes_CheckExact(args[0])) {
+    if (nargs != 6) {
         PyErr_SetString(PyExc_TypeError, "frame_v2(payload: bytes, seq, system, component, msgid, crc_extra)");
         return NULL;
     }
+    if (!PyBytes_CheckExact(args[0])) Py_RETURN_NONE; /* a bytearray or memoryview: the Python frames it */
     long v[5];
     for (int i = 0; i < 5; i++) {
         if (!PyLong_CheckExact(args[1 + i])) Py_RETURN_NONE;

@@ -201,7 +201,7 @@ class FastPacker:
     def _frame(self, mid: int, spec: _Spec, payload: bytes) -> bytes:
         if self.use_c:
             frame = _framing.frame_v2(payload, self.seq, self.system, self.component, mid, spec.crc_extra)
-            if frame is not None:  # None: a header field out of range, which struct.pack below refuses
+            if frame is not None:  # None: not bytes, or a header field out of range (struct.pack below refuses it)
                 self.seq = (self.seq + 1) & 0xFF
                 return frame
         n = len(payload)
@@ -236,10 +236,8 @@ class FastParser:
         if self.stream and self._tail:
             data = self._tail + data
             self._tail = b""
-        if not self.use_c:
+        if not self.use_c or type(data) is not bytes:  # a bytearray keeps its type in what the Python returns
             return self._parse_python(data)
-        if type(data) is not bytes:
-            data = bytes(data)
         items, pos = _framing.split(data, self.stream, _CRC_EXTRAS)
         out: list = []
         decode = self._decode

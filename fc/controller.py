@@ -156,17 +156,18 @@ class PaperController:
         self._consts = self._c_consts()
 
     def _c_consts(self) -> tuple:
-        """What fc/_control.c's paper_update reads: model, gains and both axes, as floats (exact for ints).
-        Made again whenever gains, mass or inertia are set."""
+        """What fc/_control.c's paper_update reads: model, gains and both axes. Made again whenever gains, mass
+        or inertia are set; () when any of them is not a float (an int keeps the Python's int results, a
+        string its TypeError): the Python law answers those."""
         g = self.gains
-        axes = tuple((float(a.k1), float(a.k2), float(a.k3), float(a.rho), float(a.boundary),
-                      _SWITCH_CODE.get(a.kind, 2.0)) for a in (self.smc_f, self.smc_r))
-        try:
-            return (float(self.mass_kg), GRAVITY_M_S2, TILT_HORIZON_S, float(g.alt_kp), float(g.alt_kd), float(g.c1_min),
-                    float(g.c1_max), float(g.yaw_kp), float(g.yaw_kd), float(g.tilt_max_rad), float(g.max_angular_accel),
-                    tuple(float(v) for v in self.inertia), *axes)
-        except (TypeError, ValueError):  # not numbers: the Python law answers (and says what is wrong)
+        values = (self.mass_kg, g.alt_kp, g.alt_kd, g.c1_min, g.c1_max, g.yaw_kp, g.yaw_kd, g.tilt_max_rad,
+                  g.max_angular_accel, *self.inertia, *(getattr(a, k) for a in (self.smc_f, self.smc_r)
+                                                        for k in ("k1", "k2", "k3", "rho", "boundary")))
+        if any(type(v) is not float for v in values) or len(self.inertia) != 9:
             return ()
+        axes = tuple((a.k1, a.k2, a.k3, a.rho, a.boundary, _SWITCH_CODE.get(a.kind, 2.0)) for a in (self.smc_f, self.smc_r))
+        return (self.mass_kg, GRAVITY_M_S2, TILT_HORIZON_S, g.alt_kp, g.alt_kd, g.c1_min, g.c1_max, g.yaw_kp, g.yaw_kd,
+                g.tilt_max_rad, g.max_angular_accel, tuple(self.inertia), *axes)
 
     def update(self, est: Estimate, ref: Reference, yaw_ref: float, yaw_rate_ref: float = 0.0) -> ControlOutput:
         """Thrust, body torque and internals for this estimate and reference (C where built, else Python)."""

@@ -89,10 +89,10 @@ class Mixer:
         self._col_xy = list(zip(self._col_x, self._col_y))
         self._inv_full = 1.0 / (self.kf * self.w_max * self.w_max)
         self.use_c = wanted(_control) and (use_c is None or use_c)
-        try:  # what fc/_control.c's mix_thrust_priority reads
-            self._consts = (float(self.f_min), float(self.f_max), float(self._inv_full),
-                            *(tuple(float(v) for v in c) for c in (self._col_t, self._col_x, self._col_y, self._col_z)))
-        except (TypeError, ValueError):
+        # what fc/_control.c's mix_thrust_priority reads (floats only: anything else is the Python's to answer)
+        self._consts = (self.f_min, self.f_max, self._inv_full, *(tuple(c) for c in (self._col_t, self._col_x,
+                                                                                  self._col_y, self._col_z)))
+        if any(type(v) is not float for v in (*self._consts[:3], *self._col_t, *self._col_x, *self._col_y, *self._col_z)):
             self.use_c = False
 
     @staticmethod

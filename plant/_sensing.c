@@ -42,7 +42,7 @@ static PyObject *imu_measure(PyObject *self, PyObject *const *args, Py_ssize_t n
         Py_RETURN_NONE;
     }
     double ab[3], gb[3], wa, wg, dt, sa, qa, sg, qg, f[3], w[3];
-    if (!qs_floats_at(abias, ab, 3, 0, 0) || !qs_floats_at(gbias, gb, 3, 0, 0) || !qs_float(args[4], &wa) || !qs_float(args[5], &wg)
+    if (!qs_floats(abias, ab, 3) || !qs_floats(gbias, gb, 3) || !qs_float(args[4], &wa) || !qs_float(args[5], &wg)
         || !qs_float(args[6], &dt) || !qs_float(args[7], &sa) || !qs_float(args[8], &qa) || !qs_float(args[9], &sg)
         || !qs_float(args[10], &qg) || !qs_floats_at(args[11], f, 3, 0, 0) || !qs_floats_at(args[12], w, 3, 10, 0))
         Py_RETURN_NONE;

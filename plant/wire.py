@@ -35,7 +35,8 @@ DEBUG_WIND = "wind"  # wind, NED [m/s]
 
 
 class WireEncoder:
-    """Packs plant samples into MAVLink bytes with one codec (sequence numbers in order)."""
+    """Packs plant samples into MAVLink bytes with one codec (sequence numbers in order); its home is fixed
+    at construction (plant/_wire.c reads a copy of it)."""
 
     def __init__(self, packer: FastPacker, home: Home, use_c: bool | None = None) -> None:
         self.packer = packer

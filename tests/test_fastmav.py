@@ -153,7 +153,10 @@ def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
                 scanned += 1
             if stream and rng.random() < 0.3:
                 assert described(c.resync()) == described(py.resync())
-        assert described(c.parse(bytearray(frames["sensor"]))) == described(py.parse(bytearray(frames["sensor"])))
+        for data in (bytearray(frames["sensor"] + b"junk"),):  # a bytearray keeps its type, as in the Python
+            got, want = c.parse(data), py.parse(data)
+            assert described(got) == described(want)
+            assert [type(getattr(m, "data", None)) for m in got] == [type(getattr(m, "data", None)) for m in want]
     assert scanned > 3000
     pc, pp = FastPacker(1, 51, use_c=True), FastPacker(1, 51, use_c=False)
     for i in range(600):  # every sequence number wraps; zero payloads keep one byte
@@ -162,6 +165,20 @@ def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
         assert pc.pack("HIL_SENSOR", *args) == pp.pack("HIL_SENSOR", *args)
         assert pc.pack("HEARTBEAT", 2, 12, 0, 0, 0) == pp.pack("HEARTBEAT", 2, 12, 0, 0, 0)
     assert pc.seq == pp.seq
+    zero = (0, *[0.0] * 13, 0, 0)  # an all-zero payload: trimmed to one byte, both ways
+    packed = pc.pack("HIL_SENSOR", *zero)
+    assert packed == pp.pack("HIL_SENSOR", *zero) and packed[1] == 1
+    payload = bytes(range(1, 65))
+    for data in (payload, bytearray(payload), memoryview(payload)):  # a packed payload framed as it is, any buffer
+        assert pc.frame("HIL_STATE_QUATERNION", data) == pp.frame("HIL_STATE_QUATERNION", data)
+    framed = []
+    real = fastmav._framing.frame_v2
+    fastmav._framing.frame_v2 = lambda *a: framed.append(a[0]) or real(*a)  # the C framed what it was given
+    try:
+        pc.pack("HEARTBEAT", 2, 12, 0, 0, 0)
+    finally:
+        fastmav._framing.frame_v2 = real
+    assert len(framed) == 1
     for packer in (pc, pp):  # a header field out of range is struct's error either way
         packer.system = 300
         with pytest.raises(Exception) as err:

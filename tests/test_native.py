@@ -44,6 +44,23 @@ def outcome(fn, *args):
         return "raised", type(exc).__name__
 
 
+class Counting:
+    """A C module standing in for itself that counts the calls it answered (not None), per function."""
+
+    def __init__(self, module) -> None:
+        self.module, self.answered, self.calls = module, {}, {}
+
+    def __getattr__(self, name: str):
+        fn = getattr(self.module, name)
+
+        def counted(*args):
+            out = fn(*args)
+            self.calls[name] = self.calls.get(name, 0) + 1
+            self.answered[name] = self.answered.get(name, 0) + (out is not None)
+            return out
+        return counted
+
+
 HOSTILE = [math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0, -0.0, 1, 5e-324]
 
 
@@ -125,6 +142,15 @@ def test_c_law_follows_gain_and_model_changes_and_hands_odd_gains_to_python():
     c, py = controllers("sign", {"c1_min": -GRAVITY_M_S2, "c1_max": -GRAVITY_M_S2})
     for case in cases[:20]:
         assert outcome(c.update, *case) == outcome(py.update, *case) == ("raised", "ZeroDivisionError")
+    # gains that are not floats (a ControlGains made in code): ints keep the Python's int results and zeros'
+    # signs, a string its TypeError; the C leaves them all to the Python
+    for odd, want in (({"rho": 0, "yaw_kd": 0, "yaw_kp": 0, "c1_min": -5, "c1_max": 8}, "ok"),
+                      ({"alt_kp": "4"}, "raised"), ({"k1": "1"}, "raised")):
+        c, py = controllers("sign", odd)
+        assert c._consts == ()
+        for case in cases[:20]:
+            got = outcome(c.update, *case)
+            assert got == outcome(py.update, *case) and got[0] == want, (odd, got)
 
 
 @needs_c
@@ -194,8 +220,12 @@ _estimation = optional_extension("quadsitl.fc._estimation")
 
 
 @pytest.mark.skipif(_estimation is None, reason="the optional C pieces are not built here")
-def test_c_rate_observer_gives_the_python_observers_bits_and_state():
+def test_c_rate_observer_gives_the_python_observers_bits_and_state(monkeypatch):
+    from quadsitl.fc import rate_observer
     from quadsitl.fc.rate_observer import RateObserver
+
+    counted = Counting(rate_observer._estimation)
+    monkeypatch.setattr(rate_observer, "_estimation", counted)
 
     rng = np.random.default_rng(5)
     for tc in (0.0, 0.02):
@@ -213,14 +243,19 @@ def test_c_rate_observer_gives_the_python_observers_bits_and_state():
             assert outcome(c.update, gyro, dt) == outcome(py.update, gyro, dt), (i, gyro, dt)
             names = ("torque", "rate", "accel", "p", "started")
             assert state_bits(c, names) == state_bits(py, names), i
-            if i % 500 == 0:  # a fresh start now and then: a fault's NaNs must not stay for good
+            if i % 500 == 0 or not all(math.isfinite(v) for v in c.rate):  # a fault's NaNs must not stay
                 for o in (c, py):
                     o.started = False
+    assert counted.answered["observe"] > 0.6 * counted.calls["observe"], counted.answered  # the C really ran
 
 
 @pytest.mark.skipif(_estimation is None, reason="the optional C pieces are not built here")
-def test_c_imu_step_gives_the_python_estimators_bits_and_state():
+def test_c_imu_step_gives_the_python_estimators_bits_and_state(monkeypatch):
+    from quadsitl.fc import estimator
     from quadsitl.fc.estimator import Estimator, EstimatorConfig, ImuReading
+
+    counted = Counting(estimator._estimation)
+    monkeypatch.setattr(estimator, "_estimation", counted)
 
     rng = np.random.default_rng(8)
     c, py = Estimator(EstimatorConfig()), Estimator(EstimatorConfig())
@@ -243,11 +278,13 @@ def test_c_imu_step_gives_the_python_estimators_bits_and_state():
         assert bits(c.history[-1] if c.history else None) == bits(py.history[-1] if py.history else None), i
         if i % 100 == 0:
             assert bits(list(c.history)) == bits(list(py.history)), i
-        if i % 700 == 0:  # the estimate restarts now and then (a plant restart), so NaNs do not stay
-            c.reset()
+        if i % 700 == 0 or not all(math.isfinite(v) for v in (*c.quat, *c.x)):  # a restart (a plant's), so a
+            c.reset()  # hostile reading's NaNs do not stay
             py.reset()
             py.use_c = False
     assert c.use_c
+    for name in ("quat_step", "propagate_ned"):  # the C really ran, on most of the samples
+        assert counted.answered[name] > 0.6 * counted.calls[name], (counted.answered, counted.calls)
 
 
 _sensing = optional_extension("quadsitl.plant._sensing")
@@ -256,13 +293,16 @@ _sensing = optional_extension("quadsitl.plant._sensing")
 @pytest.mark.skipif(_sensing is None, reason="the optional C pieces are not built here")
 @pytest.mark.parametrize("cfg", [{}, {"accel_bias_walk_m_s2_sqrt_s": 0.0, "gyro_quantization_rad_s": 0.0},
                                  {"gyro_bias_walk_rad_s_sqrt_s": 0.0, "accel_noise_std_m_s2": 2.0}])
-def test_c_imu_measurement_gives_the_python_samples_and_streams(cfg):
+def test_c_imu_measurement_gives_the_python_samples_and_streams(cfg, monkeypatch):
     """Both ways from one seed: the same samples, biases and random streams, across the normals' block ends
     (where the C hands over to the Python's refill) and through hostile truth."""
     from dataclasses import replace
 
+    from quadsitl.plant import sensors
     from quadsitl.plant.sensors import Imu, ImuConfig, Truth
 
+    counted = Counting(sensors._sensing)
+    monkeypatch.setattr(sensors, "_sensing", counted)
     config = replace(ImuConfig(), **cfg)
     c = Imu(config, 1000.0, np.random.default_rng(4), "sensors.imu")
     py = Imu(config, 1000.0, np.random.default_rng(4), "sensors.imu")
@@ -286,22 +326,26 @@ def test_c_imu_measurement_gives_the_python_samples_and_streams(cfg):
         assert c.normals.pos == py.normals.pos and c.normals.buf is not py.normals.buf, i
         if i % 100 == 0:  # both streams drew the same blocks
             assert bits(c.normals.buf) == bits(py.normals.buf), i
-        if i % 500 == 0:  # a fault's NaN in a bias would otherwise stay
-            for imu in (c, py):
+        if i % 500 == 0 or not all(math.isfinite(v) for v in (*c.accel_bias, *c.gyro_bias)):  # a fault's NaN
+            for imu in (c, py):  # in a bias would otherwise stay
                 imu.accel_bias[:] = imu.gyro_bias[:] = [0.0, 0.0, 0.0]
+    assert counted.answered["imu_measure"] > 0.8 * counted.calls["imu_measure"], counted.answered
 
 
 _wire = optional_extension("quadsitl.plant._wire")
 
 
 @pytest.mark.skipif(_wire is None, reason="the optional C pieces are not built here")
-def test_c_ground_truth_message_is_the_python_encoders_bytes():
+def test_c_ground_truth_message_is_the_python_encoders_bytes(monkeypatch):
     """HIL_STATE_QUATERNION of random and hostile true states: the same frame both ways, or the same error
     (round() of NaN or inf, struct's range of 'i' and 'f')."""
     from quadsitl.common.fastmav import FastPacker
     from quadsitl.common.geodesy import Home
+    from quadsitl.plant import wire
     from quadsitl.plant.wire import WireEncoder
 
+    counted = Counting(wire._wire)
+    monkeypatch.setattr(wire, "_wire", counted)
     for home in (Home(), Home(-33.9, 151.2, 12.0)):
         c, py = WireEncoder(FastPacker(1, 51), home, use_c=True), WireEncoder(FastPacker(1, 51), home, use_c=False)
         assert c.use_c and not py.use_c
@@ -324,3 +368,4 @@ def test_c_ground_truth_message_is_the_python_encoders_bytes():
                 state[3:6] = [0.125, 0.375, -0.125]
             assert outcome(c.ground_truth, t, state, sf) == outcome(py.ground_truth, t, state, sf), (i, t, state, sf)
             assert c.packer.seq == py.packer.seq
+    assert counted.answered["state_quaternion_payload"] > 0.7 * counted.calls["state_quaternion_payload"]
