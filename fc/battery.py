@@ -71,9 +71,11 @@ class Battery:
                 u = u if u > 0.0 else 0.0  # max(0.0, u)
                 cubes += u ** 3
             power_w += k * cubes
-        volts = max(self._open_circuit_v() - self.current_a * p["BAT1_R_INTERNAL"], 1.0)
+        volts = self._open_circuit_v() - self.current_a * p["BAT1_R_INTERNAL"]
+        volts = 1.0 if volts < 1.0 else volts  # max(volts, 1.0), NaN kept
         self.current_a = power_w / volts
-        self.consumed_mah = min(cap_mah, self.consumed_mah + self.current_a * dt / 3.6)
+        consumed = self.consumed_mah + self.current_a * dt / 3.6
+        self.consumed_mah = consumed if consumed < cap_mah else cap_mah  # min(cap_mah, consumed)
         self.energy_j += power_w * dt
         self.state = self._state(self.current_a)
         return self.state
@@ -87,7 +89,8 @@ class Battery:
     def _state(self, current_a: float) -> BatteryState:
         p = self._values
         cap_mah = p["BAT1_CAPACITY"]
-        remaining = max(0.0, 1.0 - self.consumed_mah / cap_mah)
+        remaining = 1.0 - self.consumed_mah / cap_mah
+        remaining = remaining if remaining > 0.0 else 0.0  # max(0.0, remaining); it is also the charge
         level = OK
         if remaining <= p["BAT_EMERGEN_THR"]:
             level = EMERGENCY
@@ -95,7 +98,9 @@ class Battery:
             level = CRITICAL
         elif remaining <= p["BAT_LOW_THR"]:
             level = LOW
-        volts = max(self._open_circuit_v() - current_a * p["BAT1_R_INTERNAL"], 0.0)
+        empty = p["BAT1_V_EMPTY"]  # _open_circuit_v() at this charge
+        volts = p["BAT1_N_CELLS"] * (empty + (p["BAT1_V_CHARGED"] - empty) * remaining) - current_a * p["BAT1_R_INTERNAL"]
+        volts = 0.0 if volts < 0.0 else volts  # max(volts, 0.0), NaN kept
         # at the present current, to empty (0: not draining)
         left_s = (cap_mah - self.consumed_mah) * 3.6 / current_a if current_a > 0.0 else 0.0
         return BatteryState(remaining, volts, current_a, self.consumed_mah, self.energy_j, level, int(p["BAT1_N_CELLS"]),

@@ -478,11 +478,14 @@ class Commander(Navigator, TakeoffMode, LandMode, HoldMode, ReturnMode, OrbitMod
     def _prearm_report(self, t: float, nav: HealthReport) -> None:
         """Say what keeps the vehicle from arming (PX4's "Preflight Fail: ..."), once a set of problems has
         stood for PREARM_REPORT_AFTER_S (start-up takes a few frames), and again whenever it changes."""
-        problems = tuple(text for ok, text in (
-            ("imu" in nav.healthy, "no IMU data"),
-            (nav.attitude_valid, "no attitude estimate"),
-            (nav.position_valid, "no position source (GPS or vision)"),
-        ) if not ok)
+        if nav.attitude_valid and nav.position_valid and "imu" in nav.healthy:
+            problems = ()  # the usual tick: nothing to report, nothing built
+        else:
+            problems = tuple(text for ok, text in (
+                ("imu" in nav.healthy, "no IMU data"),
+                (nav.attitude_valid, "no attitude estimate"),
+                (nav.position_valid, "no position source (GPS or vision)"),
+            ) if not ok)
         if problems != self._prearm_problems:
             self._prearm_problems, self._prearm_since, self._prearm_said = problems, t, not problems
         elif not self._prearm_said and t - self._prearm_since >= PREARM_REPORT_AFTER_S:

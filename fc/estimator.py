@@ -415,13 +415,16 @@ class Estimator:
                 return i
         return None
 
-    def _fuse(self, t_us: int, corrections) -> None:
-        """Rewind to t_us, apply `corrections(x_at_t)` (in place), replay the IMU steps after it."""
-        i = self._rewind(t_us)
+    def _fuse(self, t_us: int, corrections, i: int | None = -1) -> None:
+        """Rewind to t_us, apply `corrections(x_at_t)` (in place), replay the IMU steps after it.
+
+        `i`: the caller's `_rewind(t_us)` when it has it (the history has not changed since); -1: find it."""
+        if i == -1:
+            i = self._rewind(t_us)
         if i is None:
             return
         h = self.history
-        t_i, _, x_i, a_i, _, _ = h[i]
+        t_i, q_i, x_i, a_i, dt_i, f_i = h[i]
         x = list(x_i)
         lead = (t_us - t_i) * 1e-6
         if lead > 0.0:
@@ -429,12 +432,22 @@ class Estimator:
         corrections(x)
         if lead > 0.0:  # back to the stored step's time so the replay grid stays the same
             self._propagate(x, a_i, -lead)
-        h[i] = (t_i, h[i][1], tuple(x), a_i, h[i][4], h[i][5])
-        for j in range(i + 1, len(h)):
-            tj, qj, _, aj, dtj, fj = h[j]
-            self._propagate(x, aj, dtj)
-            h[j] = (tj, qj, tuple(x), aj, dtj, fj)
-        self.x = x
+        h[i] = (t_i, q_i, tuple(x), a_i, dt_i, f_i)
+        x0, x1, x2, x3, x4, x5, x6, x7, x8 = x
+        for j in range(i + 1, len(h)):  # _propagate written out: the same operations, without a call per step
+            tj, qj, _, aj, dt, fj = h[j]
+            hh = 0.5 * dt * dt
+            a = aj[0] - x2
+            x0 += x1 * dt + hh * a
+            x1 += a * dt
+            a = aj[1] - x5
+            x3 += x4 * dt + hh * a
+            x4 += a * dt
+            a = aj[2] - x8
+            x6 += x7 * dt + hh * a
+            x7 += a * dt
+            h[j] = (tj, qj, (x0, x1, x2, x3, x4, x5, x6, x7, x8), aj, dt, fj)
+        self.x = [x0, x1, x2, x3, x4, x5, x6, x7, x8]
 
     @staticmethod
     def _correct(x: list[float], axis: int, k: list[list[float]], *innovations: float) -> None:
@@ -464,9 +477,11 @@ class Estimator:
             return True
         return False
 
-    def _predicted(self, t_us: int) -> list[float]:
-        """The position/velocity state at t_us, from the stored history (the current state without one)."""
-        i = self._rewind(t_us)
+    def _predicted(self, t_us: int, i: int | None = -1) -> list[float]:
+        """The position/velocity state at t_us, from the stored history (the current state without one);
+        `i` as for `_fuse`."""
+        if i == -1:
+            i = self._rewind(t_us)
         if i is None:
             return self.x
         t_i, _, x_i, a_i, _, _ = self.history[i]
@@ -506,7 +521,7 @@ class Estimator:
         sgn = 1.0 if q_err[0] >= 0.0 else -1.0
         ex, ey, ez = 2.0 * sgn * q_err[1], 2.0 * sgn * q_err[2], 2.0 * sgn * q_err[3]
         g = self.gates
-        x_then = self._predicted(r.time_us)
+        x_then = self._predicted(r.time_us, i)
         att_err = math.sqrt(ex * ex + ey * ey + ez * ez)
         pos_err = math.dist(r.position_ned, (x_then[0], x_then[3], x_then[6]))
         vel_err = math.dist(v_ned, (x_then[1], x_then[4], x_then[7]))
@@ -535,13 +550,18 @@ class Estimator:
         self.gyro_bias[0] -= kb * ex
         self.gyro_bias[1] -= kb * ey
         self.gyro_bias[2] -= kb * ez
-        k = self.k_pose
+        (k00, k01), (k10, k11), (k20, k21) = self.k_pose
+        p_ned = r.position_ned
 
-        def correct(xs):
+        def correct(xs):  # _correct on each axis, written out
             for a in range(3):
-                self._correct(xs, a, k, r.position_ned[a] - xs[3 * a], v_ned[a] - xs[3 * a + 1])
+                o = 3 * a
+                e0, e1 = p_ned[a] - xs[o], v_ned[a] - xs[o + 1]
+                xs[o] += k00 * e0 + k01 * e1
+                xs[o + 1] += k10 * e0 + k11 * e1
+                xs[o + 2] += k20 * e0 + k21 * e1
 
-        self._fuse(r.time_us, correct)
+        self._fuse(r.time_us, correct, i)
 
     def _rotate_attitude(self, dq: tuple[float, float, float, float], since: int | None, body: bool) -> None:
         """Apply a correction to the attitude now and to the stored attitudes from index `since` on.
@@ -549,8 +569,23 @@ class Estimator:
         Later corrections compare against stored attitudes, so those must carry this one too.
         body=True: q <- q * dq (dq in body axes); False: q <- dq * q (dq in NED axes).
         """
-        def fix(q):
-            return quat_normalize(quat_multiply(q, dq) if body else quat_multiply(dq, q))
+        dw, dx, dy, dz = dq
+
+        def fix(q):  # quat_normalize(quat_multiply(q, dq) or (dq, q)), written out: it runs per stored step
+            if body:
+                aw, ax, ay, az = q
+                bw, bx, by, bz = dw, dx, dy, dz
+            else:
+                aw, ax, ay, az = dw, dx, dy, dz
+                bw, bx, by, bz = q
+            w = aw * bw - ax * bx - ay * by - az * bz
+            x = aw * bx + ax * bw + ay * bz - az * by
+            y = aw * by - ax * bz + ay * bw + az * bx
+            z = aw * bz + ax * by - ay * bx + az * bw
+            n = math.sqrt(w * w + x * x + y * y + z * z)
+            if n == 0.0:
+                return (1.0, 0.0, 0.0, 0.0)
+            return (w / n, x / n, y / n, z / n)
 
         self.quat = fix(self.quat)
         if since is not None:

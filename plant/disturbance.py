@@ -117,6 +117,10 @@ class DisturbanceSample(NamedTuple):
         return (self.gamma_m_s4[1] / GRAVITY_M_S2, -self.gamma_m_s4[0] / GRAVITY_M_S2, 0.0)
 
 
+AFTER = 1 << 62  # _PaperRandom.key once its window has ended
+HOLD_SEARCH_MAX = 1 << 40  # steps: a value held longer than this is taken as held for good
+
+
 def _active(cfg, t: float) -> bool:
     return t >= cfg.start_s and (cfg.end_s is None or t < cfg.end_s)
 
@@ -128,6 +132,16 @@ class _PaperRandom:
         self.span = cfg.bound_L - abs(cfg.offset)
         self.index = -1
         self.value = (0.0, 0.0)
+
+    def key(self, t: float) -> int:
+        """Which held value acts at t: -1 before the start, the hold index while active, AFTER once ended;
+        it never decreases as t grows, and the value is the same wherever it is the same."""
+        c = self.cfg
+        if t < c.start_s:
+            return -1
+        if c.end_s is not None and t >= c.end_s:
+            return AFTER
+        return int((t - c.start_s) / c.hold_s)
 
     def gamma(self, t: float) -> tuple[float, float]:
         c = self.cfg
@@ -216,11 +230,37 @@ class Disturbances:
         self.bound_L = max((r.cfg.bound_L for r in self._random), default=0.0)
         self._zero = DisturbanceSample()
         self._last = self._zero
+        self._held = (0, 0)  # only_random: the steps [first, end) over which _last is what acts
+
+    def _keys(self, step: int) -> tuple[int, ...]:
+        t = step * self.dt
+        return tuple(r.key(t) for r in self._random)
+
+    def _held_until(self, step: int) -> int:
+        """The first step after `step` at which a random value changes (keys only grow: a doubling search,
+        then bisection); only_random's sample is reused up to it without evaluating each step."""
+        here = self._keys(step)
+        lo, stride = step, 1
+        while self._keys(step + stride) == here:
+            lo = step + stride
+            if stride > HOLD_SEARCH_MAX:
+                return lo
+            stride *= 2
+        hi = step + stride
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if self._keys(mid) == here:
+                lo = mid
+            else:
+                hi = mid
+        return hi
 
     def at(self, step: int) -> DisturbanceSample:
         """The disturbance acting over physics step `step` (t = step * dt)."""
         if self.empty:
             return self._zero
+        if self.only_random and self._held[0] <= step < self._held[1]:
+            return self._last
         t = step * self.dt
         gx = gy = 0.0
         for r in self._random:
@@ -231,6 +271,7 @@ class Disturbances:
             last = self._last
             if last.gamma_m_s4[0] != gx or last.gamma_m_s4[1] != gy:
                 self._last = last = DisturbanceSample((gx, gy))
+            self._held = (step, self._held_until(step))
             return last
         f = [0.0, 0.0, 0.0]
         m = [0.0, 0.0, 0.0]

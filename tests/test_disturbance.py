@@ -105,3 +105,27 @@ def test_the_plant_tracks_the_bound_actually_applied_per_step():
     every_step = max(abs(fresh.at(k).gamma_m_s4[0]) for k in range(500 * 4))
     assert sim.max_abs_gamma == every_step <= 1.0  # values held less than a frame still count
     assert seen < every_step  # sampling once per frame would have missed the largest
+
+
+@pytest.mark.parametrize("entries", [
+    [{"type": "paper_random", "bound_L": 1.0, "offset": 0.2, "hold_s": 0.3, "start_s": 0.0123, "end_s": 2.0007}],
+    [{"type": "paper_random", "bound_L": 1.0, "hold_s": 0.0007, "axes": "x"}],  # shorter than a step
+    [{"type": "paper_random", "bound_L": 0.5, "hold_s": 0.25, "start_s": 0.5},
+     {"type": "paper_random", "bound_L": 0.7, "offset": -0.1, "hold_s": 0.1, "end_s": 1.3331}],
+])
+def test_held_random_values_are_the_ones_evaluated_step_by_step(entries):
+    """Only random disturbances: `at` reuses its sample over the steps it is known to hold. The same seed
+    with that reuse cleared before every call (each step evaluated afresh) gives the same samples, in
+    order, back and forth, and over the ends of the windows and holds; a held sample is the same object."""
+    held, fresh = make(entries, seed=9), make(entries, seed=9)
+    assert held.only_random
+    steps = list(range(3000)) + [2999, 1500, 12, 0, 2000, 2007, 2008, 5000, 4999, 20_000]
+    previous = None
+    for k in steps:
+        fresh._held = (0, 0)
+        a, b = held.at(k), fresh.at(k)
+        assert a == b, k
+        if previous is not None and a == previous[1]:
+            assert a is previous[1]  # the plant's "a new value" test is by identity
+        previous = (k, a)
+    assert held._held[1] > held._held[0]
