@@ -141,6 +141,7 @@ class FlightComputer:
         self._controller_faults = 0
         self._faults_in_a_row = 0
         self._last_ctrl_us = -1
+        self._nav_with_prearm: tuple | None = None  # (health's report, prearm, that report with it)
         self._last_ctrl: ControlOutput | None = None
         self.commander = Commander(flight, params, plan=flight.auto_start)
         self.health = Health(self.estimator, self.commander.events)  # its texts go out with the commander's
@@ -219,8 +220,13 @@ class FlightComputer:
         sp = self.commander.update(t, est, nav)
         self.estimator.at_rest = self.commander.landed_state == LANDED_ON_GROUND
         prearm = self.commander.can_arm(t).ok
-        if prearm != nav.prearm_ok:
-            nav = nav._replace(prearm_ok=prearm)
+        if prearm != nav.prearm_ok:  # the same report as last tick (health caches it): the same answer
+            said = self._nav_with_prearm
+            if said is not None and said[0] is nav and said[1] == prearm:
+                nav = said[2]
+            else:
+                self._nav_with_prearm = (nav, prearm, nav._replace(prearm_ok=prearm))
+                nav = self._nav_with_prearm[2]
         if not sp.armed:
             controls = [0.0] * self.mixer.n
             ctrl = None

@@ -206,9 +206,11 @@ def test_send_trajectory_streams_the_papers_r_of_t_in_offboard(up):
 
 
 def test_up_stops_on_ctrl_c_and_leaves_one_mcap_with_the_ground_links(up):
-    """Last in this module: Ctrl-C stops all three parts; the run's MCAP holds what the clients said."""
+    """Last in this module: Ctrl-C stops all three parts; the run's MCAP holds what the clients said. It was
+    written as the session went (the stop converts only its last moments): it holds chunks before Ctrl-C."""
     from quadsitl.tools.recorder import read_mcap
 
+    assert (up.out / "run.mcap").stat().st_size > 50_000  # MCAP's header is 50-odd bytes; a chunk per 4000 messages
     rc, out = up.stop()
     assert rc == 0, out
     topics = {topic for topic, _, _ in read_mcap(up.out / "run.mcap")}

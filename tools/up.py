@@ -2,8 +2,9 @@
 
 The vehicle waits on the ground for a ground station, as PX4 SITL does (`--plan` flies the scenario's
 own plan instead, as `fly` does); its ground link goes through the bridge to QGroundControl (udp 14550),
-MAVSDK (udp 14540) and MAVProxy (tcp 5760). When it stops, every part's capture (the sim link, the
-fc's ground link, every ground link of the bridge) becomes one MCAP, `run.mcap` in the run folder.
+MAVSDK (udp 14540) and MAVProxy (tcp 5760). Every part's capture (the sim link, the fc's ground link,
+every ground link of the bridge) becomes one MCAP, `run.mcap` in the run folder, written as the parts
+capture (on idle CPU time) and finished when it stops.
 With `--signing-key FILE` the bridge signs and checks every ground link (gcs_bridge/server.py). When a
 part stops on its own, `up` names it and its exit code, and stops the others.
 """
@@ -20,7 +21,8 @@ from pathlib import Path
 from quadsitl.common.config import ConfigError
 from quadsitl.common.scenario import read_scenario
 from quadsitl.common.signing import SigningError, read_key_file
-from quadsitl.tools.fly import FlightError, _first_line, _hold_interrupts, _raise_interrupt, _start, _stop, validate
+from quadsitl.tools.fly import (FlightError, _first_line, _hold_interrupts, _raise_interrupt, _restore_cpu, _start,
+                               _stop, _yield_cpu, validate)
 from quadsitl.tools.foxglove_live import LiveViewError, port_arg
 from quadsitl.tools.runs import new_run_dir
 
@@ -74,7 +76,7 @@ def main(args: argparse.Namespace) -> int:
     scenario_file.write_text(yaml.safe_dump(scenario, sort_keys=False))
     udp = args.udp if args.udp is not None else ["127.0.0.1:14550", "127.0.0.1:14540"]
     parts = []
-    live_rec = None  # --foxglove: run.mcap follows the captures live
+    live_rec = None  # run.mcap, following the captures once the parts run
     names: dict[int, str] = {}  # pid -> part, for saying which one stopped
     signing = ["--signing-key", str(Path(args.signing_key).resolve())] if args.signing_key else []
     try:
@@ -103,12 +105,14 @@ def main(args: argparse.Namespace) -> int:
               f"; logs in {out}; Ctrl-C stops", flush=True)
         signal.signal(signal.SIGTERM, _raise_interrupt)
         signal.signal(signal.SIGINT, _raise_interrupt)
-        if live is not None:
-            live_rec = _live_recorder(out, live)
+        # run.mcap follows the captures as they grow, on CPU time the parts leave idle, so stopping converts
+        # only the last moments however long the session was (converting it all at the end took ~1 s per
+        # 20 s of session)
+        live_rec = _live_recorder(out, live)
+        _yield_cpu()
         while all(p.poll() is None for p in parts):
-            if live_rec is not None:
-                live_rec.poll()
-            time.sleep(0.05 if live_rec is not None else 0.2)
+            live_rec.poll()
+            time.sleep(0.05 if live is not None else 0.2)
         dead = next(p for p in parts if p.returncode is not None)
         print(f"quadsitl up: the {names[dead.pid]} stopped (exit code {dead.returncode}); stopping the others "
               f"(see {out / (names[dead.pid] + '.log')})", file=sys.stderr, flush=True)
@@ -121,6 +125,7 @@ def main(args: argparse.Namespace) -> int:
         return 1
     finally:
         _hold_interrupts()  # a second Ctrl-C must not cut the stop (and run.mcap) short
+        _restore_cpu()
         for p in reversed(parts):
             _stop(p)
         if parts:
@@ -130,7 +135,8 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _live_recorder(out: Path, live):
-    """run.mcap written as the parts capture, every message also served to Foxglove (tools/foxglove_live.py)."""
+    """run.mcap written as the parts capture; with `live`, every message also served to Foxglove
+    (tools/foxglove_live.py)."""
     from quadsitl.tools.recorder import McapRecorder
 
     return McapRecorder(out / "run.mcap", [out / "plant.cap", out / "fc.cap", out / "bridge.cap"], live=live)
@@ -146,8 +152,9 @@ def _write_mcap(out: Path, live_rec=None) -> None:
     try:
         if live_rec is not None:
             rec = live_rec
-            rec.live.close()
-            rec.live = None
+            if rec.live is not None:
+                rec.live.close()
+                rec.live = None
         else:
             rec = McapRecorder(out / "run.mcap", captures)
         rec.finish()
