@@ -188,7 +188,7 @@ class FastPacker:
 
     def pack(self, name: str, *values: Any) -> bytes:
         """Pack message `name` from its fields in pymavlink's declaration order (arrays as lists)."""
-        mid, spec = _named(name)
+        mid, spec = _BY_NAME.get(name) or _named(name)  # (the call only the first time)
         if len(values) < len(spec.defaults):
             values = values + tuple(spec.defaults[len(values):])
         return self._frame(mid, spec, spec.pack_payload(values))
@@ -254,9 +254,9 @@ class FastParser:
     def _decode(self, mid: int, payload: bytes, data: bytes, pos: int, end: int):
         """What a checked frame (data[pos:end], its payload given) is read as: the reader's choice by id."""
         if mid in self.fast:
-            return _spec(mid).unpack(payload)
+            return (_SPECS.get(mid) or _spec(mid)).unpack(payload)  # (the call only the first time)
         if mid in self.lazy:
-            return Lazy(_spec(mid), payload)
+            return Lazy(_SPECS.get(mid) or _spec(mid), payload)
         if mid in self.skip:
             return SKIPPED
         try:

@@ -22,6 +22,13 @@ from quadsitl.common.vehicle import Vehicle
 
 def clamp_controls(raw: list[float], n: int) -> tuple[list[float], int]:
     """PX4 rotor controls clamped to [0, 1] (NaN -> 0); returns them and how many were out of range."""
+    if len(raw) >= n:  # the usual answer: all in range (NaN fails the test), taken as they are
+        out = raw[:n]
+        for u in out:
+            if not 0.0 <= u <= 1.0:
+                break
+        else:
+            return out, 0
     out = []
     bad = 0
     for i in range(n):

@@ -285,3 +285,22 @@ def test_a_bug_in_a_handler_is_counted_logged_once_with_its_traceback_and_the_lo
     assert fc.counters.handler_errors >= 20 + 4  # every PARAM_REQUEST_READ and every VFR_HUD due (4 Hz)
     assert any(m.get_type() == "ATTITUDE" for m in st.heard[-50:])  # the other streams go on
     assert math.dist(st.truth[:3], here) < 0.1
+
+
+def test_the_plant_clamps_each_control_into_0_1_and_counts_what_it_clamped():
+    """HIL_ACTUATOR_CONTROLS as any fc may send them: in range (kept as sent, -0.0 and the ends included),
+    NaN, +/-inf, 1e30, negative, and fewer values than rotors (the missing ones are 0)."""
+    from quadsitl.plant.sim import clamp_controls
+
+    inf, nan = math.inf, math.nan
+    cases = [
+        ([0.0, 0.5, 1.0, -0.0, 0.7], ([0.0, 0.5, 1.0, -0.0], 0)),
+        ([nan, 0.5, 0.5, 0.5], ([0.0, 0.5, 0.5, 0.5], 1)),
+        ([inf, -inf, 1e30, -1e-300], ([1.0, 0.0, 1.0, 0.0], 4)),
+        ([1.0000001, 0.2], ([1.0, 0.2, 0.0, 0.0], 1)),
+        ([], ([0.0, 0.0, 0.0, 0.0], 0)),
+    ]
+    for raw, (want, bad) in cases:
+        got, n_bad = clamp_controls(list(raw), 4)
+        assert type(got) is list and n_bad == bad, raw
+        assert [math.copysign(1.0, v) for v in got] == [math.copysign(1.0, v) for v in want] and got == want, raw
