@@ -271,7 +271,10 @@ class Disturbances:
             last = self._last
             if last.gamma_m_s4[0] != gx or last.gamma_m_s4[1] != gy:
                 self._last = last = DisturbanceSample((gx, gy))
-            self._held = (step, self._held_until(step))
+            try:
+                self._held = (step, self._held_until(step))
+            except (OverflowError, ValueError):  # a look-ahead where a step-by-step gamma would not yet be:
+                self._held = (step, step + 1)  # the next step is evaluated afresh (and raises where it always did)
             return last
         f = [0.0, 0.0, 0.0]
         m = [0.0, 0.0, 0.0]

@@ -129,3 +129,10 @@ def test_held_random_values_are_the_ones_evaluated_step_by_step(entries):
             assert a is previous[1]  # the plant's "a new value" test is by identity
         previous = (k, a)
     assert held._held[1] > held._held[0]
+
+
+def test_a_look_ahead_that_overflows_falls_back_to_step_by_step():
+    """A hold so short that int(t / hold_s) overflows once the window opens (hold_s may be any positive
+    number): before the window, every step is (0, 0), as step-by-step evaluation gives it."""
+    d = make([{"type": "paper_random", "bound_L": 1.0, "hold_s": 5e-324, "start_s": 1000.0}])
+    assert all(d.at(k).gamma_m_s4 == (0.0, 0.0) for k in range(2000))

@@ -234,3 +234,19 @@ def test_case_one_with_the_estimator_is_within_its_floor_and_near_the_truth_fed_
     truth_fed, _ = flight_metrics("paper-case1", ["fc.params.EST_SOURCE=1"], 0)
     rms, rms_truth = estimated["tracking_rms_m"]["horizontal"], truth_fed["tracking_rms_m"]["horizontal"]
     assert rms <= 0.012 and rms <= 1.25 * rms_truth, (rms, rms_truth)
+
+
+@pytest.mark.parametrize("name", ["fuse at arrival", "replay recomputed", "attitude interpolated", "bias in body axes"])
+def test_each_estimator_suspect_still_plugs_into_the_estimator(name, caplog):
+    """tools/estimator_suspects.py swaps estimator methods for variants (README's account of the steady
+    error): each still fits the estimator's calls, so a short flight fuses every pose without a handler
+    error (an exception there is caught, logged and counted, and would skew the figure unseen)."""
+    from quadsitl.tools.estimator_suspects import fly_variant
+
+    short = ["flight.trajectory.type=cubic", "flight.trajectory.duration_s=6", "flight.trajectory.to_ned_m=[5, 2, 0]",
+             "flight.takeoff_duration_s=2", "flight.hold_before_s=0.5", "flight.hold_after_s=0.5",
+             "flight.land_duration_s=2"]
+    with caplog.at_level("WARNING"):
+        cm = fly_variant(name, "paper-case1", [0], short, timeout_s=120.0)  # a 14 s flight: about 1 s
+    assert math.isfinite(cm[0]) and cm[0] < 100.0, cm  # flown, not diverged (fusing at arrival costs cm)
+    assert not [r for r in caplog.records if "raised" in r.getMessage()], caplog.text

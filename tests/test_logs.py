@@ -469,6 +469,26 @@ def test_kill_9_of_the_fc_of_up_stops_the_others_and_leaves_a_readable_run_mcap(
     _assert_mcap_matches_captures(out / "flight.mcap", out)
 
 
+def test_up_flies_on_when_run_mcap_cannot_be_written_and_ctrl_c_keeps_the_captures(tmp_path):
+    """run.mcap is written as the session goes; where it cannot be (a folder in its place), up says so and
+    flies on, and Ctrl-C stops it cleanly with the captures kept and the reason said."""
+    out = tmp_path / "up"
+    (out / "run.mcap").mkdir(parents=True)
+    proc = _start_up(out)
+    try:
+        _flying(proc, out, ("bridge", "plant", "fc"), {"plant.cap": 100_000, "fc.cap": 100_000, "bridge.cap": 2_000})
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal: up and its parts hear it
+        text = proc.communicate(timeout=120)[0]
+    finally:
+        _stop_group(proc)
+    assert proc.returncode == 0, text
+    assert "run.mcap cannot be written as it flies" in text and "could not write run.mcap" in text, text
+    assert "Traceback" not in text, text
+    for part in ("plant", "fc", "bridge"):
+        assert sum(1 for _ in CaptureReader(out / f"{part}.cap").read()) > 10, part  # records, read back
+        _assert_log_kept(out / f"{part}.log", part)
+
+
 def test_kill_9_of_up_stops_its_parts_and_quadsitl_mcap_rebuilds_the_log(tmp_path):
     out = tmp_path / "up"
     proc = _start_up(out)

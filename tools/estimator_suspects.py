@@ -29,12 +29,12 @@ def fuse_at_arrival(self, r):
     return _on_pose(self, r._replace(time_us=self.time_us) if self.time_us >= 0 else r)
 
 
-def replay_recomputed(self, t_us, corrections):
+def replay_recomputed(self, t_us, corrections, i=-1):
     """Replay with accelerations recomputed from the stored (already corrected) attitudes."""
     h = self.history
     for j, (t, q, x, _, dt, f) in enumerate(h):
         h[j] = (t, q, x, _a_ned(q, f), dt, f)
-    return _fuse(self, t_us, corrections)
+    return _fuse(self, t_us, corrections, i)
 
 
 def attitude_interpolated(self, r):
@@ -86,22 +86,30 @@ VARIANTS: dict[str, tuple[dict[str, Callable], list[str]]] = {
 }
 
 
-def main(argv: list[str] | None = None) -> None:
+def fly_variant(name: str, scenario: str, seeds: list[int], extra: list[str] = (), timeout_s: float = 900.0) -> list[float]:
+    """The steady horizontal tracking RMS (cm) of one variant, per seed (the estimator restored after);
+    a flight still up after timeout_s of wall time ends there."""
     from quadsitl.tools.fly import flight_metrics
 
+    patches, overrides = VARIANTS[name]
+    for attr, fn in patches.items():
+        setattr(est.Estimator, attr, fn)
+    try:
+        return [100.0 * flight_metrics(scenario, [*overrides, *extra], s, timeout_s)[0]["tracking_rms_m"]["horizontal"]
+                for s in seeds]
+    finally:
+        for attr in patches:
+            setattr(est.Estimator, attr, {"on_pose": _on_pose, "_fuse": _fuse, "on_imu": _on_imu, "__init__": _init}[attr])
+
+
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m quadsitl.tools.estimator_suspects", description=__doc__.splitlines()[0])
     p.add_argument("--seeds", default="0,1,2,3,4")
     p.add_argument("--scenario", default="paper-case1")
     a = p.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
-    for name, (patches, overrides) in VARIANTS.items():
-        for attr, fn in patches.items():
-            setattr(est.Estimator, attr, fn)
-        try:
-            cm = [100.0 * flight_metrics(a.scenario, overrides, s)[0]["tracking_rms_m"]["horizontal"] for s in seeds]
-        finally:
-            for attr in patches:
-                setattr(est.Estimator, attr, {"on_pose": _on_pose, "_fuse": _fuse, "on_imu": _on_imu, "__init__": _init}[attr])
+    for name in VARIANTS:
+        cm = fly_variant(name, a.scenario, seeds)
         mean = sum(cm) / len(cm) if all(math.isfinite(c) for c in cm) else math.nan
         print(f"{name:28s} mean {mean:.3f} cm  ({' '.join(f'{c:.3f}' for c in cm)})", flush=True)
 

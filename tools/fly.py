@@ -373,7 +373,7 @@ def _fly_processes(scenario_file: Path, out: Path, seed: int, realtime: bool, ti
                 time.sleep(0.05)  # lockstep: the recorder waits for the landing (see above)
                 if cores is not None:
                     cores.poll(time.monotonic())
-            elif live.poll() == 0:
+            elif live.poll_held() == 0:
                 time.sleep(0.02)
     except KeyboardInterrupt:
         interrupted = True

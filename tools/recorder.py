@@ -18,6 +18,7 @@ that reads back up to its last chunk (`read_mcap(..., tolerate_truncation=True)`
 from __future__ import annotations
 
 import json
+import signal
 import math
 import struct
 from pathlib import Path
@@ -190,6 +191,18 @@ class McapRecorder:
                         elif ch.name == "fc/internals":
                             self.view.internals(ch.fields, values, t)
         return self.messages - before
+
+    def poll_held(self) -> int:
+        """poll() with SIGINT and SIGTERM held until it returns: a Ctrl-C (raised as KeyboardInterrupt by
+        `up`'s and `fly`'s handlers) then lands between polls, never inside a message being written."""
+        mask = getattr(signal, "pthread_sigmask", None)
+        if mask is None:  # no signal masks here (Windows): as poll()
+            return self.poll()
+        old = mask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            return self.poll()
+        finally:
+            mask(signal.SIG_SETMASK, old)
 
     def problems(self) -> list[str]:
         """Why a capture was not read to its end: corrupt records (reading stopped there) or a cut tail."""

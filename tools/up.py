@@ -111,7 +111,8 @@ def main(args: argparse.Namespace) -> int:
         live_rec = _live_recorder(out, live)
         _yield_cpu()
         while all(p.poll() is None for p in parts):
-            live_rec.poll()
+            if live_rec is not None:
+                live_rec = _follow(live_rec, out)
             time.sleep(0.05 if live is not None else 0.2)
         dead = next(p for p in parts if p.returncode is not None)
         print(f"quadsitl up: the {names[dead.pid]} stopped (exit code {dead.returncode}); stopping the others "
@@ -136,10 +137,32 @@ def main(args: argparse.Namespace) -> int:
 
 def _live_recorder(out: Path, live):
     """run.mcap written as the parts capture; with `live`, every message also served to Foxglove
-    (tools/foxglove_live.py)."""
+    (tools/foxglove_live.py). None, said on stderr, when it cannot be (run.mcap is then tried at the stop)."""
     from quadsitl.tools.recorder import McapRecorder
 
-    return McapRecorder(out / "run.mcap", [out / "plant.cap", out / "fc.cap", out / "bridge.cap"], live=live)
+    try:
+        return McapRecorder(out / "run.mcap", [out / "plant.cap", out / "fc.cap", out / "bridge.cap"], live=live)
+    except OSError as exc:
+        print(f"quadsitl up: run.mcap cannot be written as it flies ({exc}); the captures are kept, and it is "
+              f"tried again at the stop", file=sys.stderr, flush=True)
+        return None
+
+
+def _follow(rec, out: Path):
+    """One poll of the recorder (Ctrl-C held until it returns); on an error the session flies on: the
+    recorder is dropped (its run.mcap removed), said on stderr, and run.mcap is made from the captures at the stop."""
+    try:
+        rec.poll_held()
+        return rec
+    except Exception as exc:
+        print(f"quadsitl up: following the captures into run.mcap failed ({type(exc).__name__}: {exc}); the "
+              f"captures are kept in {out}, and run.mcap is made from them at the stop", file=sys.stderr, flush=True)
+        rec.live = None  # (a live view is closed at the stop, with the session)
+        try:
+            rec.abandon()
+        except OSError:
+            pass
+        return None
 
 
 def _write_mcap(out: Path, live_rec=None) -> None:
