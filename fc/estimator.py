@@ -550,16 +550,11 @@ class Estimator:
         self.gyro_bias[0] -= kb * ex
         self.gyro_bias[1] -= kb * ey
         self.gyro_bias[2] -= kb * ez
-        (k00, k01), (k10, k11), (k20, k21) = self.k_pose
-        p_ned = r.position_ned
+        k = self.k_pose
 
-        def correct(xs):  # _correct on each axis, written out
+        def correct(xs):
             for a in range(3):
-                o = 3 * a
-                e0, e1 = p_ned[a] - xs[o], v_ned[a] - xs[o + 1]
-                xs[o] += k00 * e0 + k01 * e1
-                xs[o + 1] += k10 * e0 + k11 * e1
-                xs[o + 2] += k20 * e0 + k21 * e1
+                self._correct(xs, a, k, r.position_ned[a] - xs[3 * a], v_ned[a] - xs[3 * a + 1])
 
         self._fuse(r.time_us, correct, i)
 
@@ -569,23 +564,8 @@ class Estimator:
         Later corrections compare against stored attitudes, so those must carry this one too.
         body=True: q <- q * dq (dq in body axes); False: q <- dq * q (dq in NED axes).
         """
-        dw, dx, dy, dz = dq
-
-        def fix(q):  # quat_normalize(quat_multiply(q, dq) or (dq, q)), written out: it runs per stored step
-            if body:
-                aw, ax, ay, az = q
-                bw, bx, by, bz = dw, dx, dy, dz
-            else:
-                aw, ax, ay, az = dw, dx, dy, dz
-                bw, bx, by, bz = q
-            w = aw * bw - ax * bx - ay * by - az * bz
-            x = aw * bx + ax * bw + ay * bz - az * by
-            y = aw * by - ax * bz + ay * bw + az * bx
-            z = aw * bz + ax * by - ay * bx + az * bw
-            n = math.sqrt(w * w + x * x + y * y + z * z)
-            if n == 0.0:
-                return (1.0, 0.0, 0.0, 0.0)
-            return (w / n, x / n, y / n, z / n)
+        def fix(q):
+            return quat_normalize(quat_multiply(q, dq) if body else quat_multiply(dq, q))
 
         self.quat = fix(self.quat)
         if since is not None:

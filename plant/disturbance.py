@@ -145,9 +145,9 @@ class _PaperRandom:
 
     def gamma(self, t: float) -> tuple[float, float]:
         c = self.cfg
-        if not _active(c, t):
+        k = self.key(t)
+        if k < 0 or k == AFTER:  # outside its window
             return (0.0, 0.0)
-        k = int((t - c.start_s) / c.hold_s)
         while self.index < k:  # draw in order, so the sequence depends only on the seed
             rx, ry = self.rng.uniform(-self.span, self.span, size=2).tolist()
             self.value = (c.offset + rx if "x" in c.axes else 0.0, c.offset + ry if "y" in c.axes else 0.0)

@@ -61,11 +61,7 @@ class WireEncoder:
     def sensor_messages(self, samples: list) -> list[tuple[str, bytes]]:
         """(message type, packed bytes) for time-ordered samples."""
         if len(samples) == 1 and type(samples[0]) is ImuSample:  # the usual frame: one IMU sample
-            imu = samples[0]
-            acc, gyr = imu.accel_frd_m_s2, imu.gyro_frd_rad_s  # what _hil_sensor packs for it, without the dict
-            return [("HIL_SENSOR", self.packer.pack(
-                "HIL_SENSOR", imu.time_us, acc[0], acc[1], acc[2], gyr[0], gyr[1], gyr[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                0.0, ACCEL_BITS | GYRO_BITS, 0))]
+            return [("HIL_SENSOR", self._pack_hil_sensor(samples[0].time_us, samples[0]))]
         return [(kind, data) for kind, data, _ in self._timed(samples)]
 
     def _timed(self, samples: list) -> list[tuple[str, bytes, int]]:
@@ -93,23 +89,27 @@ class WireEncoder:
         return out
 
     def _hil_sensor(self, parts: dict) -> bytes:
+        """HIL_SENSOR of the samples of one time gathered by _timed ({"time_us": t, "ImuSample": ..., ...})."""
+        return self._pack_hil_sensor(parts["time_us"], parts.get("ImuSample"), parts.get("MagSample"),
+                                     parts.get("BaroSample"))
+
+    def _pack_hil_sensor(self, time_us: int, imu: ImuSample | None = None, m: MagSample | None = None,
+                         b: BaroSample | None = None) -> bytes:
+        """HIL_SENSOR with the fields of the samples given, and their bits set."""
         bits = 0
         acc = gyr = mag = (0.0, 0.0, 0.0)
         p = alt = temp = 0.0
-        imu = parts.get("ImuSample")
         if imu is not None:
             acc, gyr = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
             bits |= ACCEL_BITS | GYRO_BITS
-        m = parts.get("MagSample")
         if m is not None:
             mag = m.mag_frd_gauss
             bits |= MAG_BITS
-        b = parts.get("BaroSample")
         if b is not None:
             p, alt, temp = b.abs_pressure_hpa, b.pressure_alt_m, b.temperature_c
             bits |= BARO_BITS
         return self.packer.pack(
-            "HIL_SENSOR", parts["time_us"], acc[0], acc[1], acc[2], gyr[0], gyr[1], gyr[2], mag[0], mag[1], mag[2],
+            "HIL_SENSOR", time_us, acc[0], acc[1], acc[2], gyr[0], gyr[1], gyr[2], mag[0], mag[1], mag[2],
             p, 0.0, alt, temp, bits, 0,
         )
 

@@ -153,10 +153,10 @@ def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
                 scanned += 1
             if stream and rng.random() < 0.3:
                 assert described(c.resync()) == described(py.resync())
-        for data in (bytearray(frames["sensor"] + b"junk"),):  # a bytearray keeps its type, as in the Python
-            got, want = c.parse(data), py.parse(data)
-            assert described(got) == described(want)
-            assert [type(getattr(m, "data", None)) for m in got] == [type(getattr(m, "data", None)) for m in want]
+        data = bytearray(frames["sensor"] + b"junk")  # a bytearray keeps its type, as in the Python
+        got, want = c.parse(data), py.parse(data)
+        assert described(got) == described(want)
+        assert [type(getattr(m, "data", None)) for m in got] == [type(getattr(m, "data", None)) for m in want]
     assert scanned > 3000
     pc, pp = FastPacker(1, 51, use_c=True), FastPacker(1, 51, use_c=False)
     for i in range(600):  # every sequence number wraps; zero payloads keep one byte

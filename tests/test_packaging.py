@@ -71,11 +71,12 @@ def test_a_fresh_venv_flies_from_an_empty_folder_into_runs_there(wheel, tmp_path
     def run(*args, timeout=300):
         return subprocess.run(list(args), cwd=here, env=env, capture_output=True, text=True, timeout=timeout)
 
-    loads = "; ".join(f"import quadsitl.{ext}" for ext in C_PIECES)
+    compiler = shutil.which("cc") or shutil.which("gcc")
+    loads = "; ".join(f"import quadsitl.{ext}" for ext in C_PIECES) if compiler else "pass"  # built only with one
     where = run(str(py), "-c", "import quadsitl.fc.core as m, quadsitl.plant.dynamics as d; print(m.__file__); "
                              f"print(d._rk4 is not None); {loads}")
     assert where.returncode == 0 and where.stdout.startswith(str(venv)), where.stdout + where.stderr
-    if shutil.which("cc") or shutil.which("gcc"):
+    if compiler:
         assert where.stdout.split()[-1] == "True", where.stdout  # the wheel's C pieces load
     for name in FOLDERS:
         bare = run(str(py), "-c", f"import {name}")

@@ -18,8 +18,8 @@ that reads back up to its last chunk (`read_mcap(..., tolerate_truncation=True)`
 from __future__ import annotations
 
 import json
-import signal
 import math
+import signal
 import struct
 from pathlib import Path
 from typing import Iterator
