@@ -4,7 +4,8 @@
 - plant/_sensing.c: the plant's IMU measurement;
 - plant/_wire.c: the plant's ground-truth message (HIL_STATE_QUATERNION's payload);
 - fc/_control.c: the fc's controller law and thrust-priority mixer;
-- fc/_estimation.c: the estimator's attitude step and propagation per IMU sample, and the rate observer;
+- fc/_estimation.c: the estimator's attitude step and propagation per IMU sample, the pose fusion's walks over
+  the stored steps, and the rate observer;
 - common/_framing.c: MAVLink 2 framing and the scan of datagrams (common/fastmav.py).
 
 `optional=True`: without a compiler the install still succeeds and the Python runs, which gives the same

@@ -1,5 +1,6 @@
 /* The estimator's per-IMU-sample arithmetic in C: the attitude step and the NED propagation of
- * Estimator.on_imu (fc/estimator.py) and RateObserver.update's filter step (fc/rate_observer.py). The same
+ * Estimator.on_imu (fc/estimator.py), the pose fusion's walks over the stored steps (_rotate_attitude and
+ * _fuse's replay) and RateObserver.update's filter step (fc/rate_observer.py). The same
  * operations in the same order as the Python, so both give bit-identical results; build flags forbid FMA
  * contraction and builtin math.
  *
@@ -135,6 +136,176 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     return Py_BuildValue("(ddd)", rate[0], rate[1], rate[2]);
 }
 
+/* The pose fusion's walks over the stored IMU steps: entries (time_us, quat, x, a_ned, dt, accel_frd) of the
+ * estimator's history (a deque), items from some index to the end; at most MAX_REPLAY of them (a longer
+ * tail is left to the Python). Every entry is read and checked before any is replaced. */
+#define MAX_REPLAY 256
+
+/* common/rotation.py's quat_normalize(quat_multiply(a, b)): the Hamilton product, divided by its norm (the
+ * identity for a zero one) */
+static void multiply_normalize(const double *a, const double *b, double *out)
+{
+    const double aw = a[0], ax = a[1], ay = a[2], az = a[3], bw = b[0], bx = b[1], by = b[2], bz = b[3];
+    double m[4];
+    m[0] = ((aw * bw - ax * bx) - ay * by) - az * bz;
+    m[1] = ((aw * bx + ax * bw) + ay * bz) - az * by;
+    m[2] = ((aw * by - ax * bz) + ay * bw) + az * bx;
+    m[3] = ((aw * bz + ax * by) - ay * bx) + az * bw;
+    double n = sqrt(((m[0] * m[0] + m[1] * m[1]) + m[2] * m[2]) + m[3] * m[3]);
+    if (n == 0.0) {
+        out[0] = 1.0;
+        out[1] = out[2] = out[3] = 0.0;
+        return;
+    }
+    for (int i = 0; i < 4; i++) out[i] = m[i] / n;
+}
+
+/* the entry at j of the history as a new reference, NULL on an error; *ok 0 when it is not a 6-tuple */
+static PyObject *entry(PyObject *history, Py_ssize_t j, int *ok)
+{
+    PyObject *e = PySequence_GetItem(history, j);
+    *ok = e != NULL && PyTuple_CheckExact(e) && PyTuple_GET_SIZE(e) == 6;
+    return e;
+}
+
+/* a tuple of n floats; NULL on a memory error */
+static PyObject *float_tuple(const double *v, int n)
+{
+    PyObject *t = PyTuple_New(n);
+    if (t == NULL) return NULL;
+    for (int i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (f == NULL) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(t, i, f);
+    }
+    return t;
+}
+
+/* history[first + k] = entries[k] with item `at` replaced by the tuple of floats values[k * width ...], for
+ * k < count; -1 on an error */
+static int put_back(PyObject *history, Py_ssize_t first, PyObject **entries, Py_ssize_t count, int at,
+                    const double *values, int width)
+{
+    for (Py_ssize_t k = 0; k < count; k++) {
+        PyObject *value = float_tuple(values + k * width, width), *out = value ? PyTuple_New(6) : NULL;
+        if (out == NULL) {
+            Py_XDECREF(value);
+            return -1;
+        }
+        for (int m = 0; m < 6; m++) {
+            PyObject *item = m == at ? value : PyTuple_GET_ITEM(entries[k], m);
+            if (m != at) Py_INCREF(item);
+            PyTuple_SET_ITEM(out, m, item);
+        }
+        int rc = PySequence_SetItem(history, first + k, out);
+        Py_DECREF(out);
+        if (rc < 0) return -1;
+    }
+    return 0;
+}
+
+/* drops the `held` entries read; returns result */
+static PyObject *released(PyObject **entries, Py_ssize_t held, PyObject *result)
+{
+    for (Py_ssize_t k = 0; k < held; k++) Py_DECREF(entries[k]);
+    return result;
+}
+
+/* rotate_attitudes(quat, history, since, dq, body) -> quat: Estimator._rotate_attitude; the stored attitudes
+ * from index `since` on (none if since is None) are corrected in place, the corrected attitude is returned */
+static PyObject *rotate_attitudes(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "rotate_attitudes(quat, history, since, dq, body)");
+        return NULL;
+    }
+    double q[4], dq[4], now[4], fixed[MAX_REPLAY][4];
+    PyObject *history = args[1], *entries[MAX_REPLAY];
+    if (!qs_floats(args[0], q, 4) || !qs_floats(args[3], dq, 4) || !PyBool_Check(args[4])
+        || (args[2] != Py_None && !PyLong_CheckExact(args[2])))
+        Py_RETURN_NONE;
+    const int body = args[4] == Py_True;
+    Py_ssize_t n = PySequence_Size(history), since = n;
+    if (n < 0) return NULL;
+    if (args[2] != Py_None) {
+        int overflow;
+        long long s = PyLong_AsLongLongAndOverflow(args[2], &overflow);
+        if (overflow || s < 0 || s > n || n - s > MAX_REPLAY) Py_RETURN_NONE;
+        since = (Py_ssize_t)s;
+    }
+    Py_ssize_t count = n - since, held = 0;
+    PyObject *result = NULL;
+    for (Py_ssize_t k = 0; k < count; k++) {
+        int ok;
+        PyObject *e = entry(history, since + k, &ok);
+        if (e == NULL) goto done;
+        entries[held++] = e;
+        double stored[4];
+        if (!ok || !qs_floats(PyTuple_GET_ITEM(e, 1), stored, 4)) goto none;
+        if (body) multiply_normalize(stored, dq, fixed[k]);
+        else multiply_normalize(dq, stored, fixed[k]);
+        if (!qs_all_finite(fixed[k], 4)) goto none;
+    }
+    if (body) multiply_normalize(q, dq, now);
+    else multiply_normalize(dq, q, now);
+    if (!qs_all_finite(now, 4)) goto none;
+    if (put_back(history, since, entries, count, 1, &fixed[0][0], 4) == 0) result = float_tuple(now, 4);
+    goto done;
+none:
+    result = Py_NewRef(Py_None);
+done:
+    return released(entries, held, result);
+}
+
+/* replay(history, i, x) -> x: Estimator._fuse's replay; from the corrected state x (a list of 9: p, v, bias per
+ * NED axis) at entry i, each later stored step is carried again with its own a_ned and dt (Estimator._propagate)
+ * and its stored state replaced; the state after the last one is returned (a new list) */
+static PyObject *replay(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "replay(history, i, x)");
+        return NULL;
+    }
+    double x[9], states[MAX_REPLAY][9];
+    PyObject *history = args[0], *entries[MAX_REPLAY];
+    if (!PyLong_CheckExact(args[1]) || !PyList_CheckExact(args[2]) || !qs_floats(args[2], x, 9)) Py_RETURN_NONE;
+    Py_ssize_t n = PySequence_Size(history);
+    if (n < 0) return NULL;
+    int overflow;
+    long long i = PyLong_AsLongLongAndOverflow(args[1], &overflow);
+    if (overflow || i < 0 || i >= n || n - 1 - i > MAX_REPLAY) Py_RETURN_NONE;
+    Py_ssize_t count = n - 1 - (Py_ssize_t)i, held = 0;
+    PyObject *result = NULL;
+    for (Py_ssize_t k = 0; k < count; k++) {
+        int ok;
+        PyObject *e = entry(history, (Py_ssize_t)i + 1 + k, &ok);
+        if (e == NULL) goto done;
+        entries[held++] = e;
+        double a[3], dt;
+        if (!ok || !qs_floats(PyTuple_GET_ITEM(e, 3), a, 3) || !qs_float(PyTuple_GET_ITEM(e, 4), &dt)) goto none;
+        double hh = 0.5 * dt * dt;
+        for (int axis = 0; axis < 3; axis++) {
+            double acc = a[axis] - x[3 * axis + 2];
+            x[3 * axis] = x[3 * axis] + (x[3 * axis + 1] * dt + hh * acc);
+            x[3 * axis + 1] = x[3 * axis + 1] + acc * dt;
+        }
+        if (!qs_all_finite(x, 9)) goto none;
+        for (int m = 0; m < 9; m++) states[k][m] = x[m];
+    }
+    if (put_back(history, (Py_ssize_t)i + 1, entries, count, 2, &states[0][0], 9) == 0)
+        result = Py_BuildValue("[ddddddddd]", x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8]);
+    goto done;
+none:
+    result = Py_NewRef(Py_None);
+done:
+    return released(entries, held, result);
+}
+
 static PyMethodDef methods[] = {
     {"quat_step", (PyCFunction)(void (*)(void))quat_step, METH_FASTCALL,
      "The attitude after one gyro sample, or None where the Python must answer."},
@@ -142,6 +313,10 @@ static PyMethodDef methods[] = {
      "NED acceleration of the sample; the state carried ahead in place. None where the Python must answer."},
     {"observe", (PyCFunction)(void (*)(void))observe, METH_FASTCALL,
      "RateObserver's filter step in place; the rates. None where the Python must answer."},
+    {"rotate_attitudes", (PyCFunction)(void (*)(void))rotate_attitudes, METH_FASTCALL,
+     "A pose's attitude correction, now and in the stored steps. None where the Python must answer."},
+    {"replay", (PyCFunction)(void (*)(void))replay, METH_FASTCALL,
+     "A delayed correction carried through the stored steps. None where the Python must answer."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -83,7 +83,7 @@ from quadsitl.common.native import optional_extension, wanted
 from quadsitl.common.vehicle import GRAVITY_M_S2
 from quadsitl.fc.rate_filter import RateFilter
 
-_estimation = optional_extension("quadsitl.fc._estimation")  # on_imu's arithmetic in C (fc/_estimation.c)
+_estimation = optional_extension("quadsitl.fc._estimation")  # on_imu's arithmetic and the pose fusion's walks in C (fc/_estimation.c)
 
 HISTORY_S = 0.5
 GPS_NOISE_GRID_M = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)  # the GPS noise levels gains are computed for
@@ -433,6 +433,10 @@ class Estimator:
         if lead > 0.0:  # back to the stored step's time so the replay grid stays the same
             self._propagate(x, a_i, -lead)
         h[i] = (t_i, q_i, tuple(x), a_i, dt_i, f_i)
+        replayed = _estimation.replay(h, i, x) if self.use_c else None
+        if replayed is not None:  # the loop below in C (None: an input only the Python answers; nothing changed)
+            self.x = replayed
+            return
         x0, x1, x2, x3, x4, x5, x6, x7, x8 = x
         for j in range(i + 1, len(h)):  # _propagate written out: the same operations, without a call per step
             tj, qj, _, aj, dt, fj = h[j]
@@ -564,6 +568,12 @@ class Estimator:
         Later corrections compare against stored attitudes, so those must carry this one too.
         body=True: q <- q * dq (dq in body axes); False: q <- dq * q (dq in NED axes).
         """
+        if self.use_c:  # the same in C (None: an input only the Python answers; nothing changed)
+            fixed = _estimation.rotate_attitudes(self.quat, self.history, since, dq, body)
+            if fixed is not None:
+                self.quat = fixed
+                return
+
         def fix(q):
             return quat_normalize(quat_multiply(q, dq) if body else quat_multiply(dq, q))
 

@@ -287,6 +287,59 @@ def test_c_imu_step_gives_the_python_estimators_bits_and_state(monkeypatch):
         assert counted.answered[name] > 0.6 * counted.calls[name], (counted.answered, counted.calls)
 
 
+@pytest.mark.skipif(_estimation is None, reason="the optional C pieces are not built here")
+@pytest.mark.parametrize("gps", [False, True])
+def test_c_pose_fusion_walks_give_the_python_estimators_bits_and_history(gps, monkeypatch):
+    """Delayed poses (or GPS fixes, whose tilt correction turns the stored attitudes the other way) on a moving,
+    turning estimate: the attitude corrections over the stored steps and the replay after a position correction
+    (fc/_estimation.c's rotate_attitudes and replay) leave the same bits everywhere, through hostile readings."""
+    from quadsitl.common.rotation import quat_from_euler as q_of
+    from quadsitl.fc import estimator
+    from quadsitl.fc.estimator import Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
+
+    counted = Counting(estimator._estimation)
+    monkeypatch.setattr(estimator, "_estimation", counted)
+    rng = np.random.default_rng(21 + gps)
+    c, py = Estimator(EstimatorConfig()), Estimator(EstimatorConfig())
+    py.use_c = False
+    names = ("quat", "x", "gyro_bias", "time_us", "have_pose", "have_position", "pose_count")
+    pending = []
+    for k in range(4000):
+        t = 4000 * k
+        accel = tuple((np.array([0.5, -0.3, -9.80665]) + rng.normal(0, 0.3, 3)).tolist())
+        gyro = tuple((np.array([0.01, -0.02, 0.3]) + rng.normal(0, 0.01, 3)).tolist())
+        for e in (c, py):
+            e.on_imu(ImuReading(t, accel, gyro))
+        if k % (25 if gps else 2) == 0:  # the vehicle's truth at t, delivered 12-30 ms late
+            s = 4e-3 * k
+            pos = (0.25 * s * s, -0.15 * s * s, -5.0 + float(rng.normal(0, 0.02)))
+            vel = (0.5 * s, -0.3 * s, float(rng.normal(0, 0.05)))
+            if gps:
+                m = GpsReading(t, pos, vel, 0.5)
+            else:
+                m = PoseReading(t, pos, q_of(*rng.normal(0, 0.02, 2).tolist(), 0.3 * s), (vel[0], vel[1], vel[2]))
+            if k % 37 == 0:  # hostile: a value only the Python answers, or an outlier the gates refuse
+                field = 1 + int(rng.integers(len(m) - 1 - gps))
+                bad = list(m[field])
+                bad[int(rng.integers(len(bad)))] = HOSTILE[int(rng.integers(len(HOSTILE)))]
+                m = m._replace(**{m._fields[field]: tuple(bad)})
+            pending.append((t + int(rng.integers(3000, 7500)) * 4, m))
+        while pending and pending[0][0] <= t:
+            m = pending.pop(0)[1]
+            a = outcome(c.on_gps if gps else c.on_pose, m)
+            assert a == outcome(py.on_gps if gps else py.on_pose, m), (k, m)
+            assert state_bits(c, names) == state_bits(py, names), (k, m)
+            assert bits(list(c.history)) == bits(list(py.history)), (k, m)
+        if not all(math.isfinite(v) for v in (*c.quat, *c.x)):  # a hostile reading's NaNs must not stay
+            c.reset()
+            py.reset()
+            py.use_c = False
+    assert c.use_c
+    names = ("rotate_attitudes",) if gps else ("rotate_attitudes", "replay")
+    for name in names:  # the C really ran, on most of the corrections
+        assert counted.answered.get(name, 0) > 0.6 * counted.calls.get(name, 1), (counted.answered, counted.calls)
+
+
 _sensing = optional_extension("quadsitl.plant._sensing")
 
 
