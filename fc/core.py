@@ -143,6 +143,7 @@ class FlightComputer:
         self._last_ctrl_us = -1
         self._nav_with_prearm: tuple | None = None  # (health's report, prearm, that report with it)
         self._last_ctrl: ControlOutput | None = None
+        self._drain: tuple[int, list[float], bool] | None = None  # a tick's battery drain left for finish_tick
         self.commander = Commander(flight, params, plan=flight.auto_start)
         self.health = Health(self.estimator, self.commander.events)  # its texts go out with the commander's
         self.truth_msg = None  # the latest HIL_STATE_QUATERNION, for EST_SOURCE = 1
@@ -210,7 +211,14 @@ class FlightComputer:
             return truth_estimate(self.truth_msg, self.home)._replace(rates_frd=self.estimator.rates)
         return self.estimator.estimate()
 
-    def step(self, t_us: int) -> TickResult:
+    def step(self, t_us: int, drain_later: bool = False) -> TickResult:
+        """One control tick at t_us: the setpoint, the controls and what the tick saw.
+
+        `drain_later`: the battery's drain for this tick is left for finish_tick(), which the server calls
+        once the controls are sent (nothing this tick returns depends on it: the level it may change acts
+        from the next tick on); without it, or if finish_tick() was not called, it runs here."""
+        if self._drain is not None:
+            self.finish_tick()
         nav = self.health.update(t_us)
         if self.use_truth and self.truth_msg is not None:  # the truth is the estimate: valid while it comes
             nav = nav._replace(attitude_valid=True, altitude_valid=True, position_valid=True,
@@ -251,10 +259,19 @@ class FlightComputer:
             self._produced_thrust_n = None
             if self.estimator.rate_observer is not None:
                 self.estimator.rate_observer.torque_cmd = (0.0, 0.0, 0.0)
-        level = self.battery.state.level
-        if self.battery.step(t_us, controls, sp.armed).level != level:
-            self.commander.battery_level(self.battery.state.level, t)
+        self._drain = (t_us, controls, sp.armed)
+        if not drain_later:
+            self.finish_tick()
         return TickResult(controls, sp.armed, sp, ctrl, est, nav)
+
+    def finish_tick(self) -> None:
+        """The battery's drain at the last tick's controls (see step); its level, if changed, to the commander."""
+        if self._drain is None:
+            return
+        (t_us, controls, armed), self._drain = self._drain, None
+        level = self.battery.state.level
+        if self.battery.step(t_us, controls, armed).level != level:
+            self.commander.battery_level(self.battery.state.level, t_us * 1e-6)
 
     def _position_control(self, est: Estimate, sp: Setpoint, t_us: int) -> ControlOutput:
         """The chosen controller's tick, as the ControlOutput the fc logs. Its answer is checked first: one that

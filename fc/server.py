@@ -187,12 +187,13 @@ class FcServer:
             tick = False  # an injected overrun: this tick does not run, the previous controls stand
         if tick:
             start = time.perf_counter()
-            r = self.fc.step(t_us)
+            r = self.fc.step(t_us, drain_later=True)
             compute = time.perf_counter() - start
             self.last = r
             self.controls, self.armed = r.controls, r.armed
         self.sim_link.send(actuator_controls(self.packer_sim, t_us, self.controls, self.armed, lockstep))
         if tick:
+            self.fc.finish_tick()  # the battery: after the send, before anything reads it
             self.stats.add(period_error_s, compute)
         # off the critical path: delayed-source fusion, the ground link, the log, telemetry
         self.decoder.fuse_deferred()

@@ -238,6 +238,8 @@ class PlantServer:
         if self.capture is not None:
             self._record_truth(t, d)
         self.counters.frames += 1
+        if sim._later:  # the fc works on the frame meanwhile (lockstep waits on it)
+            sim.sample_later()
 
     def _record_truth(self, t: int, d) -> None:
         sim = self.sim

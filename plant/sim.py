@@ -87,6 +87,11 @@ class Simulator:
         self._dm = (0.0, 0.0, 0.0)
         self._sf_at = -1
         self._sf = (0.0, 0.0, 0.0)
+        # samples taken in this frame that no delivery before the next frame can need (a delay past the frame's
+        # end, no specific force): measured by sample_later(), once the frame is sent (plant/server.py)
+        self._later: list[tuple] = []
+        self._frame_end_us = 0  # (the first frame, at 0, is what the constructor samples now)
+        self.defer_samples = True  # False: every sample measured as it is taken (the reference, for tests)
         self._sample_sensors()
 
     @property
@@ -169,9 +174,20 @@ class Simulator:
         if not due:
             return
         sf = self.specific_force_frd() if any(s.needs_specific_force for s in due) else None
-        truth = Truth(self.state, sf)
+        truth = Truth(self.state, sf)  # (the state list is replaced each step, never changed in place)
         t_us = self.time_us
+        end = self._frame_end_us
         for s in due:
+            if t_us + s.delay_us > end and not s.needs_specific_force and self.defer_samples:
+                self._later.append((s, t_us, truth))  # not deliverable in this frame: after it is sent
+            else:
+                s.sample(t_us, truth)
+
+    def sample_later(self) -> None:
+        """Measure the samples _sample_sensors left for after the frame was sent, in the order they were taken
+        (each sensor draws from its own random streams, so when they are measured changes no value)."""
+        later, self._later = self._later, []
+        for s, t_us, truth in later:
             s.sample(t_us, truth)
 
     def specific_force_frd(self) -> tuple[float, float, float]:
@@ -186,6 +202,8 @@ class Simulator:
 
         Injected failures due by now (scheduled or requested) take effect first.
         """
+        if self._later:  # before anything (a failure) can change what those sensors would have read
+            self.sample_later()
         if self.failures.pending and self.failures.apply_due(self.time_us):
             self.set_controls(self.controls, self.armed)
         if self.body.use_c and self.rotors.use_c:
@@ -193,7 +211,9 @@ class Simulator:
             return
         body, rotors, dist = self.body, self.rotors, self.disturbances
         dt = self.dt_s
-        for _ in range(self.frame_steps()):
+        steps = self.frame_steps()
+        self._frame_end_us = (self.step_index + steps) * self.dt_us
+        for _ in range(steps):
             if self._pending:
                 self._apply_due_controls()
             cmd = self.commanded_rad_s
@@ -216,6 +236,7 @@ class Simulator:
         table, cycle = self._due_table, self._cycle
         dt = self.dt_s
         left = self.frame_steps()
+        self._frame_end_us = (self.step_index + left) * self.dt_us
         d = dist.at(self.step_index)
         while left:
             next_effect = self._apply_due_controls() if self._pending else None

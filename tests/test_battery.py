@@ -91,3 +91,27 @@ def test_time_remaining_at_the_present_draw():
     s = b.step(4000, [0.6] * 4, True)
     assert s.time_remaining_s == pytest.approx((5000.0 - s.consumed_mah) * 3.6 / s.current_a)
     assert 60.0 < s.time_remaining_s < 3600.0
+
+
+def test_the_drain_left_for_after_the_send_is_the_drain_of_the_tick():
+    """fc/server.py steps with drain_later and drains once the controls are sent (finish_tick): the battery and
+    its level changes are those of a step that drains at once; a forgotten finish_tick is done by the next step."""
+    from quadsitl.common.scenario import read_scenario
+    from quadsitl.fc.core import make_flight_computer
+
+    sc = read_scenario("paper-case1", ["fc.params.BAT1_CAPACITY=100", "fc.params.BAT_SIM_IDLE_W=500"])  # empty in 12 s
+    at_once, later = make_flight_computer(sc), make_flight_computer(sc)
+    levels = set()
+    for k in range(250 * 12):
+        t_us = 4000 * k
+        a = at_once.step(t_us)
+        b = later.step(t_us, drain_later=True)
+        assert a.controls == b.controls and a.armed == b.armed
+        if k % 7:  # as the server does; otherwise the next step drains it first
+            later.finish_tick()
+            later.finish_tick()  # a second call drains nothing more
+            assert at_once.battery.state == later.battery.state, k
+        assert at_once.commander.events == later.commander.events, k
+        levels.add(at_once.battery.state.level)
+    assert levels == {OK, LOW, CRITICAL, EMERGENCY}, levels
+    assert any("Emergency battery level" in text for _, text in later.commander.events)

@@ -158,3 +158,35 @@ def test_each_sensor_is_delayed_in_order(name):
                 ages.append(now_us - s.time_us)
     assert ages and min(ages) >= 20000 and max(ages) <= 30000 + 4000  # delay + jitter, delivered at a frame
     assert max(ages) - min(ages) > 4000  # the jitter shows
+
+
+@pytest.mark.parametrize("overrides", [
+    [],  # paper-case1: motion capture 5 ms late, GPS 100 ms
+    ["plant.sensors.odometry.delay_s=0.001", "plant.sensors.odometry.delay_jitter_s=0.006",
+     "plant.sensors.gps.delay_jitter_s=0.05", "plant.sensors.baro.delay_s=0.003", "plant.sensors.mag.delay_s=0.02",
+     "plant.timing.loop_jitter=0.3"],  # delays shorter and longer than a frame, jittered, frames jittered
+    ["plant.failures=[{at_s: 1, sensor: odometry, mode: stuck}, {at_s: 1.5, sensor: gps, mode: intermittent}, "
+     "{at_s: 2, sensor: odometry, mode: garbage}, {at_s: 2.5, sensor: odometry, mode: ok}, "
+     "{at_s: 2.2, sensor: gps, mode: off}]"],
+])
+def test_samples_measured_after_the_frame_is_sent_are_the_ones_measured_at_once(overrides):
+    """The plant measures the samples no delivery of this frame can need once the frame is sent (plant/sim.py
+    sample_later, which plant/server.py calls after the send): the deliveries are the same, sample for sample,
+    as with every sample measured when it is taken, through failures that change what a sensor reads."""
+    from quadsitl.common.scenario import read_scenario
+    from quadsitl.plant.app import build_simulator
+
+    sc = read_scenario("paper-case1", ["plant.sensors.odometry.rate_hz=200", *overrides])
+    later, at_once = build_simulator(None, sc, 4), build_simulator(None, sc, 4)
+    at_once.defer_samples = False
+    hover = [later.vehicle.hover_control * 1.02] * later.rotors.n  # climbing, so every reading changes
+    deferred = 0
+    for frame in range(800):
+        for sim in (later, at_once):
+            sim.command(hover, True)
+            sim.advance_frame()
+        deferred += len(later._later)
+        assert repr(later.deliveries()) == repr(at_once.deliveries()), frame
+        if frame % 3:  # as the server does; otherwise the next frame measures them first
+            later.sample_later()
+    assert deferred > 300  # most motion-capture and GPS samples were measured late
