@@ -125,7 +125,8 @@ class _Spec:
                 parts.append(f"f[{start}].split(b'\\0', 1)[0].decode('ascii', 'replace')")
             else:
                 parts.append(f"f[{start}]")
-        self.build = eval(f"lambda f: T({', '.join(parts)})", {"T": tt})  # noqa: S307 - our own code
+        # (tuple.__new__ as namedtuple's own _make does, without its Python-level __new__ and _make frames)
+        self.build = eval(f"lambda f: N(T, ({', '.join(parts)},))", {"N": tuple.__new__, "T": tt})  # noqa: S307 - our own code
         self.tuple_type.get_type = lambda _self, _n=cls.msgname: _n
         self.tuple_type.msgname = cls.msgname
         # declaration order -> wire order for packing
@@ -145,10 +146,11 @@ class _Spec:
             payload = payload + bytes(self.size - len(payload))  # MAVLink 2 trims trailing zeros
         flat = self.unpacker.unpack_from(payload)
         if not self.has_arrays:
-            return self.tuple_type._make(flat)
+            return _new_tuple(self.tuple_type, flat)  # _make's tuple.__new__ (the format gives every field)
         return self.build(flat)
 
 
+_new_tuple = tuple.__new__
 _SPECS: dict[int, _Spec] = {}
 _CRC_EXTRAS: dict[int, int] = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}  # what C checks by
 

@@ -21,7 +21,7 @@ and MPC_JERK_AUTO. Every piece's snap is its own derivative: the SMC's r'''' fee
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from quadsitl.fc.trajectory import Reference
 
@@ -63,28 +63,37 @@ class Piece:
     t0_s: float
     duration_s: float
     coeffs: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]
+    # per axis, the coefficients of the position and of its four derivatives (k c_k, k (k-1) c_k, ...), each
+    # the product the sums need; and the sums themselves written out for these lengths (_evaluator)
+    _terms: tuple = field(init=False, repr=False, compare=False)
+    _at: object = field(init=False, repr=False, compare=False)
 
-    def at_tau(self, tau: float) -> Reference:
-        out = ([], [], [], [], [])
+    def __post_init__(self) -> None:
+        terms = []
         for c in self.coeffs:
             n = len(c)
-            pw = [1.0] * n
-            for k in range(1, n):
-                pw[k] = pw[k - 1] * tau
-            p = v = a = j = s = 0.0
-            for k in range(n):
-                ck = c[k]
-                p += ck * pw[k]
-                if k >= 1:
-                    v += k * ck * pw[k - 1]
-                if k >= 2:
-                    a += k * (k - 1) * ck * pw[k - 2]
-                if k >= 3:
-                    j += k * (k - 1) * (k - 2) * ck * pw[k - 3]
-                if k >= 4:
-                    s += k * (k - 1) * (k - 2) * (k - 3) * ck * pw[k - 4]
-            for lst, x in zip(out, (p, v, a, j, s)):
-                lst.append(x)
+            terms.append((c, [k * c[k] for k in range(1, n)], [k * (k - 1) * c[k] for k in range(2, n)],
+                          [k * (k - 1) * (k - 2) * c[k] for k in range(3, n)],
+                          [k * (k - 1) * (k - 2) * (k - 3) * c[k] for k in range(4, n)]))
+        object.__setattr__(self, "_terms", tuple(terms))
+        object.__setattr__(self, "_at", _evaluator(tuple(len(c) for c in self.coeffs)))
+
+    def at_tau(self, tau: float) -> Reference:
+        """Position and its four derivatives at tau: per axis, sum_k c_k tau^k and its derivatives."""
+        return self._at(tau, self._terms)
+
+    def at_tau_reference(self, tau: float) -> Reference:
+        """The same sums as loops: the reference at_tau's written-out form is tested against."""
+        out = ([], [], [], [], [])
+        for c, *derivatives in self._terms:
+            pw = [1.0]
+            for _ in range(len(c) - 1):
+                pw.append(pw[-1] * tau)
+            for lst, d in zip(out, (c, *derivatives)):
+                total = 0.0
+                for dk, w in zip(d, pw):  # ascending powers, in order
+                    total += dk * w
+                lst.append(total)
         return Reference(*(tuple(x) for x in out))  # type: ignore[arg-type]
 
     def within(self, lim: Limits, speed_xy: float, speed_z: float) -> bool:
@@ -126,6 +135,31 @@ class Path:
 
     def then(self, other: "Path") -> "Path":
         return Path(self.pieces + other.pieces, other.end, other.end_vel)
+
+
+_EVALUATORS: dict[tuple[int, ...], object] = {}
+
+
+def _evaluator(lengths: tuple[int, ...]):
+    """Piece.at_tau_reference for pieces whose axes have these coefficient counts, its loops written out (the same
+    products, added in the same order from 0.0): one generated function per shape, made once."""
+    fn = _EVALUATORS.get(lengths)
+    if fn is not None:
+        return fn
+    lines = ["def at(tau, terms):", "    w0 = 1.0"]
+    for k in range(1, max(lengths, default=1)):
+        lines.append(f"    w{k} = w{k - 1} * tau")
+    sums: list[list[str]] = [[] for _ in range(5)]
+    for i, n in enumerate(lengths):
+        lines.append(f"    t{i} = terms[{i}]")
+        for order in range(5):
+            count = max(n - order, 0)
+            sums[order].append(" + ".join(["0.0"] + [f"t{i}[{order}][{k}] * w{k}" for k in range(count)]))
+    lines.append("    return R(" + ", ".join("(" + ", ".join(axis) + ",)" for axis in sums) + ")")
+    scope: dict = {"R": Reference}
+    exec("\n".join(lines), scope)  # noqa: S102 - our own code, from three small integers
+    fn = _EVALUATORS[lengths] = scope["at"]
+    return fn
 
 
 def _ramp_coeffs(p0: float, v0: float, a0: float, j0: float, v1: float, tau: float, a1: float = 0.0) -> tuple[float, ...]:

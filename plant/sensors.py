@@ -266,7 +266,7 @@ class Sensor:
         value = self.measure(time_us, truth)
         deliver = time_us + self.delay_us
         if self.jitter_us > 0.0:
-            deliver += int(self.rng.uniform(0.0, self.jitter_us))
+            deliver += int(self.jitter_us * self.rng.random())  # rng.uniform(0, jitter)'s value, 4x cheaper
         f = self.failure
         if f is not None:
             if f.mode != "ok":
@@ -388,9 +388,11 @@ class Mag(Sensor):
         self._walk(self.bias, c.bias_walk_gauss_sqrt_s)
         s = truth.state
         b = rotate_ned_to_body((s[6], s[7], s[8], s[9]), c.field_ned_gauss)
-        n = self.normals.next
+        n, bias = self.normals.next, self.bias
         sd, q = c.noise_std_gauss, c.quantization_gauss
-        return MagSample(time_us, tuple(quantize(b[i] + self.bias[i] + sd * n(), q) for i in range(3)))
+        x = quantize(b[0] + bias[0] + sd * n(), q)  # x, y, z in turn: the draws' order
+        y = quantize(b[1] + bias[1] + sd * n(), q)
+        return MagSample(time_us, (x, y, quantize(b[2] + bias[2] + sd * n(), q)))
 
     def garbage(self, time_us: int, rng: np.random.Generator) -> MagSample:
         return MagSample(time_us, huge(rng, 5.0, 500.0, 3))  # the earth's field is under 0.7 gauss

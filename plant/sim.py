@@ -118,7 +118,8 @@ class Simulator:
             self.set_controls(controls, armed)
             return
         t = self.timing
-        delay_s = t.latency_s + (self._timing_rng.uniform(0.0, t.latency_jitter_s) if t.latency_jitter_s > 0.0 else 0.0)
+        # (t.latency_jitter_s * random(): rng.uniform(0, jitter)'s value, without its cost)
+        delay_s = t.latency_s + (t.latency_jitter_s * self._timing_rng.random() if t.latency_jitter_s > 0.0 else 0.0)
         effect = self.step_index + int(round(delay_s / self.dt_s))
         if self._pending:
             effect = max(effect, self._pending[-1][0])  # a later answer never overtakes an earlier one
@@ -143,7 +144,7 @@ class Simulator:
         if j <= 0.0:
             return n
         if self.timing.loop_jitter_distribution == "uniform":
-            frac = self._timing_rng.uniform(-j, j)
+            frac = (j + j) * self._timing_rng.random() - j  # rng.uniform(-j, j): low + (high - low) * random()
         else:
             frac = min(max(self._timing_rng.normal(0.0, j), -0.49), 0.49)
         end = self._frames * n + int(round(frac * n))  # the frame's sample instant, around its nominal time

@@ -122,3 +122,47 @@ def test_the_vehicle_keeps_to_the_shaped_moves_at_px4s_limits():
     assert max(v for k, v in lags.items() if not k.startswith("circle")) < 0.1, lines
     assert lags["circle radius error"] < 0.2 and lags["circle speed error"] < 0.25, lines  # 9.55 m at 5 m/s
     assert any(line.startswith("largest lag behind the profile") for line in lines)
+
+
+def _sums_as_first_written(piece, tau):
+    """Piece.at_tau as it was first written: powers by repeated products, each term k (k-1) ... c_k tau^(k-n)."""
+    out = ([], [], [], [], [])
+    for c in piece.coeffs:
+        n = len(c)
+        pw = [1.0] * n
+        for k in range(1, n):
+            pw[k] = pw[k - 1] * tau
+        p = v = a = j = s = 0.0
+        for k in range(n):
+            ck = c[k]
+            p += ck * pw[k]
+            if k >= 1:
+                v += k * ck * pw[k - 1]
+            if k >= 2:
+                a += k * (k - 1) * ck * pw[k - 2]
+            if k >= 3:
+                j += k * (k - 1) * (k - 2) * ck * pw[k - 3]
+            if k >= 4:
+                s += k * (k - 1) * (k - 2) * (k - 3) * ck * pw[k - 4]
+        for lst, x in zip(out, (p, v, a, j, s)):
+            lst.append(x)
+    return tuple(tuple(x) for x in out)
+
+
+def test_a_pieces_written_out_sums_are_its_loops_to_the_bit():
+    """at_tau runs generated code (one function per shape of piece); its five sums per axis must be the loops'
+    to the bit, for every shape the moves make and through NaN, infinities, signed zeros and subnormals."""
+    import random
+
+    from quadsitl.fc.moves import Piece
+
+    rnd = random.Random(3)
+    odd = [0.0, -0.0, math.nan, math.inf, -math.inf, 1e300, -1e300, 5e-324]
+    for _ in range(5000):
+        coeffs = tuple(tuple(rnd.choice(odd) if rnd.random() < 0.05 else rnd.gauss(0.0, 10.0 ** rnd.uniform(-6, 6))
+                             for _ in range(rnd.choice([1, 2, 3, 5, 7, 8]))) for _ in range(3))
+        piece = Piece(0.0, 1.0, coeffs)
+        tau = rnd.choice([0.0, -0.0, rnd.uniform(0.0, 5.0), rnd.uniform(0.0, 1e-3), 1e-300, 1e10, math.nan])
+        want = repr(_sums_as_first_written(piece, tau))
+        assert repr(tuple(piece.at_tau(tau))) == want, (coeffs, tau)
+        assert repr(tuple(piece.at_tau_reference(tau))) == want, (coeffs, tau)

@@ -100,3 +100,13 @@ def test_a_run_that_never_lands_ends_anyway():
     plan = flight.fc.fc.commander.plan
     assert flight.fc.fc.commander.done and plan.gave_up
     assert flight.plant.sim.time_s < 60.0
+
+
+def test_the_plants_cheap_uniform_draws_are_numpys_uniform_values():
+    """plant/sim.py and plant/sensors.py draw their uniform jitters as span * random() (and a symmetric one as
+    2j * random() - j): the values rng.uniform gives, so seeded runs keep their results. A numpy whose uniform
+    computed otherwise would change every jittered run; this says so instead."""
+    for j in (0.3, 0.49, 1e-9, 0.002, 2000.0, 5e-324):
+        a, b = np.random.default_rng(7), np.random.default_rng(7)
+        assert [a.uniform(0.0, j) for _ in range(20000)] == [j * b.random() for _ in range(20000)], j
+        assert [a.uniform(-j, j) for _ in range(20000)] == [(j + j) * b.random() - j for _ in range(20000)], j
