@@ -345,25 +345,24 @@ class FlightComputer:
         self.thrust_gain.update(-accel[2], self._produced_thrust_n / self.vehicle.mass_kg, (t_us - last) * 1e-6)
 
 
+_PHASE_INDEX = {name: float(i) for i, name in enumerate(PHASES)}  # the "phase" column: PHASES.index, as a float
+_NO_CONTROL = (math.nan,) * 22  # roll .. thrust of a tick with no controller output
+
+
 def internals_of(tick: TickResult) -> tuple[float, ...]:
-    """A tick's internals in the order of INTERNAL_FIELDS."""
+    """A tick's internals in the order of INTERNAL_FIELDS (one tuple, built at once: it runs every tick)."""
     sp, est, c, u = tick.setpoint, tick.estimate, tick.control, tick.controls
     r = sp.ref
-    head = (
-        float(PHASES.index(sp.phase)), sp.trajectory_time_s if math.isfinite(sp.trajectory_time_s) else -1.0,
-        *r.pos, *r.vel, *r.acc, *est.position_ned, *est.velocity_ned,
-    )
+    tt = sp.trajectory_time_s
+    if len(u) != 4:
+        u = (list(u) + [0.0] * 4)[:4]
     if c is None:
-        body = (math.nan,) * (len(INTERNAL_FIELDS) - len(head) - 5)
-    else:
-        body = (
-            *c.euler,
-            c.smc_f.s, *c.errors_f, c.smc_f.switching, c.smc_f.snap_cmd,
-            c.smc_r.s, *c.errors_r, c.smc_r.switching, c.smc_r.snap_cmd,
-            *c.euler_accel_cmd, c.c1, c.thrust_n,
-        )
-    uu = (list(u) + [0.0] * 4)[:4]
-    return (*head, *body, *uu, 1.0 if (c is not None and c.tilt_limited) else 0.0)
+        return (_PHASE_INDEX[sp.phase], tt if math.isfinite(tt) else -1.0, *r.pos, *r.vel, *r.acc, *est.position_ned,
+                *est.velocity_ned, *_NO_CONTROL, *u, 0.0)
+    f, q = c.smc_f, c.smc_r
+    return (_PHASE_INDEX[sp.phase], tt if math.isfinite(tt) else -1.0, *r.pos, *r.vel, *r.acc, *est.position_ned,
+            *est.velocity_ned, *c.euler, f.s, *c.errors_f, f.switching, f.snap_cmd, q.s, *c.errors_r, q.switching,
+            q.snap_cmd, *c.euler_accel_cmd, c.c1, c.thrust_n, *u, 1.0 if c.tilt_limited else 0.0)
 
 
 def fc_vehicle(scenario: dict, vehicle_arg: str | None = None) -> Vehicle:

@@ -24,7 +24,7 @@ from quadsitl.common.fastmav import BadData, FastPacker, FastParser, Lazy, Skipp
 from quadsitl.common.mav import FC_COMPONENT, FC_SYSTEM, mavlink
 from quadsitl.common.ratelog import Throttle
 from quadsitl.common.transport import Link, LinkError
-from quadsitl.fc.core import INTERNAL_FIELDS, FlightComputer, TickResult
+from quadsitl.fc.core import INTERNAL_FIELDS, FlightComputer, TickResult, internals_of
 from quadsitl.fc.flight import GIVE_UP_AFTER_S
 from quadsitl.fc.link_answers import LinkAnswers
 from quadsitl.fc.scheduler import DeadlineTicker, LockstepTicker, LoopStats, MissedTicks
@@ -183,7 +183,7 @@ class FcServer:
         """Run the tick (if due), send the controls, then do what can wait until they are sent."""
         if self.first_frame_wall is None:
             self.first_frame_wall = time.monotonic()
-        if tick and self.missed.drops():
+        if tick and self.missed.probability and self.missed.drops():
             tick = False  # an injected overrun: this tick does not run, the previous controls stand
         if tick:
             start = time.perf_counter()
@@ -202,18 +202,19 @@ class FcServer:
             if self.ground.sim_outbox:  # commands for the plant (injected failures)
                 self.sim_link.send(b"".join(self.ground.sim_outbox))
                 self.ground.sim_outbox.clear()
-        if tick and (self.fc.commander.events or self.fc.commander.reached or self.ground.missions.uploading
-                     or self.fc.commander.mission.items or self.ground.mode_changed):
+        commander = self.fc.commander
+        if tick and (commander.events or commander.reached or self.ground.missions.uploading
+                     or commander.mission.items or self.ground.mode_changed):
             out = self.ground.drain(t_us)  # logged here too: without a ground link the log is the only reader
             if self.gcs_link is not None:
                 self._to_gcs(t_us, out)
         if tick:
             if self.capture is not None:
-                self.capture.floats(self._ch_internals, t_us, r.internals)
-            if self.fc.commander.done and self.done_at_us is None:
+                self.capture.floats(self._ch_internals, t_us, internals_of(r))
+            if commander.done and self.done_at_us is None:
                 self.done_at_us = t_us
                 self.done_wall = time.monotonic()
-                plan = self.fc.commander.plan
+                plan = commander.plan
                 if plan is not None and plan.gave_up:
                     log.warning("no landing detected %.0f s after the landing reference ended (diverged?): motors off, "
                                 "run over at t=%.3f s", GIVE_UP_AFTER_S, t_us * 1e-6)

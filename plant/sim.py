@@ -8,6 +8,7 @@ sampled at physics-step boundaries, so a sample taken inside a frame carries its
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 
 import numpy as np
 
@@ -47,6 +48,9 @@ def clamp_controls(raw: list[float], n: int) -> tuple[list[float], int]:
     return out, bad
 
 
+_SAMPLE_TIME = attrgetter("time_us")  # (a sort key in C)
+
+
 class Simulator:
     """Frame-stepped quadrotor simulation; deterministic for a seed."""
 
@@ -73,6 +77,7 @@ class Simulator:
         # which sensors sample at step k depends on k mod the periods' least common multiple
         cycle = math.lcm(*(s.period_steps for s in self.sensors)) if self.sensors else 1
         self._due_table = [[s for s in self.sensors if k % s.period_steps == 0] for k in range(cycle)]
+        self._due_sf = [any(s.needs_specific_force for s in due) for due in self._due_table]  # (per step: an IMU)
         self._cycle = cycle
         self._j = [float(v) for v in vehicle.inertia_matrix.ravel()]
         self.state = initial_state(cfg.initial.position_ned_m, math.radians(cfg.initial.yaw_deg))
@@ -171,10 +176,11 @@ class Simulator:
         return BodyInputs(thrust, (m[0] + dm[0], m[1] + dm[1], m[2] + dm[2]), d.force_ned_n, d.wind_ned_m_s)
 
     def _sample_sensors(self) -> None:
-        due = self._due_table[self.step_index % self._cycle]
+        k = self.step_index % self._cycle
+        due = self._due_table[k]
         if not due:
             return
-        sf = self.specific_force_frd() if any(s.needs_specific_force for s in due) else None
+        sf = self.specific_force_frd() if self._due_sf[k] else None
         truth = Truth(self.state, sf)  # (the state list is replaced each step, never changed in place)
         t_us = self.time_us
         end = self._frame_end_us
@@ -278,5 +284,5 @@ class Simulator:
             if s.queue and s.queue[0][0] <= now:
                 out.extend(s.due(now))
         if len(out) > 1:
-            out.sort(key=lambda sample: sample.time_us)
+            out.sort(key=_SAMPLE_TIME)
         return out
