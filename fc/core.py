@@ -114,6 +114,7 @@ class FlightComputer:
                  controller: str = "smc", controller_cls: type | None = None) -> None:
         self.vehicle = vehicle
         self.params = params
+        self._pv = params.values  # the store's own dict (PARAM_SET changes it in place): read per tick without a call
         self.home = home
         cutoff, imu_hz = params["IMU_GYRO_CUTOFF"], params["EST_IMU_RATE"]
         if cutoff >= 0.5 * imu_hz:  # a digital low-pass cannot cut above half its sample rate
@@ -197,11 +198,11 @@ class FlightComputer:
 
     @property
     def use_truth(self) -> bool:
-        return self.params["EST_SOURCE"] == 1
+        return self._pv["EST_SOURCE"] == 1
 
     def state(self) -> Estimate:
         """What the controller uses: the estimate, or ground truth when EST_SOURCE = 1."""
-        if self.use_truth:
+        if self._pv["EST_SOURCE"] == 1:  # use_truth
             from quadsitl.fc.wire import truth_estimate
 
             if self.truth_msg is None:
@@ -220,7 +221,7 @@ class FlightComputer:
         if self._drain is not None:
             self.finish_tick()
         nav = self.health.update(t_us)
-        if self.use_truth and self.truth_msg is not None:  # the truth is the estimate: valid while it comes
+        if self.truth_msg is not None and self._pv["EST_SOURCE"] == 1:  # use_truth  # the truth is the estimate: valid while it comes
             nav = nav._replace(attitude_valid=True, altitude_valid=True, position_valid=True,
                                attitude_invalid_since_us=-1, altitude_invalid_since_us=-1, position_invalid_since_us=-1)
         est = self.state()
@@ -246,10 +247,10 @@ class FlightComputer:
             else:
                 ctrl = self._position_control(est, sp, t_us)
             thrust = ctrl.thrust_n
-            if self.params["MPC_USE_HTE"]:
+            if self._pv["MPC_USE_HTE"]:
                 self._learn_thrust(t_us)
                 thrust /= self.thrust_gain.r  # what the vehicle makes is then what the model meant
-            mixed = self.mixer.mix(thrust, ctrl.torque_frd_nm, self.params["MIX_MODE"])
+            mixed = self.mixer.mix(thrust, ctrl.torque_frd_nm, self._pv["MIX_MODE"])
             if self.estimator.rate_observer is not None:
                 self.estimator.rate_observer.torque_cmd = ctrl.torque_frd_nm
             controls = mixed.controls
@@ -277,7 +278,7 @@ class FlightComputer:
         """The chosen controller's tick, as the ControlOutput the fc logs. Its answer is checked first: one that
         raises or is not finite flies the last good command, logged; after FALLBACK_AFTER_FAULTS in a row the
         fc flies the paper's controller instead, says so and lands (a held torque would tip the vehicle)."""
-        period = 1.0 / self.params["LOOP_RATE"]
+        period = 1.0 / self._pv["LOOP_RATE"]
         if self._last_ctrl_us < 0:  # armed now (or after attitude offboard): integrators from zero
             dt_s = period
             self._last_ctrl = None

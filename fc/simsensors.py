@@ -59,6 +59,7 @@ class SimulatedSensors:
                  learn_origin: Callable[[object], None]) -> None:
         self.cfg = cfg
         self.params = params
+        self._pv = getattr(params, "values", params)  # a ParameterStore's own dict (changed in place), or a mapping
         self.origin = origin
         self.say = say
         self.truth_ok = truth_ok  # a decoded HIL_STATE_QUATERNION worth sampling (the wire's check)
@@ -76,7 +77,7 @@ class SimulatedSensors:
         self._hinted = False
 
     def mode(self, source: str) -> int:
-        return int(self.params[PARAM[source]])
+        return int(self._pv[PARAM[source]])
 
     def ignores(self, source: str) -> bool:
         """Whether a reading of `source` from the plant is not used (simulated with mode 1); counted."""
@@ -131,8 +132,9 @@ class SimulatedSensors:
         return out
 
     def _decide(self, clock_us: int) -> None:
+        pv = self._pv
         for source in SOURCES:
-            mode = self.mode(source)
+            mode = int(pv[PARAM[source]])  # mode(source), read every frame: PARAM_SET acts at once
             if mode == ON and not self.active[source]:
                 self._start(source, f"{LABEL[source]} simulated from ground truth ({PARAM[source]})")
             elif mode == OFF and self.active[source]:

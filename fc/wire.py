@@ -321,7 +321,11 @@ def simulated_hil_gps(r: GpsReading, home: Origin) -> SimulatedFix:
 
 def is_rotation(q) -> bool:
     """A unit quaternion, give or take the wire's float32 rounding (NaN and infinity fail)."""
-    return within(q, 1.01) and abs(sum(c * c for c in q) - 1.0) <= 0.01
+    if not within(q, 1.01):
+        return False
+    if len(q) == 4:  # the wire's quaternions: sum()'s additions, written out
+        return abs(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] - 1.0) <= 0.01
+    return abs(sum(c * c for c in q) - 1.0) <= 0.01
 
 
 def on_earth(lat_e7: int, lon_e7: int) -> bool:
