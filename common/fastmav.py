@@ -141,7 +141,7 @@ class _Spec:
         args = ", ".join(f"*v[{i}]" if i in self.array_fields else f"v[{i}]" for i in self.pack_order)
         self.pack_payload = eval(f"lambda v: P({args})", {"P": cls.unpacker.pack})  # noqa: S307
 
-    def unpack(self, payload: bytes):
+    def unpack(self, payload: bytes):  # (FastParser.parse has it written out for the C scan's payloads)
         if len(payload) < self.size:
             payload = payload + bytes(self.size - len(payload))  # MAVLink 2 trims trailing zeros
         flat = self.unpacker.unpack_from(payload)
@@ -242,16 +242,25 @@ class FastParser:
             return self._parse_python(data)
         items, pos = _framing.split(data, self.stream, _CRC_EXTRAS)
         out: list = []
-        decode = self._decode
+        decode, fast = self._decode, self.fast
         for item in items:
             code = item[0]
             if code == 2:  # (2, msgid, payload, start, end): its CRC checked
-                out.append(decode(item[1], item[2], data, item[3], item[4]))
+                mid = item[1]
+                spec = _SPECS.get(mid) if mid in fast else None
+                if spec is not None:  # _decode's fast type: _Spec.unpack, written out
+                    payload = item[2]
+                    if len(payload) < spec.size:
+                        payload = payload + bytes(spec.size - len(payload))  # MAVLink 2 trims trailing zeros
+                    flat = spec.unpacker.unpack_from(payload)
+                    out.append(spec.build(flat) if spec.has_arrays else _new_tuple(spec.tuple_type, flat))
+                else:
+                    out.append(decode(mid, item[2], data, item[3], item[4]))
             elif code == 0:  # (0, start, end)
                 out.append(BadData(data[item[1]:item[2]], "junk"))
             else:  # (1, msgid)
                 out.append(Unknown(item[1]))
-        return self._rest(data, pos, out)
+        return self._rest(data, pos, out) if pos < len(data) else out
 
     def _decode(self, mid: int, payload: bytes, data: bytes, pos: int, end: int):
         """What a checked frame (data[pos:end], its payload given) is read as: the reader's choice by id."""

@@ -82,6 +82,7 @@ class Simulator:
         self._j = [float(v) for v in vehicle.inertia_matrix.ravel()]
         self.state = initial_state(cfg.initial.position_ned_m, math.radians(cfg.initial.yaw_deg))
         self.step_index = 0
+        self.time_us = 0  # step_index * dt_us, kept with it (read many times a frame)
         self.commanded_rad_s = [0.0] * self.rotors.n
         self.controls = [0.0] * self.rotors.n
         self.armed = False
@@ -98,10 +99,6 @@ class Simulator:
         self._frame_end_us = 0  # (the first frame, at 0, is what the constructor samples now)
         self.defer_samples = True  # False: every sample measured as it is taken (the reference, for tests)
         self._sample_sensors()
-
-    @property
-    def time_us(self) -> int:
-        return self.step_index * self.dt_us
 
     @property
     def time_s(self) -> float:
@@ -232,6 +229,7 @@ class Simulator:
             u = self._inputs(d, rotors.advance(cmd))
             self.state = body.step(self.state, u, dt)
             self.step_index += 1
+            self.time_us = self.step_index * self.dt_us
             self.last_disturbance = d
             self.last_inputs = u
             self._sample_sensors()
@@ -269,6 +267,7 @@ class Simulator:
                 w[0], w[1], w[2], body._drag, body._inv_m, GRAVITY_M_S2, body._j, body._jinv,
             )
             self.step_index += run
+            self.time_us = self.step_index * self.dt_us
             left -= run
             self.last_disturbance = d
             self.last_inputs = BodyInputs(thrust, moment, f, w)
