@@ -32,7 +32,7 @@ import logging
 import math
 from typing import NamedTuple
 
-from quadsitl.common.fastmav import FastPacker, Lazy
+from quadsitl.common.fastmav import FastPacker, Lazy, fast_type
 from quadsitl.common.geodesy import Origin
 from quadsitl.common.mav import mavlink
 from quadsitl.common.ratelog import Throttle
@@ -56,6 +56,7 @@ SAMPLE_AGE_US = 1_000_000  # older than the estimator's history (fc/estimator.py
 TRUTH_RATE_MAX_RAD_S = 100.0
 
 log = logging.getLogger("quadsitl.fc")
+_HIL_SENSOR = fast_type("HIL_SENSOR")  # what the fc's FastParser makes of a HIL_SENSOR (SimDecoder.FAST)
 
 
 class SimDecoder:
@@ -192,7 +193,7 @@ class SimDecoder:
         A frame ends with HIL_STATE_QUATERNION (our plant, jMAVSim-style). A plant that never sends
         one (PX4's Gazebo bridge style) is answered on each HIL_SENSOR with id 0, whose time is PX4's clock.
         """
-        t = msg.get_type()
+        t = "HIL_SENSOR" if type(msg) is _HIL_SENSOR else msg.get_type()
         if t == "HIL_SENSOR":
             if msg.id != 0:
                 return False  # another instance than the one fused (PX4 fuses per instance)

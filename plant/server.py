@@ -29,7 +29,7 @@ import numpy as np
 
 from quadsitl.common.runtime import SpinBudget
 from quadsitl.common.capture import CaptureWriter
-from quadsitl.common.fastmav import FastPacker, FastParser, is_bad, is_unknown
+from quadsitl.common.fastmav import FastPacker, FastParser, fast_type, is_bad, is_unknown
 from quadsitl.common.mav import FC_SYSTEM, PLANT_COMPONENT, PLANT_SYSTEM, mavlink
 from quadsitl.common.transport import Link
 from quadsitl.plant.impairments import LinkImpairments
@@ -37,6 +37,7 @@ from quadsitl.plant.sim import Simulator, clamp_controls
 from quadsitl.plant.wire import DEBUG_FORCE, DEBUG_GAMMA, DEBUG_TORQUE, DEBUG_WIND, WireEncoder
 
 log = logging.getLogger("quadsitl.plant")
+_CONTROLS = fast_type("HIL_ACTUATOR_CONTROLS")  # what the plant's FastParser makes of the fc's controls
 
 TRUTH_FIELDS = (
     "p_n", "p_e", "p_d", "v_n", "v_e", "v_d", "q_w", "q_x", "q_y", "q_z", "w_x", "w_y", "w_z",
@@ -159,14 +160,16 @@ class PlantServer:
 
     def _handle(self, msg) -> None:
         c = self.counters
-        if is_bad(msg):
-            c.bad_packets += 1
-            return
-        if is_unknown(msg):
-            c.unknown_messages += 1
-            return
+        controls_msg = type(msg) is _CONTROLS  # the parser's own tuple: neither bad nor unknown
+        if not controls_msg:
+            if is_bad(msg):
+                c.bad_packets += 1
+                return
+            if is_unknown(msg):
+                c.unknown_messages += 1
+                return
         c.rx_messages += 1
-        mtype = msg.get_type()
+        mtype = "HIL_ACTUATOR_CONTROLS" if controls_msg else msg.get_type()
         if mtype == "HIL_ACTUATOR_CONTROLS":
             if self.lockstep and msg.time_usec != self.sim.time_us:  # not this frame's answer: thrown away
                 if msg.time_usec < self.sim.time_us:

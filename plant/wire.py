@@ -13,6 +13,7 @@ out as HIL_STATE_QUATERNION and the applied disturbance as DEBUG_VECT.
 from __future__ import annotations
 
 import math
+import struct
 
 from quadsitl.common.geodesy import Home
 from quadsitl.common.fastmav import FastPacker
@@ -25,6 +26,13 @@ GYRO_BITS = 0b111000
 MAG_BITS = 0b111000000
 BARO_BITS = (1 << 9) | (1 << 11) | (1 << 12)  # abs_pressure, pressure_alt, temperature
 NAN_COV = [math.nan] + [0.0] * 20  # "unknown covariance" per the ODOMETRY spec
+
+# ODOMETRY as the plant sends it: what follows the 14 fields of the sample (time, position, q, velocity, rates)
+# is always the same (unknown covariances, frames, counter, estimator type, quality), so it is packed once
+_ODOMETRY = mavlink.MAVLink_odometry_message.unpacker
+_ODOMETRY_HEAD = struct.Struct(_ODOMETRY.format[:_ODOMETRY.format.index("21f")])
+_ODOMETRY_TAIL = _ODOMETRY.pack(0, *[0.0] * 13, *NAN_COV, *NAN_COV, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                                0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)[_ODOMETRY_HEAD.size:]
 
 _wire = optional_extension("quadsitl.plant._wire")  # ground_truth's payload in C (plant/_wire.c, the same bytes)
 
@@ -126,10 +134,16 @@ class WireEncoder:
         )
 
     def _odometry(self, o: OdometrySample) -> bytes:
+        """ODOMETRY: the sample's fields packed, then the constant rest (the bytes _odometry_reference packs)."""
+        return self.packer.frame("ODOMETRY", _ODOMETRY_HEAD.pack(
+            o.time_us, *o.position_ned_m, *o.quat_wxyz, *o.velocity_frd_m_s, *o.rates_frd_rad_s) + _ODOMETRY_TAIL)
+
+    def _odometry_reference(self, o: OdometrySample) -> bytes:
+        """ODOMETRY field by field, through the codec's pack (tests hold _odometry to it)."""
         x, y, z = o.position_ned_m
         vx, vy, vz = o.velocity_frd_m_s
         p, q, r = o.rates_frd_rad_s
-        return self.packer.pack("ODOMETRY", 
+        return self.packer.pack("ODOMETRY",
             o.time_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, x, y, z, list(o.quat_wxyz),
             vx, vy, vz, p, q, r, NAN_COV, NAN_COV, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100,
         )

@@ -190,3 +190,29 @@ def test_samples_measured_after_the_frame_is_sent_are_the_ones_measured_at_once(
         if frame % 3:  # as the server does; otherwise the next frame measures them first
             later.sample_later()
     assert deferred > 300  # most motion-capture and GPS samples were measured late
+
+
+def test_odometry_packed_with_its_constant_tail_is_the_codecs_field_by_field_packing():
+    """plant/wire.py packs ODOMETRY's sample fields and appends the constant rest (covariances unknown, frames,
+    estimator type, quality): the same bytes, sequence numbers included, as packing every field, through NaN,
+    infinities, signed zeros and values float32 cannot hold (the same error then)."""
+    import math
+    import random
+
+    from quadsitl.common.geodesy import Home
+
+    def outcome(fn, o):
+        try:
+            return fn(o)
+        except Exception as exc:
+            return type(exc).__name__
+
+    fast, reference = WireEncoder(FastPacker(1, 51), Home()), WireEncoder(FastPacker(1, 51), Home())
+    rnd = random.Random(1)
+    odd = [math.nan, math.inf, -math.inf, 0.0, -0.0, 1e-40, 3.4e38, 1e300]
+    for _ in range(5000):
+        def v():
+            return rnd.choice(odd) if rnd.random() < 0.05 else rnd.gauss(0.0, 100.0)
+        o = OdometrySample(rnd.randrange(0, 2 ** 63), (v(), v(), v()), (v(), v(), v(), v()), (v(), v(), v()),
+                           (v(), v(), v()))
+        assert outcome(fast._odometry, o) == outcome(reference._odometry_reference, o), o
