@@ -78,6 +78,9 @@ class Piece:
         object.__setattr__(self, "_terms", tuple(terms))
         object.__setattr__(self, "_at", _evaluator(tuple(len(c) for c in self.coeffs)))
 
+    def __reduce__(self):  # pickled as what it is made of (its generated evaluator is made again)
+        return (Piece, (self.t0_s, self.duration_s, self.coeffs))
+
     def at_tau(self, tau: float) -> Reference:
         """Position and its four derivatives at tau: per axis, sum_k c_k tau^k and its derivatives."""
         return self._at(tau, self._terms)

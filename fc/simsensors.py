@@ -30,6 +30,7 @@ from quadsitl.common.fastmav import Lazy
 from quadsitl.common.geodesy import Home, Origin
 from quadsitl.common.mav import mavlink
 from quadsitl.fc.estimator import BaroReading, GpsReading, MagReading
+from quadsitl.fc.params import ParameterStore
 from quadsitl.plant.sensors import Baro, BaroConfig, Gps, GpsConfig, Mag, MagConfig, Sensor, Truth
 
 log = logging.getLogger("quadsitl.fc")
@@ -59,7 +60,8 @@ class SimulatedSensors:
                  learn_origin: Callable[[object], None]) -> None:
         self.cfg = cfg
         self.params = params
-        self._pv = getattr(params, "values", params)  # a ParameterStore's own dict (changed in place), or a mapping
+        # a ParameterStore's own dict (changed in place, read every frame without a call), or the mapping given
+        self._pv = params.values if isinstance(params, ParameterStore) else params
         self.origin = origin
         self.say = say
         self.truth_ok = truth_ok  # a decoded HIL_STATE_QUATERNION worth sampling (the wire's check)

@@ -324,7 +324,7 @@ def is_rotation(q) -> bool:
     """A unit quaternion, give or take the wire's float32 rounding (NaN and infinity fail)."""
     if not within(q, 1.01):
         return False
-    if len(q) == 4:  # the wire's quaternions: sum()'s additions, written out
+    if len(q) == 4:  # the wire's quaternions: Python 3.11 sum()'s additions, written out (3.12's sum compensates)
         return abs(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] - 1.0) <= 0.01
     return abs(sum(c * c for c in q) - 1.0) <= 0.01
 

@@ -160,9 +160,13 @@ def test_a_pieces_written_out_sums_are_its_loops_to_the_bit():
     odd = [0.0, -0.0, math.nan, math.inf, -math.inf, 1e300, -1e300, 5e-324]
     for _ in range(5000):
         coeffs = tuple(tuple(rnd.choice(odd) if rnd.random() < 0.05 else rnd.gauss(0.0, 10.0 ** rnd.uniform(-6, 6))
-                             for _ in range(rnd.choice([1, 2, 3, 5, 7, 8]))) for _ in range(3))
+                             for _ in range(rnd.choice([1, 2, 3, 4, 5, 6, 7, 8]))) for _ in range(3))
         piece = Piece(0.0, 1.0, coeffs)
         tau = rnd.choice([0.0, -0.0, rnd.uniform(0.0, 5.0), rnd.uniform(0.0, 1e-3), 1e-300, 1e10, math.nan])
         want = repr(_sums_as_first_written(piece, tau))
         assert repr(tuple(piece.at_tau(tau))) == want, (coeffs, tau)
         assert repr(tuple(piece.at_tau_reference(tau))) == want, (coeffs, tau)
+    import pickle  # a piece (its generated code made again) survives a pickle, as a sweep's worker may need
+
+    again = pickle.loads(pickle.dumps(piece))
+    assert again == piece and repr(tuple(again.at_tau(0.3))) == repr(tuple(piece.at_tau(0.3)))

@@ -103,10 +103,27 @@ def test_a_run_that_never_lands_ends_anyway():
 
 
 def test_the_plants_cheap_uniform_draws_are_numpys_uniform_values():
-    """plant/sim.py and plant/sensors.py draw their uniform jitters as span * random() (and a symmetric one as
-    2j * random() - j): the values rng.uniform gives, so seeded runs keep their results. A numpy whose uniform
-    computed otherwise would change every jittered run; this says so instead."""
-    for j in (0.3, 0.49, 1e-9, 0.002, 2000.0, 5e-324):
-        a, b = np.random.default_rng(7), np.random.default_rng(7)
-        assert [a.uniform(0.0, j) for _ in range(20000)] == [j * b.random() for _ in range(20000)], j
-        assert [a.uniform(-j, j) for _ in range(20000)] == [(j + j) * b.random() - j for _ in range(20000)], j
+    """plant/sim.py and plant/sensors.py draw their uniform jitters as span * random() (a symmetric one as
+    2j * random() - j): each must be the value rng.uniform gives from the same stream, so seeded runs keep their
+    results. Checked on the plant's own draws: the loop jitter of each frame and a sensor's delivery jitter."""
+    import copy
+
+    from quadsitl.plant.sensors import Truth
+
+    sim = build_simulator(None, read_scenario("paper-case1", ["plant.timing.loop_jitter=0.3",
+                                                              "plant.timing.loop_jitter_distribution=uniform"]), 2)
+    n = sim.steps_per_frame
+    for _ in range(300):
+        r = copy.deepcopy(sim._timing_rng)
+        frames, start = sim._frames + 1, sim.step_index
+        steps = sim.frame_steps()
+        assert steps == max(frames * n + int(round(r.uniform(-0.3, 0.3) * n)) - start, 1)
+        sim.step_index += steps
+    odo = next(s for s in sim.sensors if s.name == "odometry")
+    assert odo.jitter_us > 0.0
+    for k in range(300):
+        odo.normals.buf, odo.normals.pos = [0.0] * odo.normals.BLOCK, 0  # the measurement draws nothing from rng
+        r = copy.deepcopy(odo.rng)
+        t = 4000 * (k + 1) + 10 ** 7
+        odo.sample(t, Truth(sim.state, None))  # (4 ms apart, jitter under 4 ms: none held back for order)
+        assert odo.queue[-1][0] == t + odo.delay_us + int(r.uniform(0.0, odo.jitter_us)), k
