@@ -340,6 +340,33 @@ def test_c_pose_fusion_walks_give_the_python_estimators_bits_and_history(gps, mo
         assert counted.answered.get(name, 0) > 0.6 * counted.calls.get(name, 1), (counted.answered, counted.calls)
 
 
+@pytest.mark.skipif(_estimation is None, reason="the optional C pieces are not built here")
+def test_c_pose_walks_leave_what_they_refuse_untouched():
+    """Past MAX_REPLAY stored steps, or on an entry that is not the estimator's (a tuple of six with floats), the C
+    walks answer None and change nothing: the Python then walks the same history."""
+    from collections import deque
+
+    def history(n):
+        return deque((4000 * j, (1.0, 0.0, 0.0, 0.0), (0.1 * j,) * 9, (0.0, 0.0, 0.1), 0.004, (0.0, 0.0, -9.8))
+                     for j in range(n))
+
+    dq = (0.9999999, 0.0001, 0.0002, 0.0003)
+    for h, since in ((history(300), 0), (history(10), 12), (history(10), -1)):
+        before = list(h)
+        assert _estimation.rotate_attitudes((1.0, 0.0, 0.0, 0.0), h, since, dq, True) is None
+        assert _estimation.replay(h, since, [0.0] * 9) is None
+        assert list(h) == before
+    h = history(10)
+    h[7] = (28000, (1.0, 0.0, 0.0, 0.0), (0.0,) * 9, (0.0, 0.0, 1), 0.004, (0.0, 0.0, -9.8))  # an integer acceleration
+    before = list(h)
+    assert _estimation.replay(h, 2, [0.0] * 9) is None and list(h) == before
+    h[7] = (28000, (1.0, 0.0, 0.0, math.nan), (0.0,) * 9, (0.0, 0.0, 0.0), 0.004, (0.0, 0.0, -9.8))
+    before = list(h)
+    assert _estimation.rotate_attitudes((1.0, 0.0, 0.0, 0.0), h, 2, dq, False) is None and list(h) == before
+    assert _estimation.rotate_attitudes((1.0, 0.0, 0.0, 0.0), h, 8, dq, False) is not None  # after the bad one
+    assert list(h)[:8] == before[:8] and list(h)[8] != before[8]
+
+
 _sensing = optional_extension("quadsitl.plant._sensing")
 
 
