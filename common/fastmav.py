@@ -141,7 +141,7 @@ class _Spec:
         args = ", ".join(f"*v[{i}]" if i in self.array_fields else f"v[{i}]" for i in self.pack_order)
         self.pack_payload = eval(f"lambda v: P({args})", {"P": cls.unpacker.pack})  # noqa: S307
 
-    def unpack(self, payload: bytes):  # (FastParser.parse has it written out for the C scan's payloads)
+    def unpack(self, payload: bytes):
         if len(payload) < self.size:
             payload = payload + bytes(self.size - len(payload))  # MAVLink 2 trims trailing zeros
         flat = self.unpacker.unpack_from(payload)
@@ -248,12 +248,8 @@ class FastParser:
             if code == 2:  # (2, msgid, payload, start, end): its CRC checked
                 mid = item[1]
                 spec = _SPECS.get(mid) if mid in fast else None
-                if spec is not None:  # _decode's fast type: _Spec.unpack, written out
-                    payload = item[2]
-                    if len(payload) < spec.size:
-                        payload = payload + bytes(spec.size - len(payload))  # MAVLink 2 trims trailing zeros
-                    flat = spec.unpacker.unpack_from(payload)
-                    out.append(spec.build(flat) if spec.has_arrays else _new_tuple(spec.tuple_type, flat))
+                if spec is not None:  # _decode's first choice, without its call
+                    out.append(spec.unpack(item[2]))
                 else:
                     out.append(decode(mid, item[2], data, item[3], item[4]))
             elif code == 0:  # (0, start, end)

@@ -202,7 +202,7 @@ class FlightComputer:
 
     def state(self) -> Estimate:
         """What the controller uses: the estimate, or ground truth when EST_SOURCE = 1."""
-        if self._pv["EST_SOURCE"] == 1:  # use_truth
+        if self.use_truth:
             from quadsitl.fc.wire import truth_estimate
 
             if self.truth_msg is None:
@@ -221,7 +221,7 @@ class FlightComputer:
         if self._drain is not None:
             self.finish_tick()
         nav = self.health.update(t_us)
-        if self.truth_msg is not None and self._pv["EST_SOURCE"] == 1:  # use_truth  # the truth is the estimate: valid while it comes
+        if self.use_truth and self.truth_msg is not None:  # the truth is the estimate: valid while it comes
             nav = nav._replace(attitude_valid=True, altitude_valid=True, position_valid=True,
                                attitude_invalid_since_us=-1, altitude_invalid_since_us=-1, position_invalid_since_us=-1)
         est = self.state()

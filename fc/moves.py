@@ -85,20 +85,6 @@ class Piece:
         """Position and its four derivatives at tau: per axis, sum_k c_k tau^k and its derivatives."""
         return self._at(tau, self._terms)
 
-    def at_tau_reference(self, tau: float) -> Reference:
-        """The same sums as loops: the reference at_tau's written-out form is tested against."""
-        out = ([], [], [], [], [])
-        for c, *derivatives in self._terms:
-            pw = [1.0]
-            for _ in range(len(c) - 1):
-                pw.append(pw[-1] * tau)
-            for lst, d in zip(out, (c, *derivatives)):
-                total = 0.0
-                for dk, w in zip(d, pw):  # ascending powers, in order
-                    total += dk * w
-                lst.append(total)
-        return Reference(*(tuple(x) for x in out))  # type: ignore[arg-type]
-
     def within(self, lim: Limits, speed_xy: float, speed_z: float) -> bool:
         """Whether the piece keeps within the acceleration and jerk limits (and the given speeds), sampled."""
         for i in range(CHECK_SAMPLES + 1):
@@ -144,8 +130,9 @@ _EVALUATORS: dict[tuple[int, ...], object] = {}
 
 
 def _evaluator(lengths: tuple[int, ...]):
-    """Piece.at_tau_reference for pieces whose axes have these coefficient counts, its loops written out (the same
-    products, added in the same order from 0.0): one generated function per shape, made once."""
+    """Piece.at_tau for pieces whose axes have these coefficient counts: per axis and derivative order, the sum
+    0.0 + sum_k term_k * tau^k written out (powers by repeated products, terms in ascending order, as a loop
+    adds them; tests/test_moves.py holds it to the loop): one generated function per shape, made once."""
     fn = _EVALUATORS.get(lengths)
     if fn is not None:
         return fn

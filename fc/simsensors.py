@@ -134,9 +134,8 @@ class SimulatedSensors:
         return out
 
     def _decide(self, clock_us: int) -> None:
-        pv = self._pv
         for source in SOURCES:
-            mode = int(pv[PARAM[source]])  # mode(source), read every frame: PARAM_SET acts at once
+            mode = self.mode(source)
             if mode == ON and not self.active[source]:
                 self._start(source, f"{LABEL[source]} simulated from ground truth ({PARAM[source]})")
             elif mode == OFF and self.active[source]:

@@ -134,19 +134,9 @@ class WireEncoder:
         )
 
     def _odometry(self, o: OdometrySample) -> bytes:
-        """ODOMETRY: the sample's fields packed, then the constant rest (the bytes _odometry_reference packs)."""
+        """ODOMETRY: the sample's fields packed, then the constant rest (the codec's bytes for all fields: tested)."""
         return self.packer.frame("ODOMETRY", _ODOMETRY_HEAD.pack(
             o.time_us, *o.position_ned_m, *o.quat_wxyz, *o.velocity_frd_m_s, *o.rates_frd_rad_s) + _ODOMETRY_TAIL)
-
-    def _odometry_reference(self, o: OdometrySample) -> bytes:
-        """ODOMETRY field by field, through the codec's pack (tests hold _odometry to it)."""
-        x, y, z = o.position_ned_m
-        vx, vy, vz = o.velocity_frd_m_s
-        p, q, r = o.rates_frd_rad_s
-        return self.packer.pack("ODOMETRY",
-            o.time_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, x, y, z, list(o.quat_wxyz),
-            vx, vy, vz, p, q, r, NAN_COV, NAN_COV, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100,
-        )
 
     def ground_truth(self, time_us: int, state: list[float], specific_force_frd: tuple[float, float, float]) -> bytes:
         """HIL_STATE_QUATERNION of the true state (the lockstep frame marker); acc = body specific force."""

@@ -165,7 +165,6 @@ def test_a_pieces_written_out_sums_are_its_loops_to_the_bit():
         tau = rnd.choice([0.0, -0.0, rnd.uniform(0.0, 5.0), rnd.uniform(0.0, 1e-3), 1e-300, 1e10, math.nan])
         want = repr(_sums_as_first_written(piece, tau))
         assert repr(tuple(piece.at_tau(tau))) == want, (coeffs, tau)
-        assert repr(tuple(piece.at_tau_reference(tau))) == want, (coeffs, tau)
     import pickle  # a piece (its generated code made again) survives a pickle, as a sweep's worker may need
 
     again = pickle.loads(pickle.dumps(piece))

@@ -207,7 +207,15 @@ def test_odometry_packed_with_its_constant_tail_is_the_codecs_field_by_field_pac
         except Exception as exc:
             return type(exc).__name__
 
-    fast, reference = WireEncoder(FastPacker(1, 51), Home()), WireEncoder(FastPacker(1, 51), Home())
+    from quadsitl.common.mav import mavlink
+    from quadsitl.plant.wire import NAN_COV
+
+    def field_by_field(o):  # every field through the codec's pack, as the plant packed ODOMETRY before
+        return packer.pack("ODOMETRY", o.time_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                           *o.position_ned_m, list(o.quat_wxyz), *o.velocity_frd_m_s, *o.rates_frd_rad_s, NAN_COV,
+                           NAN_COV, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)
+
+    fast, packer = WireEncoder(FastPacker(1, 51), Home()), FastPacker(1, 51)
     rnd = random.Random(1)
     odd = [math.nan, math.inf, -math.inf, 0.0, -0.0, 1e-40, 3.4e38, 1e300]
     for _ in range(5000):
@@ -215,4 +223,4 @@ def test_odometry_packed_with_its_constant_tail_is_the_codecs_field_by_field_pac
             return rnd.choice(odd) if rnd.random() < 0.05 else rnd.gauss(0.0, 100.0)
         o = OdometrySample(rnd.randrange(0, 2 ** 63), (v(), v(), v()), (v(), v(), v(), v()), (v(), v(), v()),
                            (v(), v(), v()))
-        assert outcome(fast._odometry, o) == outcome(reference._odometry_reference, o), o
+        assert outcome(fast._odometry, o) == outcome(field_by_field, o), o
