@@ -32,6 +32,7 @@ import logging
 import struct
 import time
 import zlib
+from array import array
 from pathlib import Path
 from typing import Iterable, Iterator, NamedTuple
 
@@ -148,7 +149,11 @@ class FloatCapture:
     """A capture kept in memory, float channels only: what a sweep point needs for its metrics.
 
     The parts write to it as to a CaptureWriter (raw datagrams are not kept), so the metrics of an
-    in-process flight come from the very samples a capture file would hold.
+    in-process flight come from the very samples a capture file would hold: each record's values are
+    packed with the file's own struct (the same doubles, the same refusal of a wrong count) into one
+    growing buffer per channel, its time into an int64 array. That costs no more a record than a
+    tuple in a list, takes a quarter of the memory, and needs no conversion at the end (a 26 s flight's
+    channels took ~50 ms to turn from tuples into arrays).
     """
 
     keeps_raw = False  # a part with no other reader of its ground telemetry need not build it
@@ -156,28 +161,35 @@ class FloatCapture:
     def __init__(self) -> None:
         self._channels: dict[str, int] = {}
         self._fields: dict[int, tuple[str, ...]] = {}
-        self._rows: dict[int, list] = {}
+        self._rows: dict[int, tuple[struct.Struct, bytearray, array]] = {}
         self.dropped = 0
 
     def channel(self, name: str, kind: str = "mavlink", fields: tuple[str, ...] = ()) -> int:
         cid = self._channels.setdefault(name, len(self._channels) + 1)
-        if kind == "floats":
+        if kind == "floats" and cid not in self._rows:
             self._fields[cid] = tuple(fields)
-            self._rows.setdefault(cid, [])
+            self._rows[cid] = (struct.Struct(f"<{len(fields)}d"), bytearray(), array("q"))
         return cid
 
     def raw(self, cid: int, time_us: int, payload: bytes) -> None:
         return None
 
     def floats(self, cid: int, time_us: int, values: Iterable[float]) -> None:
-        self._rows[cid].append((time_us, *values))
+        packing, data, times = self._rows[cid]
+        data += packing.pack(*values)  # first: a wrong count raises before the time is kept
+        times.append(time_us)
 
-    def records(self, name: str) -> tuple[tuple[str, ...], list[tuple]]:
-        """(fields, [(time_us, *values), ...]) of a float channel; no fields and no rows if never declared."""
+    def arrays(self, name: str):
+        """(fields, time_us int64 (n,), values float64 (n, len(fields))) of a float channel as numpy
+        arrays of their own (the capture can go on growing); no fields and no rows if never declared."""
+        import numpy as np
+
         cid = self._channels.get(name)
         if cid is None or cid not in self._fields:
-            return (), []
-        return self._fields[cid], self._rows[cid]
+            return (), np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+        fields, (_, data, times) = self._fields[cid], self._rows[cid]
+        values = np.frombuffer(data, dtype="<f8").astype(np.float64).reshape(len(times), len(fields))
+        return fields, np.array(times, dtype=np.int64), values
 
     def flush(self) -> None:
         return None

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import random
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,8 +24,8 @@ class LoopStats:
     """Percentiles over the last `window` ticks (about 10 s at 250 Hz); maxima over the whole run."""
 
     window: int = 2500
-    period_error_s: list[float] = field(default_factory=list)
-    compute_s: list[float] = field(default_factory=list)
+    period_error_s: array = field(default_factory=lambda: array("d"))  # doubles: summary reads them at once
+    compute_s: array = field(default_factory=lambda: array("d"))
     ticks: int = 0
     skipped: int = 0
     max_period_error_s: float = 0.0
@@ -44,10 +45,11 @@ class LoopStats:
             del self.compute_s[: self.window]
 
     def summary(self) -> dict[str, float]:
-        err = np.array(self.period_error_s[-self.window:] or [0.0])
-        comp = np.array(self.compute_s[-self.window:] or [0.0])
-        p_err = np.percentile(err, (50, 99))
-        p_comp = np.percentile(comp, (50, 99))
+        n = min(len(self.period_error_s), self.window)
+        both = np.zeros((2, 1))
+        if n:  # the two windows as one (2, n) array (slices of the arrays: copies, so adding can go on)
+            both = np.frombuffer(self.period_error_s[-n:] + self.compute_s[-n:]).reshape(2, n)
+        (p_err, p_comp) = np.percentile(both, (50, 99), axis=1).T
         return {
             "ticks": self.ticks,
             "missed_deadlines": self.skipped,

@@ -66,3 +66,36 @@ def test_no_trajectory_gives_nan_not_an_error():
     m = compute_metrics(truth, internals, None, 1.0, 1.2)
     assert m["tracking"]["whole"]["samples"] == 0 and math.isnan(m["tracking"]["whole"]["rms_m"]["horizontal"])
     assert math.isnan(m["chattering"]["switching_rate_hz"]["x"]) and math.isnan(m["chattering"]["actuator_activity_per_s"])
+
+
+def test_an_in_memory_capture_gives_the_arrays_a_capture_file_gives(tmp_path):
+    """FloatCapture (sweep points) against CaptureWriter + load_floats (`fly`): the same records give the
+    same times and the same doubles, NaN, inf, signed zero, ints and numpy floats included; a record of
+    the wrong length is refused by both, before anything of it is kept."""
+    from quadsitl.common.capture import CaptureWriter, FloatCapture
+    from quadsitl.tools.metrics import load_floats, memory_floats
+
+    fields = ("a", "b", "c")
+    rng = np.random.default_rng(3)
+    records = [(i * 4000 + int(rng.integers(0, 3)), tuple(float(v) for v in rng.normal(size=3) * 10.0 ** rng.integers(-300, 300, 3)))
+               for i in range(500)]
+    records += [(2_000_000, (math.nan, math.inf, -0.0)), (2_004_000, (-math.inf, 5, np.float64(1e-310))),
+                (2**53 - 1, (True, 1e308, -1e-320))]
+    writer, memory = CaptureWriter(tmp_path / "c.qscap"), FloatCapture()
+    for cap in (writer, memory):
+        cid = cap.channel("x/floats", "floats", fields)
+        for t_us, values in records:
+            cap.floats(cid, t_us, values)
+        with pytest.raises(Exception):
+            cap.floats(cid, 9_000_000, (1.0, 2.0))
+    writer.close()
+    file, mem = load_floats(tmp_path / "c.qscap", "x/floats"), memory_floats(memory, "x/floats")
+    assert mem.fields == file.fields == fields
+    assert mem.t_us.dtype == file.t_us.dtype == np.int64 and np.array_equal(mem.t_us, file.t_us)
+    assert mem.values.shape == file.values.shape == (len(records), 3)
+    assert mem.values.tobytes() == file.values.tobytes()  # bit for bit, NaN and -0.0 too
+    assert list(mem.t_us) == [t for t, _ in records]
+    memory.floats(cid, 9_000_000, (1.0, 2.0, 3.0))  # the arrays handed out are copies: the capture goes on
+    assert len(memory_floats(memory, "x/floats").t_us) == len(records) + 1 and len(mem.t_us) == len(records)
+    empty = memory_floats(memory, "never/declared")
+    assert empty.values.shape[0] == 0 and len(empty.t_us) == 0

@@ -37,3 +37,26 @@ def test_loop_stats_percentiles():
     assert summary["period_error_p50_us"] == pytest.approx(49.5, abs=1)
     assert summary["period_error_max_us"] == pytest.approx(99.0)
     assert summary["compute_p99_us"] == pytest.approx(20.0)
+
+
+def test_loop_stats_percentiles_are_numpys_over_the_last_window():
+    """The summary's percentiles are np.percentile's of the last `window` ticks of each series (kept as
+    doubles and read as one array), through the trims of the stored history; no ticks: zeros."""
+    import numpy as np
+
+    assert LoopStats().summary()["compute_p99_us"] == 0.0
+    s = LoopStats(window=300)
+    rng = np.random.default_rng(5)
+    errors, computes = [], []
+    for n in range(1, 1400):
+        e, c = float(rng.normal() * 1e-4), float(rng.exponential(2e-5))
+        s.add(e, c)
+        errors.append(abs(e))
+        computes.append(c)
+        if n in (1, 2, 299, 300, 301, 600, 601, 777, 1399):
+            got = s.summary()
+            p_err = np.percentile(errors[-300:], (50, 99)) * 1e6
+            p_comp = np.percentile(computes[-300:], (50, 99)) * 1e6
+            assert (got["period_error_p50_us"], got["period_error_p99_us"]) == (float(p_err[0]), float(p_err[1]))
+            assert (got["compute_p50_us"], got["compute_p99_us"]) == (float(p_comp[0]), float(p_comp[1]))
+            assert got["period_error_max_us"] == max(errors) * 1e6 and got["ticks"] == n

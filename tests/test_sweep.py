@@ -183,3 +183,28 @@ def test_a_point_that_kills_its_worker_is_retried_once_then_a_row(tmp_path):
     assert ran == 3 and rows[1.0]["status"] == rows[3.0]["status"] == "ok"
     assert rows[2.0]["status"] == "failed" and "KilledWorker" in rows[2.0]["reason"]
     assert len(list(tries.iterdir())) == 2  # the first try and one retry, each on its own worker process
+
+
+def test_the_tail_hook_runs_once_when_a_worker_has_nothing_left(tmp_path):
+    """`_run_points(on_tail=...)` (the sweep starts its plotting imports there): called once, when fewer
+    points are left than worker threads: after 9 of 10 rows on 2 workers, at once for a 1-point sweep."""
+    from distributed import Client, LocalCluster
+
+    from quadsitl.tools.sweep import Point, _columns, _run_points
+
+    def runner(scenario, keys, values, seed, out_dir, timeout_s, extra):
+        return {"smc.rho": values[0], "seed": seed, "status": "ok", "reason": ""}
+
+    axes = [Axis.parse("smc.rho=1:10:10")]
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50)
+    try:
+        with Client(cluster) as client:
+            for n, rows_before_tail in ((10, 9), (1, 0)):
+                csv_path = tmp_path / f"r{n}.csv"
+                calls = []
+                ran = _run_points(client, [Point((float(v),), 0) for v in range(1, n + 1)], axes, "paper-case1",
+                                  tmp_path, 60, [], "in-process", False, csv_path, _columns(axes), True, None, runner,
+                                  on_tail=lambda: calls.append(len(read_rows(csv_path))))
+                assert ran == n and calls == [rows_before_tail]
+    finally:
+        cluster.close()

@@ -55,9 +55,8 @@ def load_floats(path: str | Path, channel: str) -> Series:
 
 def memory_floats(capture, channel: str) -> Series:
     """A float channel of an in-memory capture (common/capture.py FloatCapture), as load_floats reads a file."""
-    fields, rows = capture.records(channel)
-    data = np.array(rows, dtype=float).reshape(len(rows), len(fields) + 1)
-    return Series(data[:, 0].astype(np.int64), fields, data[:, 1:])
+    fields, t_us, values = capture.arrays(channel)
+    return Series(t_us, fields, values)
 
 
 def _int(x: float) -> int | None:

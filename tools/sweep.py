@@ -1,9 +1,12 @@
 """`quadsitl sweep`: a grid of lockstep flights on Dask distributed, as a CSV, heatmaps and a summary.
 
-Each point is a full `quadsitl fly` (its own plant and fc processes over UDP, on ports of their own;
-captures kept, MCAP left for `quadsitl mcap RUN_DIR`) run by a Dask worker as a subprocess, so a point that crashes or hangs costs only its own row. By
-default a `LocalCluster` of `--workers` processes; with `--scheduler ADDRESS`, any running Dask
-scheduler (its workers need quadsitl installed). Rows go to `results.csv` as points finish, so an
+Each point flies inside a Dask worker (tools/fly.py flight_metrics: the plant and fc objects in the
+worker's process over the in-memory link, nothing written unless `--captures`); with `--isolation process`
+each is a full `quadsitl fly` subprocess instead (its own plant and fc processes over UDP, on ports of their
+own; captures kept, MCAP left for `quadsitl mcap RUN_DIR`). Either way a point that raises, hangs or
+crashes costs only its own row (a worker that dies is retried once). By default a `LocalCluster` of
+`--workers` processes; with `--scheduler ADDRESS`, any running Dask scheduler (its workers need quadsitl
+installed). Rows go to `results.csv` as points finish, so an
 interrupted sweep resumes from the rows it has: a point with a row (done or failed) is not run again.
 
 Keys are scenario keys as `fly --set` takes them (`fc.controller=smc,px4-pid,se3` flies the grid once per
@@ -26,6 +29,7 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from quadsitl.tools.metrics import read_metrics
-from quadsitl.tools.sweep_report import heatmaps, write_summary
+from quadsitl.tools.sweep_report import heatmaps, import_plotting_in_background, write_summary
 from quadsitl.tools.runs import new_run_dir
 
 ALIASES = {
@@ -236,7 +240,7 @@ def sweep(scenario: str, axes: list[Axis], seeds: int = 1, workers: int = 2, sch
     if not new_file:  # resuming: rows go on under the file's own header (one written by an older version too)
         with csv_path.open(newline="") as f:
             columns = next(csv.reader(f), None) or columns
-    ran = 0
+    ran, closing = 0, None
     if todo:
         cluster = None
         if scheduler:
@@ -250,32 +254,65 @@ def sweep(scenario: str, axes: list[Axis], seeds: int = 1, workers: int = 2, sch
             client = Client(cluster)
         try:
             ran = _run_points(client, todo, axes, scenario, out, timeout_s, list(extra), isolation, captures,
-                              csv_path, columns, new_file, progress)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+                              csv_path, columns, new_file, progress, on_tail=import_plotting_in_background)
+        except BaseException:
+            _close(client, cluster)
+            raise
+        closing = _Closing(client, cluster)  # the cluster stops while the report is drawn (~0.3 s here)
     rows = read_rows(csv_path)  # the report reads the rows back: the loop keeps none
     result = SweepResult(out, rows, ran=ran)
-    result.figures = heatmaps(result, axes)  # (one key: a line plot instead)
-    write_summary(result, axes, scenario)
+    try:
+        result.figures = heatmaps(result, axes)  # (one key: a line plot instead)
+        write_summary(result, axes, scenario)
+    finally:
+        if closing is not None:
+            closing.wait()
     return result
+
+
+def _close(client, cluster) -> None:
+    client.close()
+    if cluster is not None:
+        cluster.close()
+
+
+class _Closing:
+    """`_close` in a thread of its own; `wait` joins it and raises what it raised."""
+
+    def __init__(self, client, cluster) -> None:
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(client, cluster), name="quadsitl-sweep-close")
+        self._thread.start()
+
+    def _run(self, client, cluster) -> None:
+        try:
+            _close(client, cluster)
+        except BaseException as exc:  # handed to wait(), in the caller's thread
+            self.error = exc
+
+    def wait(self) -> None:
+        self._thread.join()
+        if self.error is not None:
+            raise self.error
 
 
 def _run_points(client, todo: list[Point], axes: list[Axis], scenario: str, out: Path, timeout_s: float,
                 extra: list[str], isolation: str, captures: bool, csv_path: Path, columns: list[str], new_file: bool,
-                progress, runner=None) -> int:
+                progress, runner=None, on_tail=None) -> int:
     """Fly `todo` on the cluster, each row appended to the CSV as its point finishes; how many ran.
 
     At most a window of points is submitted at a time (4 per worker thread, at least 8), and each result
     is released once written, so a sweep of any size holds a bounded number of points in the client.
+    `on_tail` is called once, when every point is submitted and a worker thread has none left to fly:
+    work for a core that would otherwise idle until the last points land.
     """
     from distributed import as_completed
 
     keys = [a.key for a in axes]
     runner = runner or (run_point if isolation == "process" else run_point_in_process)
     keep = isolation == "process" or captures
-    window = max(8, 4 * sum(client.nthreads().values()))
+    threads = sum(client.nthreads().values())
+    window = max(8, 4 * threads)
     waiting = iter(todo)
     running: dict = {}
     done = as_completed()
@@ -289,8 +326,15 @@ def _run_points(client, todo: list[Point], axes: list[Axis], scenario: str, out:
             running[future.key] = p
             done.add(future)
 
+    def tail() -> None:  # fewer points left than threads: nothing is queued (the window is >= 4 per thread)
+        nonlocal on_tail
+        if on_tail is not None and len(running) < threads:
+            on_tail()
+            on_tail = None
+
     for _ in range(window):
         submit_next()
+    tail()
     start = time.monotonic()
     ran = failed = 0
     with csv_path.open("a", newline="") as f:
@@ -310,6 +354,7 @@ def _run_points(client, todo: list[Point], axes: list[Axis], scenario: str, out:
             ran += 1
             failed += row["status"] != "ok"
             submit_next()
+            tail()
             if progress is not None:
                 progress(ran, len(todo), failed, time.monotonic() - start, len(running))
     return ran

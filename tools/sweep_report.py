@@ -4,6 +4,7 @@ all read back from the rows in results.csv (tools/sweep.py runs the points)."""
 from __future__ import annotations
 
 import itertools
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -40,14 +41,36 @@ def line_of(result: SweepResult, axis: Axis):
     return list(axis.values), rms, div
 
 
-def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
-    """One PNG per pair of varied keys: tracking RMS (log colour), diverged cells marked x, failed ones !."""
+def _import_plotting():
+    """matplotlib (Agg), pyplot and the figure saver: half a second of imports on this machine."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from quadsitl.tools.figures import save_figure
+
+    return plt, save_figure
+
+
+def import_plotting_in_background() -> threading.Thread:
+    """Start the plotting imports in a thread, for a moment a core would idle anyway (a sweep's last
+    points, when a worker has nothing left to fly); `heatmaps` then finds them done, or waits for them
+    on the import lock. A failure there is left for `heatmaps` to meet and report."""
+    def run() -> None:
+        try:
+            _import_plotting()
+        except Exception:  # pragma: no cover - heatmaps imports again and raises it where it is handled
+            pass
+
+    thread = threading.Thread(target=run, name="quadsitl-plot-imports", daemon=True)
+    thread.start()
+    return thread
+
+
+def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
+    """One PNG per pair of varied keys: tracking RMS (log colour), diverged cells marked x, failed ones !."""
+    plt, save_figure = _import_plotting()
 
     files = []
     for i in range(len(axes)) if len(axes) == 1 else ():  # one key: RMS against it
