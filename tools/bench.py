@@ -207,9 +207,17 @@ def _fly_factors(runs: int, label: str) -> tuple[list[float], dict]:
 
 def bench_sweep(workers: int = 2) -> None:
     """Sweep throughput on a fixed grid (8 points of a 26 s flight) with 2 workers, in-process then process
-    isolation in the same run; cluster start-up included, as a user waits for it."""
+    isolation in the same run; cluster start-up included, as a user waits for it.
+
+    dask and distributed are imported before either mode is timed: a `quadsitl sweep` pays that once in
+    either mode, and inside the timing only the first mode measured would (its time is printed apart)."""
     import tempfile
 
+    start = time.monotonic()
+    import dask  # noqa: F401
+    import distributed  # noqa: F401
+
+    print(f"(imports of dask and distributed, before either mode is timed: {time.monotonic() - start:.2f} s)")
     from quadsitl.tools.sweep import Axis, sweep
 
     short = ["flight.trajectory.type=cubic", "flight.trajectory.duration_s=15", "flight.trajectory.to_ned_m=[20, 5, 0]",
