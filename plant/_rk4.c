@@ -10,6 +10,15 @@ typedef struct {
     double j[9], i[9];
 } Consts;
 
+/* the translational part of the derivative (NED, m/s^2): thrust along body -z, drag, the constant parts */
+static void translational(double cx, double cy, double cz, double ct, double cd, double vx, double vy, double vz,
+                          double qw, double qx, double qy, double qz, double *out)
+{
+    out[0] = (cx - (ct * 2.0) * (qx * qz + qw * qy)) - cd * vx;
+    out[1] = (cy - (ct * 2.0) * (qy * qz - qw * qx)) - cd * vy;
+    out[2] = (cz - ct * (1.0 - 2.0 * (qx * qx + qy * qy))) - cd * vz;
+}
+
 static void stage(const Consts *k, const double *y, double *out)
 {
     /* y = vx vy vz qw qx qy qz wx wy wz */
@@ -22,9 +31,7 @@ static void stage(const Consts *k, const double *y, double *out)
     double mx = k->mx0 - (wy * hz - wz * hy);
     double my = k->my0 - (wz * hx - wx * hz);
     double mz = k->mz0 - (wx * hy - wy * hx);
-    out[0] = (k->cx - (k->ct * 2.0) * (qx * qz + qw * qy)) - k->cd * vx;
-    out[1] = (k->cy - (k->ct * 2.0) * (qy * qz - qw * qx)) - k->cd * vy;
-    out[2] = (k->cz - k->ct * (1.0 - 2.0 * (qx * qx + qy * qy))) - k->cd * vz;
+    translational(k->cx, k->cy, k->cz, k->ct, k->cd, vx, vy, vz, qw, qx, qy, qz, out);
     out[3] = 0.5 * ((-qx * wx - qy * wy) - qz * wz);
     out[4] = 0.5 * ((qw * wx + qy * wz) - qz * wy);
     out[5] = 0.5 * ((qw * wy - qx * wz) + qz * wx);
@@ -99,10 +106,35 @@ static PyObject *to_list(const double *v, Py_ssize_t n)
 
 #define MAX_ROTORS 16
 
+/* RigidBody.resting: on the floor, and its forces press it down (or just hold it) */
+static int resting(const double *s, double thrust, double fz, double wnz, double drag, double inv_m, double g)
+{
+    if (s[2] < 0.0 || s[5] < 0.0) return 0;
+    const double r33 = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8]);
+    const double down_accel = g + (((-thrust) * r33 + fz) - drag * (s[5] - wnz)) * inv_m;
+    return down_accel >= 0.0;
+}
+
+/* RigidBody.specific_force_frd: what an ideal accelerometer reads, (acceleration - gravity) in body FRD */
+static void specific_force(const double *s, double thrust, double fx, double fy, double fz, double wnx, double wny,
+                           double wnz, double drag, double inv_m, double g, double *out)
+{
+    const double qw = s[6], qx = s[7], qy = s[8], qz = s[9];
+    double a[3] = {0.0, 0.0, 0.0};
+    if (!resting(s, thrust, fz, wnz, drag, inv_m, g))
+        translational((fx + drag * wnx) * inv_m, (fy + drag * wny) * inv_m, g + (fz + drag * wnz) * inv_m,
+                      thrust * inv_m, drag * inv_m, s[3], s[4], s[5], qw, qx, qy, qz, a);
+    const double an = a[0], ae = a[1], ad = a[2] - g;
+    out[0] = ((1.0 - 2.0 * (qy * qy + qz * qz)) * an + 2.0 * (qx * qy + qw * qz) * ae) + 2.0 * (qx * qz - qw * qy) * ad;
+    out[1] = (2.0 * (qx * qy - qw * qz) * an + (1.0 - 2.0 * (qx * qx + qz * qz)) * ae) + 2.0 * (qy * qz + qw * qx) * ad;
+    out[2] = (2.0 * (qx * qz + qw * qy) * an + 2.0 * (qy * qz - qw * qx) * ae) + (1.0 - 2.0 * (qx * qx + qy * qy)) * ad;
+}
+
 /* integrate(state, speeds, commands, nsteps, dt, up, down, kf, arm_x, arm_y, arm_z,
  *           dmx, dmy, dmz, fx, fy, fz, wnx, wny, wnz, drag, inv_m, g, j (list 9), jinv (list 9))
- *   -> (state, speeds, thrust, (mx, my, mz)) of the last step: nsteps of
- *   Simulator.advance_frame's inner loop with a constant disturbance (rotors, moment sum, floor, RK4). */
+ *   -> (state, speeds, thrust, (mx, my, mz), specific force FRD) of the last step: nsteps of
+ *   Simulator.advance_frame's inner loop with a constant disturbance (rotors, moment sum, floor, RK4), and
+ *   RigidBody.specific_force_frd at the state reached under that step's inputs (what the IMU samples next). */
 static PyObject *integrate(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     if (nargs != 25) {
@@ -150,14 +182,7 @@ static PyObject *integrate(PyObject *self, PyObject *const *args, Py_ssize_t nar
         }
         /* Simulator._inputs: rotor moment plus the disturbance moment */
         const double m0 = mx + dmx, m1 = my + dmy, m2 = mz + dmz;
-        /* RigidBody.resting */
-        int resting = 0;
-        if (!(s[2] < 0.0 || s[5] < 0.0)) {
-            const double r33 = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8]);
-            const double down_accel = g + (((-thrust) * r33 + fz) - drag * (s[5] - wnz)) * inv_m;
-            resting = down_accel >= 0.0;
-        }
-        if (resting) {
+        if (resting(s, thrust, fz, wnz, drag, inv_m, g)) {
             rest_on_floor(s, o);
         } else {
             Consts k = {(fx + drag * wnx) * inv_m, (fy + drag * wny) * inv_m, g + (fz + drag * wnz) * inv_m,
@@ -177,7 +202,9 @@ static PyObject *integrate(PyObject *self, PyObject *const *args, Py_ssize_t nar
     if (state == NULL) return NULL;
     PyObject *speeds = to_list(w, nr);
     if (speeds == NULL) { Py_DECREF(state); return NULL; }
-    return Py_BuildValue("(NNd(ddd))", state, speeds, thrust, mx, my, mz);
+    double sf[3];  /* at the state reached, under the last step's inputs: Simulator.specific_force_frd's value */
+    specific_force(s, thrust, fx, fy, fz, wnx, wny, wnz, drag, inv_m, g, sf);
+    return Py_BuildValue("(NNd(ddd)(ddd))", state, speeds, thrust, mx, my, mz, sf[0], sf[1], sf[2]);
 }
 
 /* rk4(state: list of 13 floats, dt, cx, cy, cz, ct, cd, mx0, my0, mz0, j0..j8, i0..i8) -> list */
@@ -225,11 +252,9 @@ static PyObject *accel(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         c[n] = PyFloat_AsDouble(args[n + 1]);
         if (c[n] == -1.0 && PyErr_Occurred()) return NULL;
     }
-    const double vx = s[3], vy = s[4], vz = s[5], qw = s[6], qx = s[7], qy = s[8], qz = s[9];
-    return Py_BuildValue("(ddd)",
-                         (c[0] - (c[3] * 2.0) * (qx * qz + qw * qy)) - c[4] * vx,
-                         (c[1] - (c[3] * 2.0) * (qy * qz - qw * qx)) - c[4] * vy,
-                         (c[2] - c[3] * (1.0 - 2.0 * (qx * qx + qy * qy))) - c[4] * vz);
+    double a[3];
+    translational(c[0], c[1], c[2], c[3], c[4], s[3], s[4], s[5], s[6], s[7], s[8], s[9], a);
+    return Py_BuildValue("(ddd)", a[0], a[1], a[2]);
 }
 
 /* rotors(speeds, commands, decay_up, decay_down, kf, arm_x, arm_y, arm_z)

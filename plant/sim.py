@@ -236,7 +236,8 @@ class Simulator:
 
     def _advance_frame_c(self) -> None:
         """The same frame through the C build: runs of steps with one disturbance and no sensor sample
-        in between go to C in one call (plant/_rk4.c `integrate`: rotors, moment sum, floor, RK4)."""
+        in between go to C in one call (plant/_rk4.c `integrate`: rotors, moment sum, floor, RK4, and the
+        specific force at the state reached, which the IMU and the ground truth read)."""
         body, rotors, dist = self.body, self.rotors, self.disturbances
         table, cycle = self._due_table, self._cycle
         dt = self.dt_s
@@ -261,7 +262,7 @@ class Simulator:
                 run += 1
             dm = self._disturbance_moment(d)
             f, w = d.force_ned_n, d.wind_ned_m_s
-            self.state, rotors.speed_rad_s, thrust, moment = _rk4.integrate(
+            self.state, rotors.speed_rad_s, thrust, moment, sf = _rk4.integrate(
                 self.state, rotors.speed_rad_s, cmd, run, dt, rotors._decay_up, rotors._decay_down, rotors._kf,
                 rotors._arm_x, rotors._arm_y, rotors._arm_z, dm[0], dm[1], dm[2], f[0], f[1], f[2],
                 w[0], w[1], w[2], body._drag, body._inv_m, GRAVITY_M_S2, body._j, body._jinv,
@@ -271,6 +272,7 @@ class Simulator:
             left -= run
             self.last_disturbance = d
             self.last_inputs = BodyInputs(thrust, moment, f, w)
+            self._sf, self._sf_at = sf, self.step_index  # specific_force_frd()'s value, computed in C as it would
             self._sample_sensors()
             if left:
                 d = nxt if nxt is not None else dist.at(self.step_index)

@@ -175,7 +175,8 @@ def test_c_step_is_bit_identical_to_the_python_step():
 
 
 def test_c_frame_integration_matches_the_python_frame_loop():
-    """Simulator frames through C `integrate` equal the per-step Python loop, floor contact included."""
+    """Simulator frames through C `integrate` equal the per-step Python loop, floor contact included, and
+    so does the specific force `integrate` computes at the end of each run (the IMU's and the truth's)."""
     from quadsitl.plant import dynamics
     from quadsitl.plant.config import build_plant_config
     from quadsitl.plant.sim import Simulator
@@ -200,6 +201,10 @@ def test_c_frame_integration_matches_the_python_frame_loop():
         assert sims[0].state == sims[1].state
         assert sims[0].rotors.speed_rad_s == sims[1].rotors.speed_rad_s
         assert sims[0].deliveries() == sims[1].deliveries()
+        # the specific force `integrate` hands back is RigidBody.specific_force_frd's at the state reached
+        assert sims[1]._sf_at == sims[1].step_index
+        assert sims[1].specific_force_frd() == sims[0].specific_force_frd() == sims[0].body.specific_force_frd(
+            sims[0].state, sims[0].last_inputs)
         highest = max(highest, -sims[1].state[2])
     assert highest > 2.0  # it flew
     assert sims[1].state[2] == 0.0  # and came down onto the floor
