@@ -197,7 +197,7 @@ class FastPacker:
 
     def frame(self, name: str, payload: bytes) -> bytes:
         """A message `name` whose payload is already packed (full length, wire order), framed as pack frames it."""
-        mid, spec = _named(name)
+        mid, spec = _BY_NAME.get(name) or _named(name)
         return self._frame(mid, spec, payload)
 
     def _frame(self, mid: int, spec: _Spec, payload: bytes) -> bytes:

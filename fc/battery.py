@@ -103,5 +103,5 @@ class Battery:
         volts = 0.0 if volts < 0.0 else volts  # max(volts, 0.0), NaN kept
         # at the present current, to empty (0: not draining)
         left_s = (cap_mah - self.consumed_mah) * 3.6 / current_a if current_a > 0.0 else 0.0
-        return BatteryState(remaining, volts, current_a, self.consumed_mah, self.energy_j, level, int(p["BAT1_N_CELLS"]),
-                            left_s)
+        return tuple.__new__(BatteryState, (remaining, volts, current_a, self.consumed_mah, self.energy_j, level,
+                                            int(p["BAT1_N_CELLS"]), left_s))  # BatteryState(...), one frame less

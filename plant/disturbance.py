@@ -119,6 +119,7 @@ class DisturbanceSample(NamedTuple):
 
 AFTER = 1 << 62  # _PaperRandom.key once its window has ended
 HOLD_SEARCH_MAX = 1 << 40  # steps: a value held longer than this is taken as held for good
+NEVER_STEP = 1 << 62  # same_until's answer with no disturbance at all
 
 
 def _active(cfg, t: float) -> bool:
@@ -254,6 +255,16 @@ class Disturbances:
             else:
                 hi = mid
         return hi
+
+    def same_until(self, step: int) -> int:
+        """A step up to which (exclusive) at() returns at(step)'s very sample, as called after at(step), without
+        evaluating or changing anything: the end of a held random value; step + 1 where every step must be
+        evaluated (sines and winds, whose turbulence advances per call); a step never reached when empty."""
+        if self.empty:
+            return NEVER_STEP
+        if self.only_random and self._held[0] <= step < self._held[1]:
+            return self._held[1]
+        return step + 1
 
     def at(self, step: int) -> DisturbanceSample:
         """The disturbance acting over physics step `step` (t = step * dt)."""

@@ -324,7 +324,7 @@ class Imu(Sensor):
                 c.gyro_noise_std_rad_s, c.gyro_quantization_rad_s, truth.specific_force_frd_m_s2, truth.state)
             if out is not None:  # None: nothing drawn or walked; the Python answers (a new block, not finite, ...)
                 nm.pos = out[0]
-                return ImuSample(time_us, out[1], out[2])
+                return tuple.__new__(ImuSample, (time_us, out[1], out[2]))  # ImuSample(...) without its __new__ frame
         return self.measure_python(time_us, truth)
 
     def measure_python(self, time_us: int, truth: Truth) -> ImuSample:

@@ -178,7 +178,8 @@ class Simulator:
         if not due:
             return
         sf = self.specific_force_frd() if self._due_sf[k] else None
-        truth = Truth(self.state, sf)  # (the state list is replaced each step, never changed in place)
+        # Truth(state, sf) without its Python-level __new__ (the state list is replaced each step, never changed)
+        truth = tuple.__new__(Truth, (self.state, sf))
         t_us = self.time_us
         end = self._frame_end_us
         for s in due:
@@ -253,12 +254,15 @@ class Simulator:
                     self.max_abs_gamma = g
             run = 1  # extend over steps with the same disturbance and no sensor due before their end
             nxt = None
+            same = dist.same_until(self.step_index)  # before it, at() is d without being asked
             while run < left and not table[(self.step_index + run) % cycle] and (
                     next_effect is None or self.step_index + run < next_effect):
-                nxt = dist.at(self.step_index + run)
-                if nxt is not d:
-                    break
-                nxt = None
+                if self.step_index + run >= same:
+                    nxt = dist.at(self.step_index + run)
+                    if nxt is not d:
+                        break
+                    nxt = None
+                    same = dist.same_until(self.step_index + run)
                 run += 1
             dm = self._disturbance_moment(d)
             f, w = d.force_ned_n, d.wind_ned_m_s
@@ -271,7 +275,7 @@ class Simulator:
             self.time_us = self.step_index * self.dt_us
             left -= run
             self.last_disturbance = d
-            self.last_inputs = BodyInputs(thrust, moment, f, w)
+            self.last_inputs = tuple.__new__(BodyInputs, (thrust, moment, f, w))  # BodyInputs(...), one frame less
             self._sf, self._sf_at = sf, self.step_index  # specific_force_frd()'s value, computed in C as it would
             self._sample_sensors()
             if left:

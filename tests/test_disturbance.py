@@ -136,3 +136,38 @@ def test_a_look_ahead_that_overflows_falls_back_to_step_by_step():
     number): before the window, every step is (0, 0), as step-by-step evaluation gives it."""
     d = make([{"type": "paper_random", "bound_L": 1.0, "hold_s": 5e-324, "start_s": 1000.0}])
     assert all(d.at(k).gamma_m_s4 == (0.0, 0.0) for k in range(2000))
+
+
+@pytest.mark.parametrize("entries", [
+    [],
+    [{"type": "paper_random", "bound_L": 1.0, "offset": 0.2, "hold_s": 0.3, "start_s": 0.0123, "end_s": 2.0007}],
+    [{"type": "paper_random", "bound_L": 1.0, "hold_s": 0.0007, "axes": "x"}],  # shorter than a step
+    [{"type": "paper_random", "bound_L": 1.0, "hold_s": 0.1},
+     {"type": "force_sine", "amplitude": [0.5, 0.2, 0.0], "frequency_hz": 0.7, "start_s": 0.5}],
+    [{"type": "wind", "mean_ned_m_s": [2.0, 0.0, 0.0], "turbulence_w20_m_s": 5.0, "start_s": 0.4}],
+])
+def test_same_until_promises_only_what_at_would_return_unasked(entries):
+    """`same_until(k)` after `at(k)` (the plant skips asking for the steps before it): every step before it
+    gives at(k)'s very sample and changes nothing; a run that asks only from there on meets the same
+    samples as one asking every step (winds, whose turbulence advances per call, are asked every step)."""
+    every, skipping = make(entries, seed=4), make(entries, seed=4)
+    probe = make(entries, seed=4)
+    k, asked = 0, 0
+    while k < 3000:
+        d = skipping.at(k)
+        asked += 1
+        until = skipping.same_until(k)
+        assert until > k
+        for j in range(k, min(until, 3000)):
+            assert every.at(j) == d, j
+        k = until
+    # at() for the steps after k and before same_until(k) (the ones skipped) is d itself and changes nothing
+    for k in (0, 17, 1234, 2999):
+        d = probe.at(k)
+        state = (probe._held, probe._last)
+        for j in range(k + 1, min(probe.same_until(k), k + 50)):
+            assert probe.at(j) is d and (probe._held, probe._last) == state
+    if entries and all(e["type"] == "paper_random" and e["hold_s"] >= 0.1 for e in entries):
+        assert asked < 100  # held values: asked once per hold, not per step
+    if any(e["type"] in ("wind", "force_sine") for e in entries):
+        assert asked == 3000
