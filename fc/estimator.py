@@ -284,8 +284,9 @@ class Estimator:
         # x = [p_n, v_n, b_n, p_e, v_e, b_e, p_d, v_d, b_d]: per axis position, velocity, accel bias
         self.x = [0.0] * 9
         self.time_us = -1
-        self.history: deque = deque()  # (time_us, quat, x copy, accel_ned)
         self.max_history = int(HISTORY_S * cfg.imu_rate_hz) + 2
+        # (time_us, quat, x copy, accel_ned, dt, accel_frd); the oldest drops out as a new one comes
+        self.history: deque = deque(maxlen=self.max_history)
         self.have_pose = False
         self.have_position = False
         self.have_attitude = False
@@ -348,8 +349,6 @@ class Estimator:
         self.time_us = r.time_us
         self._took("imu", r.time_us)
         self.history.append((r.time_us, self.quat, tuple(self.x), a_ned, dt, r.accel_frd))
-        if len(self.history) > self.max_history:
-            self.history.popleft()
 
     def _quat_step_python(self, wx: float, wy: float, wz: float, dt: float) -> tuple[float, float, float, float]:
         """The attitude one gyro sample on, written out (fc/_estimation.c's quat_step, the same numbers)."""
