@@ -351,8 +351,15 @@ def truth_estimate(msg, home: Origin) -> Estimate:
     )
 
 
+_HIL_ACTUATOR_CONTROLS = mavlink.MAVLink_hil_actuator_controls_message.unpacker  # wire order: time, flags, controls, mode
+
+
 def actuator_controls(packer: FastPacker, time_usec: int, controls: list[float], armed: bool, lockstep: bool) -> bytes:
-    """HIL_ACTUATOR_CONTROLS answering the frame at time_usec (PX4: mode bit 128 armed, flags bit 0 lockstep)."""
-    c = list(controls) + [0.0] * (16 - len(controls))
+    """HIL_ACTUATOR_CONTROLS answering the frame at time_usec (PX4: mode bit 128 armed, flags bit 0 lockstep):
+    its payload packed with pymavlink's struct in wire order at once (FastPacker.pack's bytes, tested)."""
     mode = ARMED_MODE if armed else mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    return packer.pack("HIL_ACTUATOR_CONTROLS", time_usec, c, mode, 1 if lockstep else 0)
+    return packer.frame("HIL_ACTUATOR_CONTROLS", _HIL_ACTUATOR_CONTROLS.pack(
+        time_usec, 1 if lockstep else 0, *controls, *_ZEROS[len(controls):], mode))
+
+
+_ZEROS = (0.0,) * 16  # the unused controls

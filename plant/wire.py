@@ -34,6 +34,11 @@ _ODOMETRY_HEAD = struct.Struct(_ODOMETRY.format[:_ODOMETRY.format.index("21f")])
 _ODOMETRY_TAIL = _ODOMETRY.pack(0, *[0.0] * 13, *NAN_COV, *NAN_COV, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
                                 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)[_ODOMETRY_HEAD.size:]
 
+# HIL_SENSOR, every frame: its payload packed with pymavlink's own struct at once (its wire order is its
+# declaration order, so these are FastPacker.pack's bytes without the generic call; tested)
+_HIL_SENSOR = mavlink.MAVLink_hil_sensor_message.unpacker
+assert mavlink.MAVLink_hil_sensor_message.ordered_fieldnames == mavlink.MAVLink_hil_sensor_message.fieldnames
+
 _wire = optional_extension("quadsitl.plant._wire")  # ground_truth's payload in C (plant/_wire.c, the same bytes)
 
 DEBUG_GAMMA = "gamma"  # DEBUG_VECT name: x, y = paper gamma on x and y [m/s^4]
@@ -116,10 +121,8 @@ class WireEncoder:
         if b is not None:
             p, alt, temp = b.abs_pressure_hpa, b.pressure_alt_m, b.temperature_c
             bits |= BARO_BITS
-        return self.packer.pack(
-            "HIL_SENSOR", time_us, acc[0], acc[1], acc[2], gyr[0], gyr[1], gyr[2], mag[0], mag[1], mag[2],
-            p, 0.0, alt, temp, bits, 0,
-        )
+        return self.packer.frame("HIL_SENSOR", _HIL_SENSOR.pack(
+            time_us, acc[0], acc[1], acc[2], gyr[0], gyr[1], gyr[2], mag[0], mag[1], mag[2], p, 0.0, alt, temp, bits, 0))
 
     def _hil_gps(self, g: GpsSample) -> bytes:
         vn, ve, vd = g.vel_ned_m_s

@@ -224,3 +224,54 @@ def test_odometry_packed_with_its_constant_tail_is_the_codecs_field_by_field_pac
         o = OdometrySample(rnd.randrange(0, 2 ** 63), (v(), v(), v()), (v(), v(), v(), v()), (v(), v(), v()),
                            (v(), v(), v()))
         assert outcome(fast._odometry, o) == outcome(field_by_field, o), o
+
+
+def test_hil_sensor_and_hil_actuator_controls_packed_at_once_are_the_codecs_bytes():
+    """plant/wire.py packs HIL_SENSOR's payload and fc/wire.py HIL_ACTUATOR_CONTROLS's with pymavlink's struct
+    directly: the same bytes, sequence numbers included, as FastPacker.pack, through NaN, infinities, signed
+    zeros, values float32 cannot hold and out-of-range integers (the same error then), any number of controls."""
+    import math
+    import random
+
+    from quadsitl.common.geodesy import Home
+    from quadsitl.fc.wire import ARMED_MODE, actuator_controls
+
+    def outcome(fn, *args):
+        try:
+            return fn(*args)
+        except Exception as exc:
+            return type(exc).__name__
+
+    def by_name_sensor(t, imu, m, b):  # every field through the codec's pack, as the plant packed it before
+        bits = (0b111111 if imu else 0) | (0b111000000 if m else 0) | (((1 << 9) | (1 << 11) | (1 << 12)) if b else 0)
+        acc, gyr = (imu.accel_frd_m_s2, imu.gyro_frd_rad_s) if imu else ((0.0,) * 3, (0.0,) * 3)
+        mag = m.mag_frd_gauss if m else (0.0,) * 3
+        p, alt, temp = (b.abs_pressure_hpa, b.pressure_alt_m, b.temperature_c) if b else (0.0, 0.0, 0.0)
+        return packer.pack("HIL_SENSOR", t, *acc, *gyr, *mag, p, 0.0, alt, temp, bits, 0)
+
+    def by_name_controls(t, controls, armed, lockstep):
+        c = list(controls) + [0.0] * (16 - len(controls))
+        mode = ARMED_MODE if armed else 1
+        return controls_packer.pack("HIL_ACTUATOR_CONTROLS", t, c, mode, 1 if lockstep else 0)
+
+    rnd = random.Random(2)
+    odd = [math.nan, math.inf, -math.inf, 0.0, -0.0, 1e-40, 3.4e38, 3.5e38, 1e300, -1e300]
+
+    def v():
+        return rnd.choice(odd) if rnd.random() < 0.05 else rnd.gauss(0.0, 100.0)
+
+    def t():
+        return rnd.choice([-1, 2 ** 64, 2 ** 64 - 1]) if rnd.random() < 0.02 else rnd.randrange(0, 2 ** 63)
+
+    fast, packer = WireEncoder(FastPacker(1, 51), Home()), FastPacker(1, 51)
+    fast_packer, controls_packer = FastPacker(1, 1), FastPacker(1, 1)
+    for _ in range(4000):
+        imu = ImuSample(0, (v(), v(), v()), (v(), v(), v())) if rnd.random() < 0.9 else None
+        m = MagSample(0, (v(), v(), v())) if rnd.random() < 0.3 else None
+        b = BaroSample(0, v(), v(), v()) if rnd.random() < 0.3 else None
+        when = t()
+        assert outcome(fast._pack_hil_sensor, when, imu, m, b) == outcome(by_name_sensor, when, imu, m, b)
+        controls = [v() for _ in range(rnd.choice([0, 1, 4, 4, 4, 8, 16, 17]))]
+        args = (t(), controls, rnd.random() < 0.5, rnd.random() < 0.5)
+        assert outcome(actuator_controls, fast_packer, *args) == outcome(by_name_controls, *args)
+    assert fast.packer.seq == packer.seq and fast_packer.seq == controls_packer.seq  # as many frames, in step
