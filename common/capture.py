@@ -47,6 +47,11 @@ MAX_PAYLOAD = 1 << 24  # 16 MiB: far above any datagram or TCP read a part recor
 _INT64 = (-(1 << 63), (1 << 63) - 1)
 
 
+def _clamped_stamp(time_us) -> int:
+    """A record's time as int64 can hold it: a runaway clock's stamp clamped (NaN and inf raise, in int())."""
+    return min(max(int(time_us), _INT64[0]), _INT64[1])
+
+
 class Channel(NamedTuple):
     id: int
     name: str
@@ -97,7 +102,7 @@ class CaptureWriter:
         try:
             pre = _PRE.pack(n, cid, time_us)
         except struct.error:  # a stamp beyond int64 (a runaway clock) must not stop the part
-            pre = _PRE.pack(n, cid, min(max(int(time_us), _INT64[0]), _INT64[1]))
+            pre = _PRE.pack(n, cid, _clamped_stamp(time_us))
         try:
             f.write(pre)
             f.write((zlib.crc32(payload, zlib.crc32(pre))).to_bytes(4, "little"))
@@ -176,8 +181,12 @@ class FloatCapture:
 
     def floats(self, cid: int, time_us: int, values: Iterable[float]) -> None:
         packing, data, times = self._rows[cid]
-        data += packing.pack(*values)  # first: a wrong count raises before the time is kept
-        times.append(time_us)
+        payload = packing.pack(*values)  # a wrong count raises before anything is kept, as CaptureWriter's
+        try:
+            times.append(time_us)
+        except (TypeError, OverflowError):  # a stamp beyond int64, or not an int: CaptureWriter's clamp
+            times.append(_clamped_stamp(time_us))
+        data += payload
 
     def arrays(self, name: str):
         """(fields, time_us int64 (n,), values float64 (n, len(fields))) of a float channel as numpy

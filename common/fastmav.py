@@ -169,6 +169,15 @@ def msg_id(name: str) -> int:
     return getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
 
 
+def wire_struct(name: str, fields: tuple[str, ...]) -> struct.Struct:
+    """pymavlink's struct of message `name`'s payload, for a hot path that packs it at once (then `frame`s it),
+    once its wire order is checked to be `fields`: a dialect that orders them otherwise fails at import."""
+    cls = mavlink.mavlink_map[msg_id(name)]
+    if tuple(cls.ordered_fieldnames) != tuple(fields):
+        raise ValueError(f"{name}: the wire order is {cls.ordered_fieldnames}, not {list(fields)}")
+    return cls.unpacker
+
+
 _BY_NAME: dict[str, tuple[int, _Spec]] = {}
 
 

@@ -31,6 +31,10 @@ class LoopStats:
     max_period_error_s: float = 0.0
     max_compute_s: float = 0.0
 
+    def __post_init__(self) -> None:
+        if self.window < 1:
+            raise ValueError(f"LoopStats.window {self.window}: must be at least 1")
+
     def add(self, period_error_s: float, compute_s: float) -> None:
         self.ticks += 1
         err = abs(period_error_s)

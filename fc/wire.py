@@ -32,7 +32,7 @@ import logging
 import math
 from typing import NamedTuple
 
-from quadsitl.common.fastmav import FastPacker, Lazy, fast_type
+from quadsitl.common.fastmav import FastPacker, Lazy, fast_type, wire_struct
 from quadsitl.common.geodesy import Origin
 from quadsitl.common.mav import mavlink
 from quadsitl.common.ratelog import Throttle
@@ -351,7 +351,8 @@ def truth_estimate(msg, home: Origin) -> Estimate:
     )
 
 
-_HIL_ACTUATOR_CONTROLS = mavlink.MAVLink_hil_actuator_controls_message.unpacker  # wire order: time, flags, controls, mode
+_HIL_ACTUATOR_CONTROLS = wire_struct("HIL_ACTUATOR_CONTROLS", ("time_usec", "flags", "controls", "mode"))
+_ZEROS = (0.0,) * 16  # the unused controls
 
 
 def actuator_controls(packer: FastPacker, time_usec: int, controls: list[float], armed: bool, lockstep: bool) -> bytes:
@@ -360,6 +361,3 @@ def actuator_controls(packer: FastPacker, time_usec: int, controls: list[float],
     mode = ARMED_MODE if armed else mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     return packer.frame("HIL_ACTUATOR_CONTROLS", _HIL_ACTUATOR_CONTROLS.pack(
         time_usec, 1 if lockstep else 0, *controls, *_ZEROS[len(controls):], mode))
-
-
-_ZEROS = (0.0,) * 16  # the unused controls

@@ -132,9 +132,10 @@ static void specific_force(const double *s, double thrust, double fx, double fy,
 
 /* integrate(state, speeds, commands, nsteps, dt, up, down, kf, arm_x, arm_y, arm_z,
  *           dmx, dmy, dmz, fx, fy, fz, wnx, wny, wnz, drag, inv_m, g, j (list 9), jinv (list 9))
- *   -> (state, speeds, thrust, (mx, my, mz), specific force FRD) of the last step: nsteps of
+ *   -> (state, speeds, thrust, (mx, my, mz), specific force FRD) of the last step: nsteps (>= 1) of
  *   Simulator.advance_frame's inner loop with a constant disturbance (rotors, moment sum, floor, RK4), and
- *   RigidBody.specific_force_frd at the state reached under that step's inputs (what the IMU samples next). */
+ *   RigidBody.specific_force_frd at the state reached under that step's inputs (what the IMU samples next;
+ *   None where it holds a NaN, whose sign the Python's order picks: the Python computes it then). */
 static PyObject *integrate(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     if (nargs != 25) {
@@ -150,6 +151,7 @@ static PyObject *integrate(PyObject *self, PyObject *const *args, Py_ssize_t nar
     if (read_list(args[1], w, nr) < 0 || read_list(args[2], cmd, nr) < 0) return NULL;
     long nsteps = PyLong_AsLong(args[3]);
     if (nsteps == -1 && PyErr_Occurred()) return NULL;
+    if (nsteps < 1) { PyErr_SetString(PyExc_ValueError, "integrate: nsteps must be at least 1"); return NULL; }
     double c[12];
     const int scalar_at[12] = {4, 5, 6, 7, 11, 12, 13, 14, 15, 16, 17, 18};
     for (int i = 0; i < 12; i++) {
@@ -204,6 +206,8 @@ static PyObject *integrate(PyObject *self, PyObject *const *args, Py_ssize_t nar
     if (speeds == NULL) { Py_DECREF(state); return NULL; }
     double sf[3];  /* at the state reached, under the last step's inputs: Simulator.specific_force_frd's value */
     specific_force(s, thrust, fx, fy, fz, wnx, wny, wnz, drag, inv_m, g, sf);
+    if (isnan(sf[0]) || isnan(sf[1]) || isnan(sf[2])) /* which NaN a sum keeps is the compiler's: the Python's */
+        return Py_BuildValue("(NNd(ddd)O)", state, speeds, thrust, mx, my, mz, Py_None);
     return Py_BuildValue("(NNd(ddd)(ddd))", state, speeds, thrust, mx, my, mz, sf[0], sf[1], sf[2]);
 }
 

@@ -276,7 +276,8 @@ class Simulator:
             left -= run
             self.last_disturbance = d
             self.last_inputs = tuple.__new__(BodyInputs, (thrust, moment, f, w))  # BodyInputs(...), one frame less
-            self._sf, self._sf_at = sf, self.step_index  # specific_force_frd()'s value, computed in C as it would
+            if sf is not None:  # specific_force_frd()'s value, computed in C as it would (None: a NaN, its turn)
+                self._sf, self._sf_at = sf, self.step_index
             self._sample_sensors()
             if left:
                 d = nxt if nxt is not None else dist.at(self.step_index)

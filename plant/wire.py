@@ -16,7 +16,7 @@ import math
 import struct
 
 from quadsitl.common.geodesy import Home
-from quadsitl.common.fastmav import FastPacker
+from quadsitl.common.fastmav import FastPacker, wire_struct
 from quadsitl.common.mav import mavlink, wire_int
 from quadsitl.common.native import optional_extension, wanted
 from quadsitl.plant.sensors import BaroSample, GpsSample, ImuSample, MagSample, OdometrySample
@@ -34,10 +34,11 @@ _ODOMETRY_HEAD = struct.Struct(_ODOMETRY.format[:_ODOMETRY.format.index("21f")])
 _ODOMETRY_TAIL = _ODOMETRY.pack(0, *[0.0] * 13, *NAN_COV, *NAN_COV, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
                                 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)[_ODOMETRY_HEAD.size:]
 
-# HIL_SENSOR, every frame: its payload packed with pymavlink's own struct at once (its wire order is its
-# declaration order, so these are FastPacker.pack's bytes without the generic call; tested)
-_HIL_SENSOR = mavlink.MAVLink_hil_sensor_message.unpacker
-assert mavlink.MAVLink_hil_sensor_message.ordered_fieldnames == mavlink.MAVLink_hil_sensor_message.fieldnames
+# HIL_SENSOR, every frame: its payload packed with pymavlink's own struct at once (FastPacker.pack's bytes
+# without the generic call; tested)
+_HIL_SENSOR = wire_struct("HIL_SENSOR", (
+    "time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag", "abs_pressure",
+    "diff_pressure", "pressure_alt", "temperature", "fields_updated", "id"))
 
 _wire = optional_extension("quadsitl.plant._wire")  # ground_truth's payload in C (plant/_wire.c, the same bytes)
 

@@ -208,3 +208,50 @@ def test_c_frame_integration_matches_the_python_frame_loop():
         highest = max(highest, -sims[1].state[2])
     assert highest > 2.0  # it flew
     assert sims[1].state[2] == 0.0  # and came down onto the floor
+
+
+def test_the_c_specific_force_is_the_pythons_or_none_where_it_holds_a_nan():
+    """`integrate`'s specific force, on hostile states and inputs (NaN, infinities, huge values, the floor):
+    bit for bit RigidBody.specific_force_frd at the state reached under the last step's inputs, or None
+    where that holds a NaN (whose sign the compiler's order of a sum may pick otherwise); then the
+    simulator's cached value is left for the Python to compute."""
+    import math
+    import struct
+
+    from quadsitl.plant import dynamics
+    from quadsitl.common.vehicle import GRAVITY_M_S2
+
+    if dynamics._rk4 is None:
+        pytest.skip("the optional C step is not built here")
+    v = load_vehicle("px4-quad-x")
+    body, rotors = RigidBody(v), RotorSet(v, 0.001)
+    rng = np.random.default_rng(11)
+    odd = [math.nan, -math.nan, math.inf, -math.inf, 1e300, -1e300, -0.0, 0.0]
+    bits = struct.Struct("<3d").pack
+    given = refused = 0
+    for _ in range(20_000):
+        s = initial_state((0.0, 0.0, float(rng.choice([-20.0, 0.0]))))
+        s[3:13] = rng.normal(0, 1, 10).tolist()
+        q = np.array(s[6:10]) / np.linalg.norm(s[6:10])
+        s[6:10] = q.tolist()
+        if rng.random() < 0.3:
+            s[2] = s[5] = 0.0  # on the floor, still: resting or lifting off
+        for i in rng.choice(13, size=int(rng.integers(0, 3)), replace=False):
+            s[int(i)] = float(rng.choice(odd))
+        f = tuple(float(x) for x in rng.normal(0, 2, 3))
+        w = tuple(float(x) for x in rng.normal(0, 3, 3))
+        dm = tuple(float(x) for x in rng.normal(0, 0.05, 3))
+        cmd = rng.uniform(0, 1100, 4).tolist()
+        speeds = rng.uniform(0, 1100, 4).tolist()
+        state, _, thrust, moment, sf = dynamics._rk4.integrate(
+            list(s), speeds, cmd, int(rng.integers(1, 4)), 0.001, rotors._decay_up, rotors._decay_down, rotors._kf,
+            rotors._arm_x, rotors._arm_y, rotors._arm_z, *dm, *f, *w, body._drag, body._inv_m, GRAVITY_M_S2,
+            body._j, body._jinv)
+        reference = body.specific_force_frd(state, BodyInputs(thrust, moment, f, w))
+        if sf is None:
+            refused += 1
+            assert any(math.isnan(x) for x in reference), (s, reference)
+        else:
+            given += 1
+            assert bits(*sf) == bits(*reference), (s, sf, reference)
+    assert given > 10_000 and refused > 500  # both answers were met

@@ -184,3 +184,15 @@ def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
         with pytest.raises(Exception) as err:
             packer.pack("HEARTBEAT", 2, 12, 0, 0, 0)
         assert type(err.value).__name__ == "error"
+
+
+def test_a_wire_struct_is_pymavlinks_once_its_order_is_the_one_expected():
+    """fastmav.wire_struct: pymavlink's payload struct for a hot path that packs in wire order itself; a
+    message whose wire order is not the one given is refused (at import, where the hot paths ask for it)."""
+    from quadsitl.common.fastmav import wire_struct
+    from quadsitl.common.mav import mavlink
+
+    s = wire_struct("HIL_ACTUATOR_CONTROLS", ("time_usec", "flags", "controls", "mode"))
+    assert s is mavlink.MAVLink_hil_actuator_controls_message.unpacker
+    with pytest.raises(ValueError, match="HIL_ACTUATOR_CONTROLS: the wire order is"):
+        wire_struct("HIL_ACTUATOR_CONTROLS", ("time_usec", "controls", "mode", "flags"))  # declaration order

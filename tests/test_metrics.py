@@ -80,21 +80,31 @@ def test_an_in_memory_capture_gives_the_arrays_a_capture_file_gives(tmp_path):
     records = [(i * 4000 + int(rng.integers(0, 3)), tuple(float(v) for v in rng.normal(size=3) * 10.0 ** rng.integers(-300, 300, 3)))
                for i in range(500)]
     records += [(2_000_000, (math.nan, math.inf, -0.0)), (2_004_000, (-math.inf, 5, np.float64(1e-310))),
-                (2**53 - 1, (True, 1e308, -1e-320))]
+                (2**53 + 1, (True, 1e308, -1e-320)),  # a time a double would round
+                (5.7, (1.0, 2.0, 3.0)), (2**64, (1.0, 2.0, 3.0)), (-2**70, (1.0, 2.0, 3.0)),  # a runaway clock:
+                (True, (1.0, 2.0, 3.0)), (np.int64(7), (1.0, 2.0, 3.0))]                   # clamped, as a file's
+    refused = [(9_000_000, (1.0, 2.0)), (math.nan, (1.0, 2.0, 3.0)), (math.inf, (1.0, 2.0, 3.0)),
+               (9_000_000, (1.0, None, 3.0))]
     writer, memory = CaptureWriter(tmp_path / "c.qscap"), FloatCapture()
+    errors = {}
     for cap in (writer, memory):
         cid = cap.channel("x/floats", "floats", fields)
         for t_us, values in records:
             cap.floats(cid, t_us, values)
-        with pytest.raises(Exception):
-            cap.floats(cid, 9_000_000, (1.0, 2.0))
+        for t_us, values in refused:
+            try:
+                cap.floats(cid, t_us, values)
+            except Exception as exc:
+                errors.setdefault(type(cap).__name__, []).append(type(exc).__name__)
     writer.close()
+    assert errors["FloatCapture"] == errors["CaptureWriter"] and len(errors["FloatCapture"]) == len(refused)
     file, mem = load_floats(tmp_path / "c.qscap", "x/floats"), memory_floats(memory, "x/floats")
     assert mem.fields == file.fields == fields
     assert mem.t_us.dtype == file.t_us.dtype == np.int64 and np.array_equal(mem.t_us, file.t_us)
     assert mem.values.shape == file.values.shape == (len(records), 3)
     assert mem.values.tobytes() == file.values.tobytes()  # bit for bit, NaN and -0.0 too
-    assert list(mem.t_us) == [t for t, _ in records]
+    assert list(mem.t_us)[:-6] == [t for t, _ in records][:-6]
+    assert list(mem.t_us)[-6:] == [2**53 + 1, 5, 2**63 - 1, -2**63, 1, 7]
     memory.floats(cid, 9_000_000, (1.0, 2.0, 3.0))  # the arrays handed out are copies: the capture goes on
     assert len(memory_floats(memory, "x/floats").t_us) == len(records) + 1 and len(mem.t_us) == len(records)
     empty = memory_floats(memory, "never/declared")

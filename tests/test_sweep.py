@@ -208,3 +208,33 @@ def test_the_tail_hook_runs_once_when_a_worker_has_nothing_left(tmp_path):
                 assert ran == n and calls == [rows_before_tail]
     finally:
         cluster.close()
+
+
+def test_the_cluster_closing_beside_the_report_hands_its_error_back(caplog):
+    """sweep's `_Closing`: the client and then the cluster are closed in a thread; `wait` joins it and raises
+    what closing raised, or (beside the report's own error) logs it instead. Stand-ins for the client and
+    cluster record the calls (a unit test of the hand-over; the sweeps above close real clusters)."""
+    import threading
+
+    from quadsitl.tools.sweep import _Closing
+
+    class Part:
+        def __init__(self, calls, name, fails=False):
+            self.calls, self.name, self.fails = calls, name, fails
+
+        def close(self):
+            self.calls.append((self.name, threading.current_thread().name))
+            if self.fails:
+                raise RuntimeError(f"{self.name} would not close")
+
+    calls = []
+    _Closing(Part(calls, "client"), Part(calls, "cluster")).wait()
+    assert [c[0] for c in calls] == ["client", "cluster"] and calls[0][1] == "quadsitl-sweep-close"
+    calls.clear()
+    _Closing(Part(calls, "client"), None).wait()  # a remote scheduler: no cluster of ours
+    assert [c[0] for c in calls] == ["client"]
+    with pytest.raises(RuntimeError, match="cluster would not close"):
+        _Closing(Part(calls, "client"), Part(calls, "cluster", fails=True)).wait()
+    with caplog.at_level("WARNING", logger="quadsitl.sweep"):
+        _Closing(Part(calls, "client", fails=True), Part(calls, "cluster")).wait(raising=False)
+    assert "client would not close" in caplog.text

@@ -25,6 +25,7 @@ import argparse
 import csv
 import itertools
 import json
+import logging
 import math
 import os
 import subprocess
@@ -39,6 +40,8 @@ import numpy as np
 from quadsitl.tools.metrics import read_metrics
 from quadsitl.tools.sweep_report import heatmaps, import_plotting_in_background, write_summary
 from quadsitl.tools.runs import new_run_dir
+
+log = logging.getLogger("quadsitl.sweep")
 
 ALIASES = {
     "smc.rho": ["fc.params.SMC_RHO={v}"], "smc.phi": ["fc.params.SMC_PHI={v}"],
@@ -259,14 +262,17 @@ def sweep(scenario: str, axes: list[Axis], seeds: int = 1, workers: int = 2, sch
             _close(client, cluster)
             raise
         closing = _Closing(client, cluster)  # the cluster stops while the report is drawn (~0.3 s here)
-    rows = read_rows(csv_path)  # the report reads the rows back: the loop keeps none
-    result = SweepResult(out, rows, ran=ran)
     try:
+        rows = read_rows(csv_path)  # the report reads the rows back: the loop keeps none
+        result = SweepResult(out, rows, ran=ran)
         result.figures = heatmaps(result, axes)  # (one key: a line plot instead)
         write_summary(result, axes, scenario)
-    finally:
+    except BaseException:
         if closing is not None:
-            closing.wait()
+            closing.wait(raising=False)  # the report's error goes on; a close error beside it is logged
+        raise
+    if closing is not None:
+        closing.wait()
     return result
 
 
@@ -277,7 +283,7 @@ def _close(client, cluster) -> None:
 
 
 class _Closing:
-    """`_close` in a thread of its own; `wait` joins it and raises what it raised."""
+    """`_close` in a thread of its own; `wait` joins it and raises what it raised (or logs it)."""
 
     def __init__(self, client, cluster) -> None:
         self.error: BaseException | None = None
@@ -290,10 +296,12 @@ class _Closing:
         except BaseException as exc:  # handed to wait(), in the caller's thread
             self.error = exc
 
-    def wait(self) -> None:
+    def wait(self, raising: bool = True) -> None:
         self._thread.join()
         if self.error is not None:
-            raise self.error
+            if raising:
+                raise self.error
+            log.warning("closing the Dask client and cluster failed too: %s: %s", type(self.error).__name__, self.error)
 
 
 def _run_points(client, todo: list[Point], axes: list[Axis], scenario: str, out: Path, timeout_s: float,
