@@ -201,8 +201,7 @@ def test_c_frame_integration_matches_the_python_frame_loop():
         assert sims[0].state == sims[1].state
         assert sims[0].rotors.speed_rad_s == sims[1].rotors.speed_rad_s
         assert sims[0].deliveries() == sims[1].deliveries()
-        # the specific force `integrate` hands back is RigidBody.specific_force_frd's at the state reached
-        assert sims[1]._sf_at == sims[1].step_index
+        # the specific force `integrate` hands back (cached for the step) is RigidBody.specific_force_frd's there
         assert sims[1].specific_force_frd() == sims[0].specific_force_frd() == sims[0].body.specific_force_frd(
             sims[0].state, sims[0].last_inputs)
         highest = max(highest, -sims[1].state[2])
