@@ -29,7 +29,9 @@ NAN_COV = [math.nan] + [0.0] * 20  # "unknown covariance" per the ODOMETRY spec
 
 # ODOMETRY as the plant sends it: what follows the 14 fields of the sample (time, position, q, velocity, rates)
 # is always the same (unknown covariances, frames, counter, estimator type, quality), so it is packed once
-_ODOMETRY = mavlink.MAVLink_odometry_message.unpacker
+_ODOMETRY = wire_struct("ODOMETRY", (
+    "time_usec", "x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed", "pose_covariance",
+    "velocity_covariance", "frame_id", "child_frame_id", "reset_counter", "estimator_type", "quality"))
 _ODOMETRY_HEAD = struct.Struct(_ODOMETRY.format[:_ODOMETRY.format.index("21f")])
 _ODOMETRY_TAIL = _ODOMETRY.pack(0, *[0.0] * 13, *NAN_COV, *NAN_COV, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
                                 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)[_ODOMETRY_HEAD.size:]
