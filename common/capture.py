@@ -42,6 +42,9 @@ MAGIC_V1 = b"QSCAP1\n"  # uint16 channel ids, no CRC: still read
 _PRE = struct.Struct("<IIq")  # length, channel, time: what the CRC covers ahead of the payload
 _HEAD = struct.Struct("<IIqI")
 _HEAD_V1 = struct.Struct("<IHq")
+_CRC = struct.Struct("<I")
+_crc32 = zlib.crc32
+_monotonic = time.monotonic
 MAX_CHANNEL = 0xFFFFFFFF
 MAX_PAYLOAD = 1 << 24  # 16 MiB: far above any datagram or TCP read a part records
 _INT64 = (-(1 << 63), (1 << 63) - 1)
@@ -104,13 +107,9 @@ class CaptureWriter:
         except struct.error:  # a stamp beyond int64 (a runaway clock) must not stop the part
             pre = _PRE.pack(n, cid, _clamped_stamp(time_us))
         try:
-            f.write(pre)
-            f.write((zlib.crc32(payload, zlib.crc32(pre))).to_bytes(4, "little"))
-            f.write(payload)
+            f.write(b"".join((pre, _CRC.pack(_crc32(payload, _crc32(pre))), payload)))  # one call a record
             self._count += 1
-            if self._count >= self.flush_every:
-                self.flush()
-            elif time.monotonic() - self._last_flush >= self.flush_interval_s:
+            if self._count >= self.flush_every or _monotonic() - self._last_flush >= self.flush_interval_s:
                 self.flush()
         except OSError as exc:
             self._failed(exc)

@@ -75,3 +75,32 @@ def test_no_watcher_when_parts_never_poll(monkeypatch):
     monkeypatch.setenv("QUADSITL_SPIN_S", "0.0005")
     monkeypatch.setenv("QUADSITL_SHARE_CORES", "0")
     assert CoreShare.start([os.getpid()]) is None
+
+
+def test_the_one_core_bench_flies_on_one_core_and_gives_the_cores_back(monkeypatch):
+    """`bench fly --busy N`'s ceiling: the flights see one core (their parts inherit it), and every core is
+    this process's again afterwards, also when a flight raises."""
+    from quadsitl.tools import bench
+
+    allowed = os.sched_getaffinity(0)
+    seen = []
+
+    def flights(runs, label):
+        seen.append((label, os.sched_getaffinity(0)))
+        child = subprocess.run([sys.executable, "-c", "import os; print(len(os.sched_getaffinity(0)))"],
+                               capture_output=True, text=True, check=True)
+        seen.append(("child", int(child.stdout)))
+        return [12.5] * runs, {}
+
+    monkeypatch.setattr(bench, "_fly_factors", flights)
+    assert bench._one_core_factors(2) == [12.5, 12.5]
+    assert seen == [("one core", {max(allowed)}), ("child", 1)]
+    assert os.sched_getaffinity(0) == allowed
+
+    def failing(runs, label):
+        raise RuntimeError("the flight failed")
+
+    monkeypatch.setattr(bench, "_fly_factors", failing)
+    with pytest.raises(RuntimeError):
+        bench._one_core_factors(1)
+    assert os.sched_getaffinity(0) == allowed

@@ -19,7 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--in-process", action="store_true",
                    help="fly: the flight in this one process over the in-memory link; prints the time per frame")
     p.add_argument("--busy", type=_busy_count, default=0, metavar="N",
-                   help="fly: fly again beside N busy background processes (0..64) and print both figures")
+                   help="fly: fly again with both parts on one core, then beside N busy background processes (0..64); "
+                        "all three figures")
 
 
 def _whole(flag: str, lo: int, hi: int):
@@ -122,8 +123,9 @@ def bench_fly(runs: int, busy: int = 0) -> None:
     """The lockstep paper-case1 flight as `quadsitl fly` runs it (two processes over UDP, recording).
 
     This machine is shared and noisy: the flight is flown `runs` times and the median is the figure. With
-    `busy` N, the same flights are flown again beside N busy processes (a spinning Python loop each, as a
-    user's other programs would be), and both figures print in the one run with their ratio.
+    `busy` N, the same flights are flown again with both parts on one core (the ceiling of sharing: a busy
+    machine confines them to one), then beside N busy processes (a spinning Python loop each, as a user's
+    other programs would be); the figures print in the one run with their ratios.
     """
     import statistics
 
@@ -136,6 +138,12 @@ def bench_fly(runs: int, busy: int = 0) -> None:
     print(f"peak resident memory: plant {w['peak_rss_mb']['plant']:.1f} MB, fc {w['peak_rss_mb']['fc']:.1f} MB")
     if busy <= 0:
         return
+    a = statistics.median(idle[0])
+    one = _one_core_factors(runs)
+    if one:
+        c = statistics.median(one)
+        print(f"both parts on one core, the machine otherwise idle: {c:.1f}x ({100.0 * c / a:.0f}% of idle): the most that "
+              "sharing can give (a busy machine confines both parts to one core: tools/cores.py)")
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
     try:
         time.sleep(0.5)
@@ -144,9 +152,10 @@ def bench_fly(runs: int, busy: int = 0) -> None:
         for h in hogs:
             h.kill()
             h.wait()
-    a, b = statistics.median(idle[0]), statistics.median(loaded[0])
+    b = statistics.median(loaded[0])
     print(f"real-time factor with {busy} busy process{'es' if busy > 1 else ''}: {b:.1f}x  (idle {a:.1f}x in this "
-          f"run: {100.0 * b / a:.0f}% of it; {os.cpu_count()} cores)")
+          f"run: {100.0 * b / a:.0f}% of it; {os.cpu_count()} cores"
+          + (f"; {100.0 * b / statistics.median(one):.0f}% of the one-core figure)" if one else ")"))
     share = loaded[1].get("core_sharing")
     if share:
         print(f"  core sharing (tools/cores.py), last busy run: plant and fc shared one core for {share['confined_s']:.2f} s "
@@ -187,6 +196,23 @@ def bench_fly_in_process(runs: int) -> None:
     point, reference = medians["a sweep point (nothing written)"], medians[
         "a sweep point on the Python reference, C pieces off"]
     print(f"C pieces / Python reference, same run: {point / reference:.2f} of the time per frame")
+
+
+def _one_core_factors(runs: int) -> list[float]:
+    """The flights again with this process and so both parts on one core, nothing else running: what the
+    parts cost each other there (a context switch and a socket round trip each way per frame, and each
+    other's off-the-critical-path work, which two cores overlap). Empty where affinity cannot be set."""
+    try:
+        allowed = os.sched_getaffinity(0)
+    except (AttributeError, OSError):
+        return []
+    if len(allowed) < 2:
+        return []
+    try:
+        os.sched_setaffinity(0, {max(allowed)})
+        return _fly_factors(runs, "one core")[0]
+    finally:
+        os.sched_setaffinity(0, allowed)
 
 
 def _fly_factors(runs: int, label: str) -> tuple[list[float], dict]:
