@@ -1,6 +1,7 @@
 /* The estimator's per-IMU-sample arithmetic in C: the attitude step and the NED propagation of
  * Estimator.on_imu (fc/estimator.py), the pose fusion's walks over the stored steps (_rotate_attitude and
- * _fuse's replay) and RateObserver.update's filter step (fc/rate_observer.py). The same
+ * _fuse's replay, and both at once with the correction between them for a pose: pose_correct) and
+ * RateObserver.update's filter step (fc/rate_observer.py). The same
  * operations in the same order as the Python, so both give bit-identical results; build flags forbid FMA
  * contraction and builtin math.
  *
@@ -306,6 +307,147 @@ done:
     return released(entries, held, result);
 }
 
+/* a Python int as a long long; 0 when it is not an exact int or does not fit */
+static int int64_of(PyObject *o, long long *out)
+{
+    if (!PyLong_CheckExact(o)) return 0;
+    int overflow;
+    *out = PyLong_AsLongLongAndOverflow(o, &overflow);
+    if (overflow) return 0;
+    if (*out == -1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        return 0;
+    }
+    return 1;
+}
+
+/* Estimator._propagate: x (9) carried dt ahead at a (3) */
+static void carry(double *x, const double *a, double dt)
+{
+    double h = 0.5 * dt * dt;
+    for (int axis = 0; axis < 3; axis++) {
+        double acc = a[axis] - x[3 * axis + 2];
+        x[3 * axis] = x[3 * axis] + (x[3 * axis + 1] * dt + h * acc);
+        x[3 * axis + 1] = x[3 * axis + 1] + acc * dt;
+    }
+}
+
+/* pose_correct(quat, history, i, gyro_bias, t_us, ex, ey, ez, att_gain, bias_gain, k, position_ned, v_ned)
+ *   -> (quat, x): the rest of Estimator.on_pose once its gates let the pose in. The attitude turned by
+ * quat_from_rotation_vector(att_gain * e), now and in the stored steps from i on (_rotate_attitude, body axes);
+ * the gyro bias moved by -bias_gain * e (the list, in place); position and velocity corrected at the pose's time
+ * t_us through k (3 x 2, the same for each NED axis: _fuse with on_pose's correct()) and replayed to now. x is
+ * None when i is None (no stored step: _fuse does nothing). None, with nothing changed, wherever the Python
+ * walks (rotate_attitudes' and replay's refusals) or anything is not a finite float. */
+static PyObject *pose_correct(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 13) {
+        PyErr_SetString(PyExc_TypeError, "pose_correct takes 13 arguments");
+        return NULL;
+    }
+    double q[4], bias[3], ex, ey, ez, ag, kb, k[3][2], pos[3], vel[3];
+    PyObject *history = args[1], *krows = args[10], *entries[MAX_REPLAY];
+    long long t_us;
+    if (!qs_floats(args[0], q, 4) || !PyList_CheckExact(args[3]) || !qs_floats(args[3], bias, 3) || !int64_of(args[4], &t_us)
+        || !qs_float(args[5], &ex) || !qs_float(args[6], &ey) || !qs_float(args[7], &ez) || !qs_float(args[8], &ag)
+        || !qs_float(args[9], &kb) || !PyTuple_CheckExact(krows) || PyTuple_GET_SIZE(krows) != 3
+        || !qs_floats(args[11], pos, 3) || !qs_floats(args[12], vel, 3))
+        Py_RETURN_NONE;
+    for (int r = 0; r < 3; r++) {
+        if (!qs_floats(PyTuple_GET_ITEM(krows, r), k[r], 2)) Py_RETURN_NONE;
+    }
+    Py_ssize_t n = PySequence_Size(history), since = n;
+    if (n < 0) return NULL;
+    if (args[2] != Py_None) {
+        long long s;
+        if (!int64_of(args[2], &s) || s < 0 || s >= n || n - s > MAX_REPLAY) Py_RETURN_NONE;
+        since = (Py_ssize_t)s;
+    }
+    /* quat_from_rotation_vector(att_gain * ex, att_gain * ey, att_gain * ez) (common/rotation.py) */
+    const double rx = ag * ex, ry = ag * ey, rz = ag * ez;
+    double angle = sqrt((rx * rx + ry * ry) + rz * rz), dq[4];
+    if (!isfinite(angle)) Py_RETURN_NONE;
+    if (angle < 1e-12) {
+        double u[4] = {1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz};
+        double norm = sqrt(((u[0] * u[0] + u[1] * u[1]) + u[2] * u[2]) + u[3] * u[3]);
+        for (int j = 0; j < 4; j++) dq[j] = u[j] / norm; /* u[0] is 1: never the zero quaternion */
+    } else {
+        double sa = sin(0.5 * angle) / angle;
+        dq[0] = cos(0.5 * angle);
+        dq[1] = rx * sa;
+        dq[2] = ry * sa;
+        dq[3] = rz * sa;
+    }
+    if (!qs_all_finite(dq, 4)) Py_RETURN_NONE;
+    double now[4], fixed[MAX_REPLAY][4], states[MAX_REPLAY][9], x[9];
+    multiply_normalize(q, dq, now);
+    const double nb[3] = {bias[0] - kb * ex, bias[1] - kb * ey, bias[2] - kb * ez};
+    if (!qs_all_finite(now, 4) || !qs_all_finite(nb, 3)) Py_RETURN_NONE;
+    Py_ssize_t count = n - since, held = 0;
+    PyObject *result = NULL;
+    for (Py_ssize_t j = 0; j < count; j++) { /* every entry read and checked before any is replaced */
+        int ok;
+        PyObject *e = entry(history, since + j, &ok);
+        if (e == NULL) goto done;
+        entries[held++] = e;
+        double stored[4], a[3], dt;
+        if (!ok || !qs_floats(PyTuple_GET_ITEM(e, 1), stored, 4) || !qs_floats(PyTuple_GET_ITEM(e, 3), a, 3)) goto none;
+        multiply_normalize(stored, dq, fixed[j]);
+        if (!qs_all_finite(fixed[j], 4)) goto none;
+        if (j == 0) { /* _fuse at the entry of the pose's time: carried to it, corrected, carried back */
+            long long t_i, diff;
+            if (!int64_of(PyTuple_GET_ITEM(e, 0), &t_i) || !qs_floats(PyTuple_GET_ITEM(e, 2), x, 9)
+                || __builtin_sub_overflow(t_us, t_i, &diff))
+                goto none;
+            double lead = (double)diff * 1e-6;
+            if (lead > 0.0) carry(x, a, lead);
+            for (int axis = 0; axis < 3; axis++) {
+                const int o = 3 * axis;
+                double e0 = pos[axis] - x[o], e1 = vel[axis] - x[o + 1];
+                x[o] = x[o] + (k[0][0] * e0 + k[0][1] * e1);
+                x[o + 1] = x[o + 1] + (k[1][0] * e0 + k[1][1] * e1);
+                x[o + 2] = x[o + 2] + (k[2][0] * e0 + k[2][1] * e1);
+            }
+            if (lead > 0.0) carry(x, a, -lead);
+            for (int m = 0; m < 9; m++) states[0][m] = x[m];
+        } else { /* the replay: each later step carried again with its own a_ned and dt */
+            if (!qs_float(PyTuple_GET_ITEM(e, 4), &dt)) goto none;
+            carry(x, a, dt);
+            for (int m = 0; m < 9; m++) states[j][m] = x[m];
+        }
+        if (!qs_all_finite(states[j], 9)) goto none;
+    }
+    for (Py_ssize_t j = 0; j < count; j++) { /* the stored attitude (item 1) and state (item 2) of each */
+        PyObject *quat = float_tuple(fixed[j], 4), *state = quat ? float_tuple(states[j], 9) : NULL;
+        PyObject *out = state ? PyTuple_New(6) : NULL;
+        if (out == NULL) {
+            Py_XDECREF(quat);
+            Py_XDECREF(state);
+            goto done;
+        }
+        for (int m = 0; m < 6; m++) {
+            PyObject *item = m == 1 ? quat : m == 2 ? state : PyTuple_GET_ITEM(entries[j], m);
+            if (m != 1 && m != 2) Py_INCREF(item);
+            PyTuple_SET_ITEM(out, m, item);
+        }
+        int rc = PySequence_SetItem(history, since + j, out);
+        Py_DECREF(out);
+        if (rc < 0) goto done;
+    }
+    if (qs_store(args[3], nb, 3) < 0) goto done;
+    if (count == 0) {
+        result = Py_BuildValue("(NO)", float_tuple(now, 4), Py_None);
+    } else {
+        result = Py_BuildValue("(N[ddddddddd])", float_tuple(now, 4), x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8]);
+    }
+    goto done;
+none:
+    result = Py_NewRef(Py_None);
+done:
+    return released(entries, held, result);
+}
+
 static PyMethodDef methods[] = {
     {"quat_step", (PyCFunction)(void (*)(void))quat_step, METH_FASTCALL,
      "The attitude after one gyro sample, or None where the Python must answer."},
@@ -317,6 +459,8 @@ static PyMethodDef methods[] = {
      "A pose's attitude correction, now and in the stored steps. None where the Python must answer."},
     {"replay", (PyCFunction)(void (*)(void))replay, METH_FASTCALL,
      "A delayed correction carried through the stored steps. None where the Python must answer."},
+    {"pose_correct", (PyCFunction)(void (*)(void))pose_correct, METH_FASTCALL,
+     "A gated-in pose's attitude, bias and position corrections with their replay. None where the Python must answer."},
     {NULL, NULL, 0, NULL},
 };
 

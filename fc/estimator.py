@@ -547,6 +547,14 @@ class Estimator:
             return
         self.last_pose_us = max(self.last_pose_us, r.time_us)
         self._took("pose", r.time_us)
+        if self.use_c:  # the rest in C at once (None: an input only the Python answers; nothing changed)
+            done = _estimation.pose_correct(self.quat, self.history, i, self.gyro_bias, r.time_us, ex, ey, ez,
+                                            self.cfg.att_gain, self.cfg.att_bias_gain, self.k_pose, r.position_ned, v_ned)
+            if done is not None:
+                self.quat, x = done
+                if x is not None:
+                    self.x = x
+                return
         k = self.cfg.att_gain
         self._rotate_attitude(quat_from_rotation_vector(k * ex, k * ey, k * ez), i, body=True)
         kb = self.cfg.att_bias_gain

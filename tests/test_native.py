@@ -292,7 +292,8 @@ def test_c_imu_step_gives_the_python_estimators_bits_and_state(monkeypatch):
 def test_c_pose_fusion_walks_give_the_python_estimators_bits_and_history(gps, monkeypatch):
     """Delayed poses (or GPS fixes, whose tilt correction turns the stored attitudes the other way) on a moving,
     turning estimate: the attitude corrections over the stored steps and the replay after a position correction
-    (fc/_estimation.c's rotate_attitudes and replay) leave the same bits everywhere, through hostile readings."""
+    (fc/_estimation.c's rotate_attitudes and replay; for a pose both with the correction between them,
+    pose_correct) leave the same bits everywhere, through hostile readings."""
     from quadsitl.common.rotation import quat_from_euler as q_of
     from quadsitl.fc import estimator
     from quadsitl.fc.estimator import Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
@@ -335,7 +336,7 @@ def test_c_pose_fusion_walks_give_the_python_estimators_bits_and_history(gps, mo
             py.reset()
             py.use_c = False
     assert c.use_c
-    names = ("rotate_attitudes",) if gps else ("rotate_attitudes", "replay")
+    names = ("rotate_attitudes",) if gps else ("pose_correct",)  # a pose's walks and correction go in one call
     for name in names:  # the C really ran, on most of the corrections
         assert counted.answered.get(name, 0) > 0.6 * counted.calls.get(name, 1), (counted.answered, counted.calls)
 
@@ -365,6 +366,32 @@ def test_c_pose_walks_leave_what_they_refuse_untouched():
     assert _estimation.rotate_attitudes((1.0, 0.0, 0.0, 0.0), h, 2, dq, False) is None and list(h) == before
     assert _estimation.rotate_attitudes((1.0, 0.0, 0.0, 0.0), h, 8, dq, False) is not None  # after the bad one
     assert list(h)[:8] == before[:8] and list(h)[8] != before[8]
+
+    k = ((0.1, 0.01), (0.2, 0.3), (0.01, 0.02))
+    bias = [0.001, 0.002, 0.003]
+
+    def pose(h, i, t_us=30000, e=(1e-3, -2e-3, 5e-4), p=(0.5, 0.1, -1.0), kk=k, gain=0.05):
+        return _estimation.pose_correct((1.0, 0.0, 0.0, 0.0), h, i, bias, t_us, *e, gain, 0.01, kk, p, (0.1, 0.0, 0.0))
+
+    for h, i in ((history(300), 40), (history(10), 10), (history(10), -1), (history(10), 2.0)):  # past MAX_REPLAY or no index
+        before = list(h)
+        assert pose(h, i) is None and list(h) == before and bias == [0.001, 0.002, 0.003]
+    h = history(10)
+    for bad in (dict(t_us=1 << 70), dict(t_us=7.5), dict(e=(math.nan, 0.0, 0.0)), dict(e=(1e300, 0.0, 0.0)),
+                dict(p=(math.inf, 0.0, 0.0)), dict(kk=((0.1, 0.01), (0.2, 0.3))), dict(kk=[[0.1, 0.01]] * 3),
+                dict(gain=1)):
+        before = list(h)
+        assert pose(h, 3, **bad) is None and list(h) == before and bias == [0.001, 0.002, 0.003], bad
+    h[7] = (28000, (1.0, 0.0, 0.0, 0.0), (0.0,) * 9, (0.0, 0.0, 1), 0.004, (0.0, 0.0, -9.8))  # an integer acceleration
+    before = list(h)
+    assert pose(h, 2) is None and list(h) == before and bias == [0.001, 0.002, 0.003]
+    quat, x = pose(h, 8)  # after the bad one: entries 8 and 9 corrected, the bias moved
+    assert list(h)[:8] == before[:8] and list(h)[8][1:3] != before[8][1:3] and list(h)[9][2] == tuple(x)
+    assert bias != [0.001, 0.002, 0.003] and quat != (1.0, 0.0, 0.0, 0.0)
+    h = history(10)
+    before = list(h)
+    quat, x = pose(h, None)  # no stored step at the pose's time: the attitude and bias only, as _fuse does nothing
+    assert x is None and list(h) == before and quat != (1.0, 0.0, 0.0, 0.0)
 
 
 _sensing = optional_extension("quadsitl.plant._sensing")
