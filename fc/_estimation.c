@@ -1,6 +1,7 @@
 /* The estimator's per-IMU-sample arithmetic in C: the attitude step and the NED propagation of
  * Estimator.on_imu (fc/estimator.py), the pose fusion's walks over the stored steps (_rotate_attitude and
- * _fuse's replay, and both at once with the correction between them for a pose: pose_correct) and
+ * _fuse's replay, and both at once with the correction between them for a pose: pose_correct, after pose_innovation, its
+ * comparison before the gates) and
  * RateObserver.update's filter step (fc/rate_observer.py). The same
  * operations in the same order as the Python, so both give bit-identical results; build flags forbid FMA
  * contraction and builtin math.
@@ -332,6 +333,90 @@ static void carry(double *x, const double *a, double dt)
     }
 }
 
+/* pose_innovation(history, t_us, quat, x, pose_quat, velocity_frd) -> (i, v_ned, ex, ey, ez, att_err, p_then,
+ * v_then): what Estimator.on_pose compares before its gates (once it has a pose): the pose's velocity in NED
+ * (rotate_body_to_ned), the stored step at the pose's time (_rewind: None before the first), the attitude error
+ * 2 sgn(w) (x, y, z) of q_then^-1 * q_pose against that step's attitude (quat without one) and its size, and the
+ * position and velocity predicted for the pose's time (_predicted). Reads only; None where the Python answers. */
+static PyObject *pose_innovation(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "pose_innovation(history, t_us, quat, x, pose_quat, velocity_frd)");
+        return NULL;
+    }
+    PyObject *history = args[0], *e = NULL, *result = NULL;
+    long long t_us;
+    double q[4], x[9], pq[4], vb[3];
+    if (!int64_of(args[1], &t_us) || !qs_floats(args[2], q, 4) || !PyList_CheckExact(args[3]) || !qs_floats(args[3], x, 9)
+        || !qs_floats(args[4], pq, 4) || !qs_floats(args[5], vb, 3))
+        Py_RETURN_NONE;
+    /* common/rotation.py rotate_body_to_ned(pose_quat, velocity_frd) */
+    {
+        const double w = pq[0], qx = pq[1], qy = pq[2], qz = pq[3];
+        double v[3];
+        v[0] = ((1.0 - 2.0 * (qy * qy + qz * qz)) * vb[0] + 2.0 * (qx * qy - w * qz) * vb[1]) + 2.0 * (qx * qz + w * qy) * vb[2];
+        v[1] = (2.0 * (qx * qy + w * qz) * vb[0] + (1.0 - 2.0 * (qx * qx + qz * qz)) * vb[1]) + 2.0 * (qy * qz - w * qx) * vb[2];
+        v[2] = (2.0 * (qx * qz - w * qy) * vb[0] + 2.0 * (qy * qz + w * qx) * vb[1]) + (1.0 - 2.0 * (qx * qx + qy * qy)) * vb[2];
+        for (int m = 0; m < 3; m++) vb[m] = v[m];
+    }
+    Py_ssize_t n = PySequence_Size(history), i = -1;
+    if (n < 0) return NULL;
+    double then[4] = {q[0], q[1], q[2], q[3]}, xt[9];
+    for (int m = 0; m < 9; m++) xt[m] = x[m];
+    if (n > 0) { /* _rewind: the newest stored step at or before t_us, none before the first */
+        int ok;
+        long long t0;
+        e = entry(history, 0, &ok);
+        if (e == NULL) return NULL;
+        if (!ok || !int64_of(PyTuple_GET_ITEM(e, 0), &t0)) goto none;
+        if (t_us >= t0) {
+            for (Py_ssize_t j = n - 1; j >= 0; j--) {
+                long long tj;
+                Py_DECREF(e);
+                e = entry(history, j, &ok);
+                if (e == NULL) return NULL;
+                if (!ok || !int64_of(PyTuple_GET_ITEM(e, 0), &tj)) goto none;
+                if (tj <= t_us) {
+                    i = j;
+                    break;
+                }
+            }
+        }
+        if (i >= 0) { /* e is entry i: its attitude, and its state carried to t_us (_predicted) */
+            long long t_i, diff;
+            double a[3];
+            if (!int64_of(PyTuple_GET_ITEM(e, 0), &t_i) || !qs_floats(PyTuple_GET_ITEM(e, 1), then, 4)
+                || !qs_floats(PyTuple_GET_ITEM(e, 2), xt, 9) || !qs_floats(PyTuple_GET_ITEM(e, 3), a, 3)
+                || __builtin_sub_overflow(t_us, t_i, &diff))
+                goto none;
+            double lead = (double)diff * 1e-6;
+            if (lead > 0.0) carry(xt, a, lead);
+        }
+    }
+    /* quat_multiply((w, -x, -y, -z), pose_quat): q_then^-1 * q_pose */
+    const double aw = then[0], ax = -then[1], ay = -then[2], az = -then[3];
+    const double bw = pq[0], bx = pq[1], by = pq[2], bz = pq[3];
+    const double ew = ((aw * bw - ax * bx) - ay * by) - az * bz;
+    const double e1 = ((aw * bx + ax * bw) + ay * bz) - az * by;
+    const double e2 = ((aw * by - ax * bz) + ay * bw) + az * bx;
+    const double e3 = ((aw * bz + ax * by) - ay * bx) + az * bw;
+    const double sgn = ew >= 0.0 ? 1.0 : -1.0;
+    const double ex = 2.0 * sgn * e1, ey = 2.0 * sgn * e2, ez = 2.0 * sgn * e3;
+    const double att = sqrt((ex * ex + ey * ey) + ez * ez);
+    if (!qs_all_finite(vb, 3) || !qs_all_finite(xt, 9) || !isfinite(ew) || !isfinite(att)) goto none;
+    PyObject *index = i >= 0 ? PyLong_FromSsize_t(i) : Py_NewRef(Py_None);
+    if (index == NULL) goto done;
+    result = Py_BuildValue("(N(ddd)dddd(ddd)(ddd))", index, vb[0], vb[1], vb[2], ex, ey, ez, att, xt[0], xt[3], xt[6],
+                           xt[1], xt[4], xt[7]);
+    goto done;
+none:
+    result = Py_NewRef(Py_None);
+done:
+    Py_XDECREF(e);
+    return result;
+}
+
 /* pose_correct(quat, history, i, gyro_bias, t_us, ex, ey, ez, att_gain, bias_gain, k, position_ned, v_ned)
  *   -> (quat, x): the rest of Estimator.on_pose once its gates let the pose in. The attitude turned by
  * quat_from_rotation_vector(att_gain * e), now and in the stored steps from i on (_rotate_attitude, body axes);
@@ -459,6 +544,8 @@ static PyMethodDef methods[] = {
      "A pose's attitude correction, now and in the stored steps. None where the Python must answer."},
     {"replay", (PyCFunction)(void (*)(void))replay, METH_FASTCALL,
      "A delayed correction carried through the stored steps. None where the Python must answer."},
+    {"pose_innovation", (PyCFunction)(void (*)(void))pose_innovation, METH_FASTCALL,
+     "What a pose is compared with before its gates. None where the Python must answer."},
     {"pose_correct", (PyCFunction)(void (*)(void))pose_correct, METH_FASTCALL,
      "A gated-in pose's attitude, bias and position corrections with their replay. None where the Python must answer."},
     {NULL, NULL, 0, NULL},

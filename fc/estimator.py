@@ -507,27 +507,34 @@ class Estimator:
         if self._too_new(r.time_us, "pose"):
             return
         self.pose_count += 1
-        v_ned = rotate_body_to_ned(r.quat, r.velocity_frd)
-        if not self.have_pose:
-            self.have_pose = True
-            self.have_attitude = True
-            self.quat = r.quat
-            self._reset_position(r.time_us, r.position_ned, v_ned)
-            self.last_pose_us = r.time_us
-            self._took("pose", r.time_us)
-            return
-        # attitude: error against the estimate stored at the sample time
-        i = self._rewind(r.time_us)
-        q_then = self.history[i][1] if i is not None else self.quat
-        w, x, y, z = q_then
-        q_err = quat_multiply((w, -x, -y, -z), r.quat)  # q_then^-1 * q_meas
-        sgn = 1.0 if q_err[0] >= 0.0 else -1.0
-        ex, ey, ez = 2.0 * sgn * q_err[1], 2.0 * sgn * q_err[2], 2.0 * sgn * q_err[3]
+        # the same in C (None: an input only the Python answers; it reads only)
+        seen = _estimation.pose_innovation(self.history, r.time_us, self.quat, self.x, r.quat, r.velocity_frd) \
+            if self.use_c and self.have_pose else None
+        if seen is not None:
+            i, v_ned, ex, ey, ez, att_err, p_then, v_then = seen
+        else:
+            v_ned = rotate_body_to_ned(r.quat, r.velocity_frd)
+            if not self.have_pose:
+                self.have_pose = True
+                self.have_attitude = True
+                self.quat = r.quat
+                self._reset_position(r.time_us, r.position_ned, v_ned)
+                self.last_pose_us = r.time_us
+                self._took("pose", r.time_us)
+                return
+            # attitude: error against the estimate stored at the sample time
+            i = self._rewind(r.time_us)
+            q_then = self.history[i][1] if i is not None else self.quat
+            w, x, y, z = q_then
+            q_err = quat_multiply((w, -x, -y, -z), r.quat)  # q_then^-1 * q_meas
+            sgn = 1.0 if q_err[0] >= 0.0 else -1.0
+            ex, ey, ez = 2.0 * sgn * q_err[1], 2.0 * sgn * q_err[2], 2.0 * sgn * q_err[3]
+            x_then = self._predicted(r.time_us, i)
+            att_err = math.sqrt(ex * ex + ey * ey + ez * ez)
+            p_then, v_then = (x_then[0], x_then[3], x_then[6]), (x_then[1], x_then[4], x_then[7])
         g = self.gates
-        x_then = self._predicted(r.time_us, i)
-        att_err = math.sqrt(ex * ex + ey * ey + ez * ez)
-        pos_err = math.dist(r.position_ned, (x_then[0], x_then[3], x_then[6]))
-        vel_err = math.dist(v_ned, (x_then[1], x_then[4], x_then[7]))
+        pos_err = math.dist(r.position_ned, p_then)
+        vel_err = math.dist(v_ned, v_then)
         if g["pose_att"].inside(att_err) & g["pose_pos"].inside(pos_err) & g["pose_vel"].inside(vel_err):
             att = pos = vel = Gate.FUSE
         else:

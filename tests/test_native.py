@@ -292,8 +292,9 @@ def test_c_imu_step_gives_the_python_estimators_bits_and_state(monkeypatch):
 def test_c_pose_fusion_walks_give_the_python_estimators_bits_and_history(gps, monkeypatch):
     """Delayed poses (or GPS fixes, whose tilt correction turns the stored attitudes the other way) on a moving,
     turning estimate: the attitude corrections over the stored steps and the replay after a position correction
-    (fc/_estimation.c's rotate_attitudes and replay; for a pose both with the correction between them,
-    pose_correct) leave the same bits everywhere, through hostile readings."""
+    (fc/_estimation.c's rotate_attitudes and replay; for a pose its comparison before the gates, pose_innovation,
+    and after them both walks with the correction between them, pose_correct) leave the same bits everywhere,
+    through hostile readings."""
     from quadsitl.common.rotation import quat_from_euler as q_of
     from quadsitl.fc import estimator
     from quadsitl.fc.estimator import Estimator, EstimatorConfig, GpsReading, ImuReading, PoseReading
@@ -336,7 +337,7 @@ def test_c_pose_fusion_walks_give_the_python_estimators_bits_and_history(gps, mo
             py.reset()
             py.use_c = False
     assert c.use_c
-    names = ("rotate_attitudes",) if gps else ("pose_correct",)  # a pose's walks and correction go in one call
+    names = ("rotate_attitudes",) if gps else ("pose_innovation", "pose_correct")  # a pose's in two calls
     for name in names:  # the C really ran, on most of the corrections
         assert counted.answered.get(name, 0) > 0.6 * counted.calls.get(name, 1), (counted.answered, counted.calls)
 
@@ -392,6 +393,28 @@ def test_c_pose_walks_leave_what_they_refuse_untouched():
     before = list(h)
     quat, x = pose(h, None)  # no stored step at the pose's time: the attitude and bias only, as _fuse does nothing
     assert x is None and list(h) == before and quat != (1.0, 0.0, 0.0, 0.0)
+
+    def seen(h, t_us=30000, quat=(1.0, 0.0, 0.0, 0.0), x=None):
+        x = [0.0] * 9 if x is None else x
+        return _estimation.pose_innovation(h, t_us, quat, x, (0.9998, 0.02, 0.0, 0.0), (1.0, 0.5, 0.0))
+
+    from quadsitl.fc.estimator import Estimator
+
+    h = history(10)
+    i, v_ned, ex, ey, ez, att, p_then, v_then = seen(h)
+    x = list(h[7][2])
+    Estimator._propagate(x, h[7][3], 0.002)  # the step at 28 ms, carried 2 ms: _predicted
+    assert i == 7 and p_then == (x[0], x[3], x[6]) and v_then == (x[1], x[4], x[7]) and p_then[0] != 0.7
+    assert seen(h, t_us=28000)[0] == 7 and seen(h, t_us=-1)[0] is None and seen(deque())[0] is None
+    assert seen(h, t_us=-1)[6] == (0.0, 0.0, 0.0)  # before the first step: the state now, as _predicted
+    for bad in (dict(t_us=1 << 70), dict(t_us=30000.0), dict(quat=(1.0, 0.0, 0.0, math.nan)), dict(x=(0.0,) * 9),
+                dict(x=[0.0] * 8), dict(x=[0.0] * 8 + [math.inf])):
+        before = list(h)
+        assert seen(h, **bad) is None and list(h) == before, bad
+    h[7] = (28000, (1.0, 0.0, 0.0, 0.0), (0.0,) * 9, (0.0, 0.0, 1), 0.004, (0.0, 0.0, -9.8))  # an integer acceleration
+    assert seen(h) is None and seen(h, t_us=24000)[0] == 6  # refused only where the Python reads the bad step
+    h[3] = (12000.0, (1.0, 0.0, 0.0, 0.0), (0.0,) * 9, (0.0, 0.0, 0.0), 0.004, (0.0, 0.0, -9.8))  # a float time
+    assert seen(h, t_us=24000)[0] == 6 and seen(h, t_us=12000) is None
 
 
 _sensing = optional_extension("quadsitl.plant._sensing")
