@@ -303,6 +303,8 @@ class FcServer:
             return
         if self.gcs_link is None and not getattr(self.capture, "keeps_raw", True):
             names = [n for n in names if n in ("HEARTBEAT", "NAMED_VALUE_FLOAT")]  # nobody would read the rest
+            if not names:
+                return
         est = self.fc.state()
         status = self.status()
         ctl = self.last.control if self.last else None
