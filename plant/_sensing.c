@@ -1,5 +1,5 @@
-/* The plant's IMU measurement in C: Imu.measure with Sensor._walk and quantize (plant/sensors.py), on the
- * normals Normals has already drawn. The same operations in the same order, so both give bit-identical
+/* The plant's IMU and odometry measurements in C: Imu.measure with Sensor._walk and quantize, and
+ * Odometry.measure (plant/sensors.py), on the normals Normals has already drawn. The same operations in the same order, so both give bit-identical
  * samples and leave the same random streams; build flags forbid FMA contraction and builtin math.
  *
  * Only a fast path: it returns None, having changed nothing, whenever the Python might answer otherwise (an
@@ -70,12 +70,77 @@ static PyObject *imu_measure(PyObject *self, PyObject *const *args, Py_ssize_t n
     return Py_BuildValue("(n(ddd)(ddd))", pos + need, acc[0], acc[1], acc[2], gyr[0], gyr[1], gyr[2]);
 }
 
+/* odometry_measure(normals, pos, state, position_std, position_q, attitude_std, velocity_std, rate_std)
+ *   -> (pos, position_ned, quat_wxyz, velocity_frd, rates_frd) or None: Odometry.measure on 12 drawn normals
+ * (position noise and quantization; the attitude turned by a noise rotation vector, quat_multiply with
+ * quat_from_rotation_vector; the velocity in body axes, rotate_ned_to_body, with noise; the rates with noise) */
+static PyObject *odometry_measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "odometry_measure takes 8 arguments");
+        return NULL;
+    }
+    PyObject *buf = args[0];
+    if (!PyList_CheckExact(buf) || !PyLong_CheckExact(args[1])) Py_RETURN_NONE;
+    Py_ssize_t pos = PyLong_AsSsize_t(args[1]);
+    if (pos == -1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    double s[13], sp, qp, sa, sv, sr, n[12];
+    if (!qs_floats_at(args[2], s, 13, 0, 0) || !qs_float(args[3], &sp) || !qs_float(args[4], &qp) || !qs_float(args[5], &sa)
+        || !qs_float(args[6], &sv) || !qs_float(args[7], &sr))
+        Py_RETURN_NONE;
+    if (!qs_floats_at(buf, n, 12, pos, 0)) Py_RETURN_NONE; /* the block runs out: Normals draws the next one */
+    double p[3], q[4] = {s[6], s[7], s[8], s[9]}, v[3], w[3];
+    for (int i = 0; i < 3; i++) {
+        if (!quantize(s[i] + sp * n[i], qp, &p[i])) Py_RETURN_NONE;
+    }
+    if (sa > 0.0) { /* q * quat_from_rotation_vector(sa n3, sa n4, sa n5) (common/rotation.py) */
+        const double rx = sa * n[3], ry = sa * n[4], rz = sa * n[5];
+        const double angle = sqrt((rx * rx + ry * ry) + rz * rz);
+        double b[4];
+        if (angle < 1e-12) {
+            double u[4] = {1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz};
+            double norm = sqrt(((u[0] * u[0] + u[1] * u[1]) + u[2] * u[2]) + u[3] * u[3]);
+            for (int j = 0; j < 4; j++) b[j] = u[j] / norm; /* u[0] is 1: never the zero quaternion */
+        } else {
+            double k = sin(0.5 * angle) / angle;
+            b[0] = cos(0.5 * angle);
+            b[1] = rx * k;
+            b[2] = ry * k;
+            b[3] = rz * k;
+        }
+        const double aw = q[0], ax = q[1], ay = q[2], az = q[3];
+        q[0] = ((aw * b[0] - ax * b[1]) - ay * b[2]) - az * b[3];
+        q[1] = ((aw * b[1] + ax * b[0]) + ay * b[3]) - az * b[2];
+        q[2] = ((aw * b[2] - ax * b[3]) + ay * b[0]) + az * b[1];
+        q[3] = ((aw * b[3] + ax * b[2]) - ay * b[1]) + az * b[0];
+    }
+    { /* rotate_ned_to_body(the true attitude, the true NED velocity), then the noise */
+        const double qw = s[6], x = s[7], y = s[8], z = s[9], vx = s[3], vy = s[4], vz = s[5];
+        const double b0 = ((1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y + qw * z) * vy) + 2.0 * (x * z - qw * y) * vz;
+        const double b1 = (2.0 * (x * y - qw * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy) + 2.0 * (y * z + qw * x) * vz;
+        const double b2 = (2.0 * (x * z + qw * y) * vx + 2.0 * (y * z - qw * x) * vy) + (1.0 - 2.0 * (x * x + y * y)) * vz;
+        v[0] = b0 + sv * n[6];
+        v[1] = b1 + sv * n[7];
+        v[2] = b2 + sv * n[8];
+    }
+    for (int i = 0; i < 3; i++) w[i] = s[10 + i] + sr * n[9 + i];
+    if (!qs_all_finite(p, 3) || !qs_all_finite(q, 4) || !qs_all_finite(v, 3) || !qs_all_finite(w, 3)) Py_RETURN_NONE;
+    return Py_BuildValue("(n(ddd)(dddd)(ddd)(ddd))", pos + 12, p[0], p[1], p[2], q[0], q[1], q[2], q[3], v[0], v[1], v[2],
+                         w[0], w[1], w[2]);
+}
+
 static PyMethodDef methods[] = {
     {"imu_measure", (PyCFunction)(void (*)(void))imu_measure, METH_FASTCALL,
      "One IMU sample from drawn normals, biases walked in place; None where the Python must answer."},
+    {"odometry_measure", (PyCFunction)(void (*)(void))odometry_measure, METH_FASTCALL,
+     "One odometry (motion capture) sample from drawn normals; None where the Python must answer."},
     {NULL, NULL, 0, NULL},
 };
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_sensing", "The plant's IMU measurement in C.", -1, methods};
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_sensing", "The plant's IMU and odometry measurements in C.", -1, methods};
 
 PyMODINIT_FUNC PyInit__sensing(void) { return PyModule_Create(&module); }

@@ -27,7 +27,7 @@ from quadsitl.common.native import optional_extension, wanted
 from quadsitl.common.rotation import quat_from_rotation_vector, quat_multiply, quat_normalize, rotate_ned_to_body
 from quadsitl.plant.failures import SensorFailure
 
-_sensing = optional_extension("quadsitl.plant._sensing")  # Imu.measure in C (plant/_sensing.c, the same samples)
+_sensing = optional_extension("quadsitl.plant._sensing")  # Imu.measure, Odometry.measure in C (plant/_sensing.c)
 
 Vec3 = tuple[float, float, float]
 
@@ -430,7 +430,22 @@ class Odometry(Sensor):
     name = "odometry"
     needs_specific_force = False
 
+    def __init__(self, cfg: OdometryConfig, physics_rate_hz: float, rng: np.random.Generator, path: str) -> None:
+        super().__init__(cfg, physics_rate_hz, rng, path)
+        self.use_c = wanted(_sensing)  # False: the Python reference below
+
     def measure(self, time_us: int, truth: Truth) -> OdometrySample:
+        if self.use_c:
+            c, nm = self.cfg, self.normals
+            out = _sensing.odometry_measure(nm.buf, nm.pos, truth.state, c.position_noise_std_m, c.position_quantization_m,
+                                            c.attitude_noise_std_rad, c.velocity_noise_std_m_s, c.rate_noise_std_rad_s)
+            if out is not None:  # None: nothing drawn; the Python answers (a new block, not finite, ...)
+                nm.pos = out[0]
+                return tuple.__new__(OdometrySample, (time_us, out[1], out[2], out[3], out[4]))
+        return self.measure_python(time_us, truth)
+
+    def measure_python(self, time_us: int, truth: Truth) -> OdometrySample:
+        """The reference measurement (plant/_sensing.c's odometry_measure, the same arithmetic and draws)."""
         c = self.cfg
         s = truth.state
         n = self.normals.take(12)

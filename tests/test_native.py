@@ -462,6 +462,40 @@ def test_c_imu_measurement_gives_the_python_samples_and_streams(cfg, monkeypatch
     assert counted.answered["imu_measure"] > 0.8 * counted.calls["imu_measure"], counted.answered
 
 
+@pytest.mark.skipif(_sensing is None, reason="the optional C pieces are not built here")
+@pytest.mark.parametrize("cfg", [{}, {"attitude_noise_std_rad": 0.0, "position_quantization_m": 0.0},
+                                 {"attitude_noise_std_rad": 1e-14, "position_quantization_m": 0.01},
+                                 {"velocity_noise_std_m_s": 0.3, "rate_noise_std_rad_s": 0.0}])
+def test_c_odometry_measurement_gives_the_python_samples_and_streams(cfg, monkeypatch):
+    """Odometry (motion capture) both ways from one seed: the same samples and random streams, across the
+    normals' block ends and through hostile truth (the small-angle branch of the noise rotation too)."""
+    from dataclasses import replace
+
+    from quadsitl.plant import sensors
+    from quadsitl.plant.sensors import Odometry, OdometryConfig, Truth
+
+    counted = Counting(sensors._sensing)
+    monkeypatch.setattr(sensors, "_sensing", counted)
+    config = replace(OdometryConfig(), **cfg)
+    c = Odometry(config, 1000.0, np.random.default_rng(8), "sensors.odometry")
+    py = Odometry(config, 1000.0, np.random.default_rng(8), "sensors.odometry")
+    py.use_c = False
+    assert c.use_c
+    rng = np.random.default_rng(9)
+    for i in range(3000):  # 12 draws a sample: several 2048-normal block ends
+        state = rng.normal(0.0, 3.0, 13).tolist()
+        q = np.array(state[6:10])
+        state[6:10] = (q / np.linalg.norm(q)).tolist()
+        if i % 11 == 0:
+            state[int(rng.integers(13))] = HOSTILE[int(rng.integers(len(HOSTILE)))]
+        truth = Truth(state if i % 2 else tuple(state), None)
+        assert outcome(c.measure, i, truth) == outcome(py.measure, i, truth), (i, truth)
+        assert c.normals.pos == py.normals.pos, i
+        if i % 100 == 0:
+            assert bits(c.normals.buf) == bits(py.normals.buf), i
+    assert counted.answered["odometry_measure"] > 0.8 * counted.calls["odometry_measure"], counted.answered
+
+
 _wire = optional_extension("quadsitl.plant._wire")
 
 
