@@ -61,4 +61,34 @@ static inline int qs_store(PyObject *list, const double *v, Py_ssize_t n)
     return 0;
 }
 
+/* common/rotation.py quat_multiply(a, b): the Hamilton product, summed left to right as the Python does */
+static inline void qs_quat_multiply(const double *a, const double *b, double *out)
+{
+    const double aw = a[0], ax = a[1], ay = a[2], az = a[3], bw = b[0], bx = b[1], by = b[2], bz = b[3];
+    out[0] = ((aw * bw - ax * bx) - ay * by) - az * bz;
+    out[1] = ((aw * bx + ax * bw) + ay * bz) - az * by;
+    out[2] = ((aw * by - ax * bz) + ay * bw) + az * bx;
+    out[3] = ((aw * bz + ax * by) - ay * bx) + az * bw;
+}
+
+/* common/rotation.py quat_from_rotation_vector(rx, ry, rz): a rotation by |r| about r / |r|, normalised
+ * (1, r / 2) below 1e-12 rad; 0 when |r| is not finite (math.sin raises there) */
+static inline int qs_quat_from_rotation_vector(double rx, double ry, double rz, double *out)
+{
+    const double angle = sqrt((rx * rx + ry * ry) + rz * rz);
+    if (!isfinite(angle)) return 0;
+    if (angle < 1e-12) {
+        const double u[4] = {1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz};
+        const double norm = sqrt(((u[0] * u[0] + u[1] * u[1]) + u[2] * u[2]) + u[3] * u[3]);
+        for (int j = 0; j < 4; j++) out[j] = u[j] / norm; /* u[0] is 1: never the zero quaternion */
+    } else {
+        const double k = sin(0.5 * angle) / angle;
+        out[0] = cos(0.5 * angle);
+        out[1] = rx * k;
+        out[2] = ry * k;
+        out[3] = rz * k;
+    }
+    return 1;
+}
+
 #endif

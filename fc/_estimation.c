@@ -147,12 +147,8 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
  * identity for a zero one) */
 static void multiply_normalize(const double *a, const double *b, double *out)
 {
-    const double aw = a[0], ax = a[1], ay = a[2], az = a[3], bw = b[0], bx = b[1], by = b[2], bz = b[3];
     double m[4];
-    m[0] = ((aw * bw - ax * bx) - ay * by) - az * bz;
-    m[1] = ((aw * bx + ax * bw) + ay * bz) - az * by;
-    m[2] = ((aw * by - ax * bz) + ay * bw) + az * bx;
-    m[3] = ((aw * bz + ax * by) - ay * bx) + az * bw;
+    qs_quat_multiply(a, b, m);
     double n = sqrt(((m[0] * m[0] + m[1] * m[1]) + m[2] * m[2]) + m[3] * m[3]);
     if (n == 0.0) {
         out[0] = 1.0;
@@ -394,17 +390,13 @@ static PyObject *pose_innovation(PyObject *self, PyObject *const *args, Py_ssize
             if (lead > 0.0) carry(xt, a, lead);
         }
     }
-    /* quat_multiply((w, -x, -y, -z), pose_quat): q_then^-1 * q_pose */
-    const double aw = then[0], ax = -then[1], ay = -then[2], az = -then[3];
-    const double bw = pq[0], bx = pq[1], by = pq[2], bz = pq[3];
-    const double ew = ((aw * bw - ax * bx) - ay * by) - az * bz;
-    const double e1 = ((aw * bx + ax * bw) + ay * bz) - az * by;
-    const double e2 = ((aw * by - ax * bz) + ay * bw) + az * bx;
-    const double e3 = ((aw * bz + ax * by) - ay * bx) + az * bw;
-    const double sgn = ew >= 0.0 ? 1.0 : -1.0;
-    const double ex = 2.0 * sgn * e1, ey = 2.0 * sgn * e2, ez = 2.0 * sgn * e3;
+    const double inverse[4] = {then[0], -then[1], -then[2], -then[3]};
+    double err[4];
+    qs_quat_multiply(inverse, pq, err); /* quat_multiply((w, -x, -y, -z), pose_quat): q_then^-1 * q_pose */
+    const double sgn = err[0] >= 0.0 ? 1.0 : -1.0;
+    const double ex = 2.0 * sgn * err[1], ey = 2.0 * sgn * err[2], ez = 2.0 * sgn * err[3];
     const double att = sqrt((ex * ex + ey * ey) + ez * ez);
-    if (!qs_all_finite(vb, 3) || !qs_all_finite(xt, 9) || !isfinite(ew) || !isfinite(att)) goto none;
+    if (!qs_all_finite(vb, 3) || !qs_all_finite(xt, 9) || !isfinite(err[0]) || !isfinite(att)) goto none;
     PyObject *index = i >= 0 ? PyLong_FromSsize_t(i) : Py_NewRef(Py_None);
     if (index == NULL) goto done;
     result = Py_BuildValue("(N(ddd)dddd(ddd)(ddd))", index, vb[0], vb[1], vb[2], ex, ey, ez, att, xt[0], xt[3], xt[6],
@@ -449,22 +441,8 @@ static PyObject *pose_correct(PyObject *self, PyObject *const *args, Py_ssize_t 
         if (!int64_of(args[2], &s) || s < 0 || s >= n || n - s > MAX_REPLAY) Py_RETURN_NONE;
         since = (Py_ssize_t)s;
     }
-    /* quat_from_rotation_vector(att_gain * ex, att_gain * ey, att_gain * ez) (common/rotation.py) */
-    const double rx = ag * ex, ry = ag * ey, rz = ag * ez;
-    double angle = sqrt((rx * rx + ry * ry) + rz * rz), dq[4];
-    if (!isfinite(angle)) Py_RETURN_NONE;
-    if (angle < 1e-12) {
-        double u[4] = {1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz};
-        double norm = sqrt(((u[0] * u[0] + u[1] * u[1]) + u[2] * u[2]) + u[3] * u[3]);
-        for (int j = 0; j < 4; j++) dq[j] = u[j] / norm; /* u[0] is 1: never the zero quaternion */
-    } else {
-        double sa = sin(0.5 * angle) / angle;
-        dq[0] = cos(0.5 * angle);
-        dq[1] = rx * sa;
-        dq[2] = ry * sa;
-        dq[3] = rz * sa;
-    }
-    if (!qs_all_finite(dq, 4)) Py_RETURN_NONE;
+    double dq[4];
+    if (!qs_quat_from_rotation_vector(ag * ex, ag * ey, ag * ez, dq) || !qs_all_finite(dq, 4)) Py_RETURN_NONE;
     double now[4], fixed[MAX_REPLAY][4], states[MAX_REPLAY][9], x[9];
     multiply_normalize(q, dq, now);
     const double nb[3] = {bias[0] - kb * ex, bias[1] - kb * ey, bias[2] - kb * ez};

@@ -97,26 +97,10 @@ static PyObject *odometry_measure(PyObject *self, PyObject *const *args, Py_ssiz
     for (int i = 0; i < 3; i++) {
         if (!quantize(s[i] + sp * n[i], qp, &p[i])) Py_RETURN_NONE;
     }
-    if (sa > 0.0) { /* q * quat_from_rotation_vector(sa n3, sa n4, sa n5) (common/rotation.py) */
-        const double rx = sa * n[3], ry = sa * n[4], rz = sa * n[5];
-        const double angle = sqrt((rx * rx + ry * ry) + rz * rz);
-        double b[4];
-        if (angle < 1e-12) {
-            double u[4] = {1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz};
-            double norm = sqrt(((u[0] * u[0] + u[1] * u[1]) + u[2] * u[2]) + u[3] * u[3]);
-            for (int j = 0; j < 4; j++) b[j] = u[j] / norm; /* u[0] is 1: never the zero quaternion */
-        } else {
-            double k = sin(0.5 * angle) / angle;
-            b[0] = cos(0.5 * angle);
-            b[1] = rx * k;
-            b[2] = ry * k;
-            b[3] = rz * k;
-        }
-        const double aw = q[0], ax = q[1], ay = q[2], az = q[3];
-        q[0] = ((aw * b[0] - ax * b[1]) - ay * b[2]) - az * b[3];
-        q[1] = ((aw * b[1] + ax * b[0]) + ay * b[3]) - az * b[2];
-        q[2] = ((aw * b[2] - ax * b[3]) + ay * b[0]) + az * b[1];
-        q[3] = ((aw * b[3] + ax * b[2]) - ay * b[1]) + az * b[0];
+    if (sa > 0.0) { /* q * quat_from_rotation_vector(sa n3, sa n4, sa n5) */
+        double b[4], truth[4] = {q[0], q[1], q[2], q[3]};
+        if (!qs_quat_from_rotation_vector(sa * n[3], sa * n[4], sa * n[5], b)) Py_RETURN_NONE;
+        qs_quat_multiply(truth, b, q);
     }
     { /* rotate_ned_to_body(the true attitude, the true NED velocity), then the noise */
         const double qw = s[6], x = s[7], y = s[8], z = s[9], vx = s[3], vy = s[4], vz = s[5];

@@ -420,24 +420,30 @@ def test_c_pose_walks_leave_what_they_refuse_untouched():
 _sensing = optional_extension("quadsitl.plant._sensing")
 
 
+def _sensor_both_ways(sensor_cls, config_cls, cfg: dict, seed: int, monkeypatch):
+    """Two sensors of one configuration and seed, the first on the C pieces (counted), the second on the Python."""
+    from dataclasses import replace
+
+    from quadsitl.plant import sensors
+
+    counted = Counting(sensors._sensing)
+    monkeypatch.setattr(sensors, "_sensing", counted)
+    config = replace(config_cls(), **cfg)
+    c, py = (sensor_cls(config, 1000.0, np.random.default_rng(seed), f"sensors.{sensor_cls.name}") for _ in range(2))
+    py.use_c = False
+    assert c.use_c
+    return c, py, counted
+
+
 @pytest.mark.skipif(_sensing is None, reason="the optional C pieces are not built here")
 @pytest.mark.parametrize("cfg", [{}, {"accel_bias_walk_m_s2_sqrt_s": 0.0, "gyro_quantization_rad_s": 0.0},
                                  {"gyro_bias_walk_rad_s_sqrt_s": 0.0, "accel_noise_std_m_s2": 2.0}])
 def test_c_imu_measurement_gives_the_python_samples_and_streams(cfg, monkeypatch):
     """Both ways from one seed: the same samples, biases and random streams, across the normals' block ends
     (where the C hands over to the Python's refill) and through hostile truth."""
-    from dataclasses import replace
-
-    from quadsitl.plant import sensors
     from quadsitl.plant.sensors import Imu, ImuConfig, Truth
 
-    counted = Counting(sensors._sensing)
-    monkeypatch.setattr(sensors, "_sensing", counted)
-    config = replace(ImuConfig(), **cfg)
-    c = Imu(config, 1000.0, np.random.default_rng(4), "sensors.imu")
-    py = Imu(config, 1000.0, np.random.default_rng(4), "sensors.imu")
-    py.use_c = False
-    assert c.use_c
+    c, py, counted = _sensor_both_ways(Imu, ImuConfig, cfg, 4, monkeypatch)
     rng = np.random.default_rng(6)
     state = [0.0] * 13
     for i in range(4000):  # two 2048-normal blocks at 12 draws a sample: several block ends
@@ -469,18 +475,9 @@ def test_c_imu_measurement_gives_the_python_samples_and_streams(cfg, monkeypatch
 def test_c_odometry_measurement_gives_the_python_samples_and_streams(cfg, monkeypatch):
     """Odometry (motion capture) both ways from one seed: the same samples and random streams, across the
     normals' block ends and through hostile truth (the small-angle branch of the noise rotation too)."""
-    from dataclasses import replace
-
-    from quadsitl.plant import sensors
     from quadsitl.plant.sensors import Odometry, OdometryConfig, Truth
 
-    counted = Counting(sensors._sensing)
-    monkeypatch.setattr(sensors, "_sensing", counted)
-    config = replace(OdometryConfig(), **cfg)
-    c = Odometry(config, 1000.0, np.random.default_rng(8), "sensors.odometry")
-    py = Odometry(config, 1000.0, np.random.default_rng(8), "sensors.odometry")
-    py.use_c = False
-    assert c.use_c
+    c, py, counted = _sensor_both_ways(Odometry, OdometryConfig, cfg, 8, monkeypatch)
     rng = np.random.default_rng(9)
     for i in range(3000):  # 12 draws a sample: several 2048-normal block ends
         state = rng.normal(0.0, 3.0, 13).tolist()
