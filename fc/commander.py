@@ -74,6 +74,9 @@ GROUND_PRESS_M = 0.1  # the idle reference on the ground lies this far below it
 
 # MAV_LANDED_STATE values (kept here so the commander stays free of the MAVLink dialect)
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+# a scenario plan's phase as MAV_LANDED_STATE (any other phase: in the air)
+_PLAN_LANDED = {"takeoff": LANDED_TAKEOFF, "land": LANDED_LANDING, "preflight": LANDED_ON_GROUND, "spinup": LANDED_ON_GROUND,
+                "landed": LANDED_ON_GROUND}
 
 NEEDS_POSITION = ("hold", "position", "mission", "return", "takeoff", "offboard", "orbit")  # PX4: local position
 FD_FAIL_TILT_DEG = 60.0  # PX4's FD_FAIL_R / FD_FAIL_P defaults
@@ -158,8 +161,7 @@ class Commander(Navigator, TakeoffMode, LandMode, HoldMode, ReturnMode, OrbitMod
     @property
     def landed_state(self) -> int:
         if self.plan is not None:
-            return {"takeoff": LANDED_TAKEOFF, "land": LANDED_LANDING}.get(
-                self.plan.phase, LANDED_ON_GROUND if self.plan.phase in ("preflight", "spinup", "landed") else LANDED_IN_AIR)
+            return _PLAN_LANDED.get(self.plan.phase, LANDED_IN_AIR)
         if self.landed or not self.armed:
             return LANDED_ON_GROUND
         if self.mode == "takeoff":
