@@ -1,11 +1,11 @@
 """Builds the optional C pieces (common/native.py); everything else is in pyproject.toml.
 
 - plant/_rk4.c: the plant's RK4 step, rotors and floor;
-- plant/_sensing.c: the plant's IMU measurement;
+- plant/_sensing.c: the plant's IMU and odometry measurements;
 - plant/_wire.c: the plant's ground-truth message (HIL_STATE_QUATERNION's payload);
 - fc/_control.c: the fc's controller law and thrust-priority mixer;
 - fc/_estimation.c: the estimator's attitude step and propagation per IMU sample, the pose fusion's walks over
-  the stored steps, and the rate observer;
+  the stored steps (and a pose's comparison and whole correction), and the rate observer;
 - common/_framing.c: MAVLink 2 framing and the scan of datagrams (common/fastmav.py).
 
 `optional=True`: without a compiler the install still succeeds and the Python runs, which gives the same

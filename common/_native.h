@@ -21,7 +21,7 @@ static inline int qs_floats_at(PyObject *seq, double *out, Py_ssize_t n, Py_ssiz
     } else {
         return 0;
     }
-    if (from < 0 || size < from + n || (whole && size != n)) return 0;
+    if (from < 0 || n < 0 || from > size - n || (whole && size != n)) return 0; /* from + n could overflow */
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *o = items[from + i];
         if (!PyFloat_CheckExact(o)) return 0;
@@ -72,7 +72,7 @@ static inline void qs_quat_multiply(const double *a, const double *b, double *ou
 }
 
 /* common/rotation.py quat_from_rotation_vector(rx, ry, rz): a rotation by |r| about r / |r|, normalised
- * (1, r / 2) below 1e-12 rad; 0 when |r| is not finite (math.sin raises there) */
+ * (1, r / 2) below 1e-12 rad; 0 when |r| is not finite (math.sin raises for inf; NaN is refused too) */
 static inline int qs_quat_from_rotation_vector(double rx, double ry, double rz, double *out)
 {
     const double angle = sqrt((rx * rx + ry * ry) + rz * rz);

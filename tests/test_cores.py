@@ -104,3 +104,9 @@ def test_the_one_core_bench_flies_on_one_core_and_gives_the_cores_back(monkeypat
     with pytest.raises(RuntimeError):
         bench._one_core_factors(1)
     assert os.sched_getaffinity(0) == allowed
+
+    def refused(pid, cpus):
+        raise PermissionError("not allowed here")
+
+    monkeypatch.setattr(bench.os, "sched_setaffinity", refused)  # a container that forbids it: no figure, no error
+    assert bench._one_core_factors(1) == []

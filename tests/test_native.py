@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import struct
+import sys
 
 import numpy as np
 import pytest
@@ -491,6 +492,9 @@ def test_c_odometry_measurement_gives_the_python_samples_and_streams(cfg, monkey
         if i % 100 == 0:
             assert bits(c.normals.buf) == bits(py.normals.buf), i
     assert counted.answered["odometry_measure"] > 0.8 * counted.calls["odometry_measure"], counted.answered
+    state = [0.0] * 6 + [1.0, 0.0, 0.0, 0.0] + [0.0] * 3
+    for pos in (sys.maxsize - 5, sys.maxsize, -1, len(c.normals.buf) - 11):  # past the block (or an overflow of pos + 12)
+        assert _sensing.odometry_measure(c.normals.buf, pos, state, 0.001, 0.0, 0.001, 0.01, 0.005) is None, pos
 
 
 _wire = optional_extension("quadsitl.plant._wire")

@@ -210,6 +210,9 @@ def _one_core_factors(runs: int) -> list[float]:
         return []
     try:
         os.sched_setaffinity(0, {max(allowed)})
+    except OSError:
+        return []
+    try:
         return _fly_factors(runs, "one core")[0]
     finally:
         os.sched_setaffinity(0, allowed)
