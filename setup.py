@@ -3,7 +3,7 @@
 - plant/_rk4.c: the plant's RK4 step, rotors and floor;
 - plant/_sensing.c: the plant's IMU and odometry measurements;
 - plant/_wire.c: the plant's ground-truth message (HIL_STATE_QUATERNION's payload);
-- fc/_control.c: the fc's controller law and thrust-priority mixer;
+- fc/_control.c: the fc's controller law, thrust-priority mixer and battery drain;
 - fc/_estimation.c: the estimator's attitude step and propagation per IMU sample, the pose fusion's walks over
   the stored steps (and a pose's comparison and whole correction), and the rate observer;
 - common/_framing.c: MAVLink 2 framing and the scan of datagrams (common/fastmav.py).

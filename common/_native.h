@@ -42,6 +42,20 @@ static inline int qs_float(PyObject *o, double *out)
     return isfinite(*out);
 }
 
+/* an exact Python int as a long long; 0 when it is not one or does not fit */
+static inline int qs_int64(PyObject *o, long long *out)
+{
+    if (!PyLong_CheckExact(o)) return 0;
+    int overflow;
+    *out = PyLong_AsLongLongAndOverflow(o, &overflow);
+    if (overflow) return 0;
+    if (*out == -1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        return 0;
+    }
+    return 1;
+}
+
 static inline int qs_all_finite(const double *v, int n)
 {
     for (int i = 0; i < n; i++) {

@@ -1,7 +1,8 @@
 /* The fc's per-tick control math in C: PaperController.update (fc/controller.py with the helpers it
- * calls in fc/pd.py, fc/smc.py, fc/attitude.py and common/rotation.py) and Mixer.mix's thrust-priority
- * path (fc/mixer.py). The same arithmetic in the same order as the Python, so both give bit-identical
- * results; build flags forbid FMA contraction and builtin math (no sin+cos fused into sincos).
+ * calls in fc/pd.py, fc/smc.py, fc/attitude.py and common/rotation.py), Mixer.mix's thrust-priority
+ * path (fc/mixer.py) and Battery.step's drain at the mixed controls (fc/battery.py). The same arithmetic
+ * in the same order as the Python, so both give bit-identical results; build flags forbid FMA contraction
+ * and builtin math (no sin+cos fused into sincos).
  *
  * Optional, and only a fast path: a function returns None whenever the Python might not run plain IEEE
  * arithmetic (an input that is not a finite float, an infinite argument to sin/cos/tan or a division by
@@ -10,7 +11,7 @@
  * max keep their argument order (min(a, b) is b only when b < a), so NaN goes the same way here. */
 #include "_native.h"
 
-static PyObject *ControlOutput, *SmcOutput, *MixerOutput; /* namedtuple types, set by set_type */
+static PyObject *ControlOutput, *SmcOutput, *MixerOutput, *BatteryState; /* namedtuple types, set by set_type */
 
 typedef struct {
     int bad; /* Python would raise or take another path: answer None */
@@ -326,6 +327,7 @@ static PyObject *set_type(PyObject *self, PyObject *args)
     PyObject **slot = strcmp(name, "ControlOutput") == 0 ? &ControlOutput
                       : strcmp(name, "SmcOutput") == 0   ? &SmcOutput
                       : strcmp(name, "MixerOutput") == 0 ? &MixerOutput
+                      : strcmp(name, "BatteryState") == 0 ? &BatteryState
                                                          : NULL;
     if (slot == NULL) {
         PyErr_Format(PyExc_ValueError, "set_type: no result is called %s", name);
@@ -335,11 +337,111 @@ static PyObject *set_type(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* the parameters Battery.step reads, interned once (PyDict_GetItem with an interned key is a pointer compare) */
+enum { CAPACITY, DRAIN, IDLE_W, EFF, R_INTERNAL, N_CELLS, V_EMPTY, V_CHARGED, EMERGEN, CRIT, LOW, N_BATTERY_PARAMS };
+static const char *battery_names[N_BATTERY_PARAMS] = {
+    "BAT1_CAPACITY", "SIM_BAT_DRAIN", "BAT_SIM_IDLE_W", "BAT_SIM_EFF", "BAT1_R_INTERNAL", "BAT1_N_CELLS", "BAT1_V_EMPTY",
+    "BAT1_V_CHARGED", "BAT_EMERGEN_THR", "BAT_CRIT_THR", "BAT_LOW_THR"};
+static PyObject *battery_keys[N_BATTERY_PARAMS];
+
+/* one parameter as a double: an exact finite float, or an exact int a double holds exactly (Python's int-float
+ * arithmetic converts it just so); 0 when missing (Python raises) or anything else */
+static int battery_param(PyObject *values, int which, int float_only, double *out)
+{
+    if (battery_keys[which] == NULL && (battery_keys[which] = PyUnicode_InternFromString(battery_names[which])) == NULL) {
+        PyErr_Clear();
+        return 0;
+    }
+    PyObject *v = PyDict_GetItemWithError(values, battery_keys[which]);
+    if (v == NULL) {
+        PyErr_Clear();
+        return 0;
+    }
+    if (PyFloat_CheckExact(v)) {
+        *out = PyFloat_AS_DOUBLE(v);
+        return isfinite(*out);
+    }
+    long long i;
+    if (float_only || !qs_int64(v, &i) || i > (1LL << 53) || i < -(1LL << 53)) return 0;
+    *out = (double)i;
+    return 1;
+}
+
+/* battery_step(values, km, w_max, consumed_mah, energy_j, current_a, last_us, t_us, controls, armed)
+ *   -> (consumed_mah, energy_j, current_a, BatteryState): Battery.step's drain by the rotors' power with
+ * _open_circuit_v and _state (fc/battery.py), for SIM_BAT_DRAIN <= 0 (the linear drain is the Python's).
+ * values: the parameter dict; controls: up to 16 floats. None, with nothing computed into the Battery, where
+ * the Python answers (a missing or odd parameter, a value not finite, ints where the Python keeps ints). */
+static PyObject *battery_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (nargs != 10) {
+        PyErr_SetString(PyExc_TypeError, "battery_step takes 10 arguments");
+        return NULL;
+    }
+    if (BatteryState == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "battery_step: set_type was not called");
+        return NULL;
+    }
+    PyObject *values = args[0], *controls = args[8];
+    double km, w_max, consumed, energy, current, p[N_BATTERY_PARAMS], u[16];
+    long long last_us, t_us, diff;
+    if (!PyDict_CheckExact(values) || !qs_float(args[1], &km) || !qs_float(args[2], &w_max) || !qs_float(args[3], &consumed)
+        || !qs_float(args[4], &energy) || !qs_float(args[5], &current) || !qs_int64(args[6], &last_us)
+        || !qs_int64(args[7], &t_us) || !PyBool_Check(args[9]) || __builtin_sub_overflow(t_us, last_us, &diff))
+        Py_RETURN_NONE;
+    Py_ssize_t n = PyList_CheckExact(controls) ? PyList_GET_SIZE(controls) : PyTuple_CheckExact(controls) ? PyTuple_GET_SIZE(controls) : -1;
+    if (n < 0 || n > 16 || !qs_floats(controls, u, n)) Py_RETURN_NONE;
+    for (int k = 0; k < N_BATTERY_PARAMS; k++) {
+        if (!battery_param(values, k, k == CAPACITY, &p[k])) Py_RETURN_NONE; /* an int capacity would keep ints */
+    }
+    if (p[DRAIN] > 0.0) Py_RETURN_NONE; /* PX4's simulator drain: the Python's */
+    const int armed = args[9] == Py_True;
+    const double cap = p[CAPACITY];
+    double dt = last_us < 0 ? 0.0 : py_max(0.0, (double)diff * 1e-6);
+    double power = p[IDLE_W];
+    if (armed) {
+        double k = km * pow(w_max, 3.0) / p[EFF], cubes = 0.0;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double c = u[i] < 1.0 ? u[i] : 1.0;
+            c = c > 0.0 ? c : 0.0;
+            cubes += pow(c, 3.0);
+        }
+        power += k * cubes;
+    }
+    double soc = py_max(0.0, 1.0 - consumed / cap); /* _open_circuit_v */
+    double volts = p[N_CELLS] * (p[V_EMPTY] + (p[V_CHARGED] - p[V_EMPTY]) * soc) - current * p[R_INTERNAL];
+    volts = volts < 1.0 ? 1.0 : volts;
+    current = power / volts;
+    double used = consumed + current * dt / 3.6;
+    consumed = used < cap ? used : cap;
+    energy += power * dt;
+    double remaining = 1.0 - consumed / cap; /* _state */
+    remaining = remaining > 0.0 ? remaining : 0.0;
+    long level = 0;
+    if (remaining <= p[EMERGEN]) level = 3;
+    else if (remaining <= p[CRIT]) level = 2;
+    else if (remaining <= p[LOW]) level = 1;
+    double out_v = p[N_CELLS] * (p[V_EMPTY] + (p[V_CHARGED] - p[V_EMPTY]) * remaining) - current * p[R_INTERNAL];
+    out_v = out_v < 0.0 ? 0.0 : out_v;
+    double left_s = current > 0.0 ? (cap - consumed) * 3.6 / current : 0.0;
+    const double all[8] = {power, volts, current, consumed, energy, remaining, out_v, left_s};
+    if (!qs_all_finite(all, 8) || !qs_all_finite(&dt, 1)) Py_RETURN_NONE;
+    PyObject *cells = PyLong_FromDouble(p[N_CELLS]); /* int(BAT1_N_CELLS) */
+    if (cells == NULL) return NULL;
+    PyObject *state = make(BatteryState, Py_BuildValue("(ddddd" "lNd)", remaining, out_v, current, consumed, energy, level,
+                                                     cells, left_s));
+    if (state == NULL) return NULL;
+    return Py_BuildValue("(dddN)", consumed, energy, current, state);
+}
+
 static PyMethodDef methods[] = {
     {"paper_update", (PyCFunction)(void (*)(void))paper_update, METH_FASTCALL,
      "PaperController.update's arithmetic; a ControlOutput, or None where the Python must answer."},
     {"mix_thrust_priority", (PyCFunction)(void (*)(void))mix_thrust_priority, METH_FASTCALL,
      "Mixer.mix's thrust-priority arithmetic; a MixerOutput, or None where the Python must answer."},
+    {"battery_step", (PyCFunction)(void (*)(void))battery_step, METH_FASTCALL,
+     "Battery.step's drain by the rotors' power; (consumed, energy, current, BatteryState), or None."},
     {"set_type", set_type, METH_VARARGS, "The namedtuple type a result is made of."},
     {NULL, NULL, 0, NULL},
 };

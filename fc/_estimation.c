@@ -304,20 +304,6 @@ done:
     return released(entries, held, result);
 }
 
-/* a Python int as a long long; 0 when it is not an exact int or does not fit */
-static int int64_of(PyObject *o, long long *out)
-{
-    if (!PyLong_CheckExact(o)) return 0;
-    int overflow;
-    *out = PyLong_AsLongLongAndOverflow(o, &overflow);
-    if (overflow) return 0;
-    if (*out == -1 && PyErr_Occurred()) {
-        PyErr_Clear();
-        return 0;
-    }
-    return 1;
-}
-
 /* Estimator._propagate: x (9) carried dt ahead at a (3) */
 static void carry(double *x, const double *a, double dt)
 {
@@ -344,7 +330,7 @@ static PyObject *pose_innovation(PyObject *self, PyObject *const *args, Py_ssize
     PyObject *history = args[0], *e = NULL, *result = NULL;
     long long t_us;
     double q[4], x[9], pq[4], vb[3];
-    if (!int64_of(args[1], &t_us) || !qs_floats(args[2], q, 4) || !PyList_CheckExact(args[3]) || !qs_floats(args[3], x, 9)
+    if (!qs_int64(args[1], &t_us) || !qs_floats(args[2], q, 4) || !PyList_CheckExact(args[3]) || !qs_floats(args[3], x, 9)
         || !qs_floats(args[4], pq, 4) || !qs_floats(args[5], vb, 3))
         Py_RETURN_NONE;
     /* common/rotation.py rotate_body_to_ned(pose_quat, velocity_frd) */
@@ -365,14 +351,14 @@ static PyObject *pose_innovation(PyObject *self, PyObject *const *args, Py_ssize
         long long t0;
         e = entry(history, 0, &ok);
         if (e == NULL) return NULL;
-        if (!ok || !int64_of(PyTuple_GET_ITEM(e, 0), &t0)) goto none;
+        if (!ok || !qs_int64(PyTuple_GET_ITEM(e, 0), &t0)) goto none;
         if (t_us >= t0) {
             for (Py_ssize_t j = n - 1; j >= 0; j--) {
                 long long tj;
                 Py_DECREF(e);
                 e = entry(history, j, &ok);
                 if (e == NULL) return NULL;
-                if (!ok || !int64_of(PyTuple_GET_ITEM(e, 0), &tj)) goto none;
+                if (!ok || !qs_int64(PyTuple_GET_ITEM(e, 0), &tj)) goto none;
                 if (tj <= t_us) {
                     i = j;
                     break;
@@ -382,7 +368,7 @@ static PyObject *pose_innovation(PyObject *self, PyObject *const *args, Py_ssize
         if (i >= 0) { /* e is entry i: its attitude, and its state carried to t_us (_predicted) */
             long long t_i, diff;
             double a[3];
-            if (!int64_of(PyTuple_GET_ITEM(e, 0), &t_i) || !qs_floats(PyTuple_GET_ITEM(e, 1), then, 4)
+            if (!qs_int64(PyTuple_GET_ITEM(e, 0), &t_i) || !qs_floats(PyTuple_GET_ITEM(e, 1), then, 4)
                 || !qs_floats(PyTuple_GET_ITEM(e, 2), xt, 9) || !qs_floats(PyTuple_GET_ITEM(e, 3), a, 3)
                 || __builtin_sub_overflow(t_us, t_i, &diff))
                 goto none;
@@ -426,7 +412,7 @@ static PyObject *pose_correct(PyObject *self, PyObject *const *args, Py_ssize_t 
     double q[4], bias[3], ex, ey, ez, ag, kb, k[3][2], pos[3], vel[3];
     PyObject *history = args[1], *krows = args[10], *entries[MAX_REPLAY];
     long long t_us;
-    if (!qs_floats(args[0], q, 4) || !PyList_CheckExact(args[3]) || !qs_floats(args[3], bias, 3) || !int64_of(args[4], &t_us)
+    if (!qs_floats(args[0], q, 4) || !PyList_CheckExact(args[3]) || !qs_floats(args[3], bias, 3) || !qs_int64(args[4], &t_us)
         || !qs_float(args[5], &ex) || !qs_float(args[6], &ey) || !qs_float(args[7], &ez) || !qs_float(args[8], &ag)
         || !qs_float(args[9], &kb) || !PyTuple_CheckExact(krows) || PyTuple_GET_SIZE(krows) != 3
         || !qs_floats(args[11], pos, 3) || !qs_floats(args[12], vel, 3))
@@ -438,7 +424,7 @@ static PyObject *pose_correct(PyObject *self, PyObject *const *args, Py_ssize_t 
     if (n < 0) return NULL;
     if (args[2] != Py_None) {
         long long s;
-        if (!int64_of(args[2], &s) || s < 0 || s >= n || n - s > MAX_REPLAY) Py_RETURN_NONE;
+        if (!qs_int64(args[2], &s) || s < 0 || s >= n || n - s > MAX_REPLAY) Py_RETURN_NONE;
         since = (Py_ssize_t)s;
     }
     double dq[4];
@@ -460,7 +446,7 @@ static PyObject *pose_correct(PyObject *self, PyObject *const *args, Py_ssize_t 
         if (!qs_all_finite(fixed[j], 4)) goto none;
         if (j == 0) { /* _fuse at the entry of the pose's time: carried to it, corrected, carried back */
             long long t_i, diff;
-            if (!int64_of(PyTuple_GET_ITEM(e, 0), &t_i) || !qs_floats(PyTuple_GET_ITEM(e, 2), x, 9)
+            if (!qs_int64(PyTuple_GET_ITEM(e, 0), &t_i) || !qs_floats(PyTuple_GET_ITEM(e, 2), x, 9)
                 || __builtin_sub_overflow(t_us, t_i, &diff))
                 goto none;
             double lead = (double)diff * 1e-6;

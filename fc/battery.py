@@ -15,8 +15,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from quadsitl.common.native import optional_extension, wanted
 from quadsitl.common.vehicle import Vehicle
 from quadsitl.fc.params import ParameterStore
+
+_control = optional_extension("quadsitl.fc._control")  # Battery.step's drain in C (fc/_control.c, the same numbers)
 
 OK, LOW, CRITICAL, EMERGENCY = 0, 1, 2, 3  # MAV_BATTERY_CHARGE_STATE is these + 1
 LEVEL_NAMES = ("ok", "low", "critical", "emergency")
@@ -33,6 +36,10 @@ class BatteryState(NamedTuple):
     time_remaining_s: float = 0.0  # to empty at the present current (0: not draining)
 
 
+if _control is not None:
+    _control.set_type("BatteryState", BatteryState)
+
+
 class Battery:
     """State of charge from the rotors' power, integrated per control tick."""
 
@@ -47,9 +54,21 @@ class Battery:
         self.current_a = 0.0
         self.last_us = -1
         self.state = self._state(0.0)
+        self.use_c = wanted(_control)  # False: the Python reference below
 
     def step(self, t_us: int, controls: list[float], armed: bool) -> BatteryState:
         """Drain for the time since the last step at the present controls; the new state."""
+        if self.use_c:  # None: the Python answers (the linear drain, an odd parameter, a value not finite)
+            out = _control.battery_step(self._values, self.km, self.w_max, self.consumed_mah, self.energy_j,
+                                        self.current_a, self.last_us, t_us, controls, armed)
+            if out is not None:
+                self.last_us = t_us
+                self.consumed_mah, self.energy_j, self.current_a, self.state = out
+                return self.state
+        return self.step_python(t_us, controls, armed)
+
+    def step_python(self, t_us: int, controls: list[float], armed: bool) -> BatteryState:
+        """The reference step (fc/_control.c's battery_step does the same arithmetic in the same order)."""
         dt = 0.0 if self.last_us < 0 else max(0.0, (t_us - self.last_us) * 1e-6)
         self.last_us = t_us
         p = self._values

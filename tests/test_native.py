@@ -418,6 +418,44 @@ def test_c_pose_walks_leave_what_they_refuse_untouched():
     assert seen(h, t_us=24000)[0] == 6 and seen(h, t_us=12000) is None
 
 
+@needs_c
+def test_c_battery_drain_gives_the_python_states(monkeypatch):
+    """Battery.step both ways over random controls, times and parameters (ints where PX4 keeps ints, hostile
+    values, the linear drain the C leaves to the Python): the same BatteryState bits and the same Battery."""
+    from quadsitl.fc import battery
+    from quadsitl.fc.battery import Battery
+    from quadsitl.fc.params import ParameterStore
+
+    counted = Counting(battery._control)
+    monkeypatch.setattr(battery, "_control", counted)
+    vehicle = load_vehicle("paper-plus", "vehicle")
+    rng = np.random.default_rng(31)
+    names = ("consumed_mah", "energy_j", "current_a", "last_us", "state")
+    for run in range(40):
+        values = dict(ParameterStore({}).values)
+        values["BAT1_CAPACITY"] = float(rng.choice([100.0, 500.0, 5000.0]))  # small ones run flat within the run
+        if run % 4 == 1:
+            values["BAT1_N_CELLS"] = float(values["BAT1_N_CELLS"])  # a plain mapping may hold it as a float
+        if run % 4 == 2:
+            values["BAT_SIM_IDLE_W"] = int(rng.integers(0, 20))  # an int: the Python keeps it one until armed
+        if run % 10 == 3:
+            values["SIM_BAT_DRAIN"] = 30.0  # PX4's simulator drain: the Python's
+        if run % 10 == 7:
+            values["BAT1_CAPACITY"] = 5000  # an int capacity: the Python keeps ints in consumed_mah, the C refuses
+        c, py = Battery(values, vehicle), Battery(dict(values), vehicle)
+        py.use_c = False
+        t = int(rng.integers(-5, 5)) * 1000
+        for k in range(300):
+            t += int(rng.choice([4000, 4000, 4000, 0, -4000, 8000]))
+            u = rng.uniform(-0.2, 1.2, 4).tolist()
+            if k % 23 == 0:
+                u[int(rng.integers(4))] = HOSTILE[int(rng.integers(len(HOSTILE)))]
+            armed = bool(k % 50 != 0)
+            assert outcome(c.step, t, u, armed) == outcome(py.step, t, u, armed), (run, k, u)
+            assert state_bits(c, names) == state_bits(py, names), (run, k)
+    assert counted.answered["battery_step"] > 0.6 * counted.calls["battery_step"], counted.answered
+
+
 _sensing = optional_extension("quadsitl.plant._sensing")
 
 
