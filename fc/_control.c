@@ -337,7 +337,7 @@ static PyObject *set_type(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-/* the parameters Battery.step reads, interned once (PyDict_GetItem with an interned key is a pointer compare) */
+/* the parameters Battery.step reads, their keys interned once (each lookup then reuses the key's hash) */
 enum { CAPACITY, DRAIN, IDLE_W, EFF, R_INTERNAL, N_CELLS, V_EMPTY, V_CHARGED, EMERGEN, CRIT, LOW, N_BATTERY_PARAMS };
 static const char *battery_names[N_BATTERY_PARAMS] = {
     "BAT1_CAPACITY", "SIM_BAT_DRAIN", "BAT_SIM_IDLE_W", "BAT_SIM_EFF", "BAT1_R_INTERNAL", "BAT1_N_CELLS", "BAT1_V_EMPTY",
@@ -396,6 +396,7 @@ static PyObject *battery_step(PyObject *self, PyObject *const *args, Py_ssize_t 
         if (!battery_param(values, k, k == CAPACITY, &p[k])) Py_RETURN_NONE; /* an int capacity would keep ints */
     }
     if (p[DRAIN] > 0.0) Py_RETURN_NONE; /* PX4's simulator drain: the Python's */
+    if (p[CAPACITY] == 0.0 || (args[9] == Py_True && p[EFF] == 0.0)) Py_RETURN_NONE; /* Python divides by them: it raises */
     const int armed = args[9] == Py_True;
     const double cap = p[CAPACITY];
     double dt = last_us < 0 ? 0.0 : py_max(0.0, (double)diff * 1e-6);

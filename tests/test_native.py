@@ -431,9 +431,13 @@ def test_c_battery_drain_gives_the_python_states(monkeypatch):
     vehicle = load_vehicle("paper-plus", "vehicle")
     rng = np.random.default_rng(31)
     names = ("consumed_mah", "energy_j", "current_a", "last_us", "state")
-    for run in range(40):
+    levels, flat = set(), False
+    for run in range(60):
         values = dict(ParameterStore({}).values)
-        values["BAT1_CAPACITY"] = float(rng.choice([100.0, 500.0, 5000.0]))  # small ones run flat within the run
+        # a few mAh (a plain mapping: the store refuses under 100) runs through every level and flat within the run
+        values["BAT1_CAPACITY"] = float(rng.choice([2.0, 5.0, 10.0, 5000.0]))
+        if run % 6 == 5:
+            values["BAT_EMERGEN_THR"] = 0  # an int threshold: compared as the Python compares it
         if run % 4 == 1:
             values["BAT1_N_CELLS"] = float(values["BAT1_N_CELLS"])  # a plain mapping may hold it as a float
         if run % 4 == 2:
@@ -442,8 +446,22 @@ def test_c_battery_drain_gives_the_python_states(monkeypatch):
             values["SIM_BAT_DRAIN"] = 30.0  # PX4's simulator drain: the Python's
         if run % 10 == 7:
             values["BAT1_CAPACITY"] = 5000  # an int capacity: the Python keeps ints in consumed_mah, the C refuses
+        if run % 20 == 9:
+            values["BAT1_CAPACITY"] = float(rng.choice([0.0, -0.0]))  # the Python divides by it and raises
+        if run % 20 == 13:
+            values[str(rng.choice(["BAT_SIM_EFF", "BAT1_R_INTERNAL"]))] = math.nan if run % 40 == 13 else 0.0
+        if values["BAT1_CAPACITY"] == 0.0:  # the Python divides by it, from its first state on: the C refuses
+            with pytest.raises(ZeroDivisionError):
+                Battery(values, vehicle)
+            for armed in (True, False):
+                assert _control.battery_step(values, vehicle.torque_coefficient_nm_per_rad2_s2, vehicle.max_rotor_speed_rad_s,
+                                             0.0, 0.0, 0.0, 0, 4000, [0.5] * 4, armed) is None
+            continue
         c, py = Battery(values, vehicle), Battery(dict(values), vehicle)
         py.use_c = False
+        if run % 30 == 19:
+            for b in (c, py):  # a mapping that lost a key: the Python raises KeyError where it reads it
+                del b._values["BAT_CRIT_THR"]
         t = int(rng.integers(-5, 5)) * 1000
         for k in range(300):
             t += int(rng.choice([4000, 4000, 4000, 0, -4000, 8000]))
@@ -453,7 +471,20 @@ def test_c_battery_drain_gives_the_python_states(monkeypatch):
             armed = bool(k % 50 != 0)
             assert outcome(c.step, t, u, armed) == outcome(py.step, t, u, armed), (run, k, u)
             assert state_bits(c, names) == state_bits(py, names), (run, k)
+            if c.use_c and counted.answered.get("battery_step"):
+                levels.add(c.state.level)
+                flat = flat or c.consumed_mah == values["BAT1_CAPACITY"] > 0.0
     assert counted.answered["battery_step"] > 0.6 * counted.calls["battery_step"], counted.answered
+    assert {0, 1, 2, 3} <= levels and flat  # every level seen on the C's answers, and a pack run flat
+    for name, level in (("BAT_EMERGEN_THR", 3), ("BAT_CRIT_THR", 2), ("BAT_LOW_THR", 1)):  # a charge on a threshold
+        values = dict(ParameterStore({}).values, BAT1_CAPACITY=10.0, BAT_SIM_IDLE_W=0.0)
+        values[name] = 1.0 - 9.0 / 10.0  # the charge left at 9 of 10 mAh, exactly
+        c, py = Battery(values, vehicle), Battery(dict(values), vehicle)
+        py.use_c = False
+        c.consumed_mah = py.consumed_mah = 9.0
+        calls = counted.answered["battery_step"]
+        assert bits(c.step(0, [0.0] * 4, False)) == bits(py.step(0, [0.0] * 4, False)) and c.state.level == level, name
+        assert counted.answered["battery_step"] == calls + 1  # the C answered it
 
 
 _sensing = optional_extension("quadsitl.plant._sensing")
