@@ -105,4 +105,28 @@ static inline int qs_quat_from_rotation_vector(double rx, double ry, double rz, 
     return 1;
 }
 
+/* common/rotation.py rotate_body_to_ned(q, v): R(q) v, each row summed left to right as the Python does */
+static inline void qs_rotate_body_to_ned(const double *q, const double *v, double *out)
+{
+    const double w = q[0], x = q[1], y = q[2], z = q[3], vx = v[0], vy = v[1], vz = v[2];
+    const double o0 = ((1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y - w * z) * vy) + 2.0 * (x * z + w * y) * vz;
+    const double o1 = (2.0 * (x * y + w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy) + 2.0 * (y * z - w * x) * vz;
+    const double o2 = (2.0 * (x * z - w * y) * vx + 2.0 * (y * z + w * x) * vy) + (1.0 - 2.0 * (x * x + y * y)) * vz;
+    out[0] = o0;
+    out[1] = o1;
+    out[2] = o2;
+}
+
+/* common/rotation.py rotate_ned_to_body(q, v): R(q)^T v, the same way */
+static inline void qs_rotate_ned_to_body(const double *q, const double *v, double *out)
+{
+    const double w = q[0], x = q[1], y = q[2], z = q[3], vx = v[0], vy = v[1], vz = v[2];
+    const double o0 = ((1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y + w * z) * vy) + 2.0 * (x * z - w * y) * vz;
+    const double o1 = (2.0 * (x * y - w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy) + 2.0 * (y * z + w * x) * vz;
+    const double o2 = (2.0 * (x * z + w * y) * vx + 2.0 * (y * z - w * x) * vy) + (1.0 - 2.0 * (x * x + y * y)) * vz;
+    out[0] = o0;
+    out[1] = o1;
+    out[2] = o2;
+}
+
 #endif

@@ -427,7 +427,7 @@ static PyObject *battery_step(PyObject *self, PyObject *const *args, Py_ssize_t 
     out_v = out_v < 0.0 ? 0.0 : out_v;
     double left_s = current > 0.0 ? (cap - consumed) * 3.6 / current : 0.0;
     const double all[8] = {power, volts, current, consumed, energy, remaining, out_v, left_s};
-    if (!qs_all_finite(all, 8) || !qs_all_finite(&dt, 1)) Py_RETURN_NONE;
+    if (!qs_all_finite(all, 8)) Py_RETURN_NONE;
     PyObject *cells = PyLong_FromDouble(p[N_CELLS]); /* int(BAT1_N_CELLS) */
     if (cells == NULL) return NULL;
     PyObject *state = make(BatteryState, Py_BuildValue("(ddddd" "lNd)", remaining, out_v, current, consumed, energy, level,

@@ -60,12 +60,9 @@ static PyObject *propagate_ned(PyObject *self, PyObject *const *args, Py_ssize_t
     if (!PyList_CheckExact(args[0]) || !qs_floats(args[0], x, 9) || !qs_floats(args[1], q, 4) || !qs_floats(args[2], f, 3)
         || !qs_float(args[3], &dt) || !qs_float(args[4], &g))
         Py_RETURN_NONE;
-    const double qw = q[0], qx = q[1], qy = q[2], qz = q[3], ax = f[0], ay = f[1], az = f[2];
     double a[3];
-    a[0] = ((1.0 - 2.0 * (qy * qy + qz * qz)) * ax + 2.0 * (qx * qy - qw * qz) * ay) + 2.0 * (qx * qz + qw * qy) * az;
-    a[1] = (2.0 * (qx * qy + qw * qz) * ax + (1.0 - 2.0 * (qx * qx + qz * qz)) * ay) + 2.0 * (qy * qz - qw * qx) * az;
-    a[2] = ((2.0 * (qx * qz - qw * qy) * ax + 2.0 * (qy * qz + qw * qx) * ay) + (1.0 - 2.0 * (qx * qx + qy * qy)) * az)
-           + g;
+    qs_rotate_body_to_ned(q, f, a);
+    a[2] = a[2] + g;
     double h = 0.5 * dt * dt;
     for (int i = 0; i < 3; i++) {
         double acc = a[i] - x[3 * i + 2];
@@ -333,15 +330,7 @@ static PyObject *pose_innovation(PyObject *self, PyObject *const *args, Py_ssize
     if (!qs_int64(args[1], &t_us) || !qs_floats(args[2], q, 4) || !PyList_CheckExact(args[3]) || !qs_floats(args[3], x, 9)
         || !qs_floats(args[4], pq, 4) || !qs_floats(args[5], vb, 3))
         Py_RETURN_NONE;
-    /* common/rotation.py rotate_body_to_ned(pose_quat, velocity_frd) */
-    {
-        const double w = pq[0], qx = pq[1], qy = pq[2], qz = pq[3];
-        double v[3];
-        v[0] = ((1.0 - 2.0 * (qy * qy + qz * qz)) * vb[0] + 2.0 * (qx * qy - w * qz) * vb[1]) + 2.0 * (qx * qz + w * qy) * vb[2];
-        v[1] = (2.0 * (qx * qy + w * qz) * vb[0] + (1.0 - 2.0 * (qx * qx + qz * qz)) * vb[1]) + 2.0 * (qy * qz - w * qx) * vb[2];
-        v[2] = (2.0 * (qx * qz - w * qy) * vb[0] + 2.0 * (qy * qz + w * qx) * vb[1]) + (1.0 - 2.0 * (qx * qx + qy * qy)) * vb[2];
-        for (int m = 0; m < 3; m++) vb[m] = v[m];
-    }
+    qs_rotate_body_to_ned(pq, vb, vb); /* the pose's velocity in NED */
     Py_ssize_t n = PySequence_Size(history), i = -1;
     if (n < 0) return NULL;
     double then[4] = {q[0], q[1], q[2], q[3]}, xt[9];

@@ -1,9 +1,7 @@
 /* The plant's RK4 step in C: the same arithmetic, in the same order, as RigidBody.step's
  * Python stages (plant/dynamics.py), so both give bit-identical states. Optional: if this
  * extension is not built, the Python code runs instead. Build flags forbid FMA contraction. */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
-#include <math.h>
+#include "_native.h"
 
 typedef struct {
     double cx, cy, cz, ct, cd, mx0, my0, mz0;
@@ -124,10 +122,8 @@ static void specific_force(const double *s, double thrust, double fx, double fy,
     if (!resting(s, thrust, fz, wnz, drag, inv_m, g))
         translational((fx + drag * wnx) * inv_m, (fy + drag * wny) * inv_m, g + (fz + drag * wnz) * inv_m,
                       thrust * inv_m, drag * inv_m, s[3], s[4], s[5], qw, qx, qy, qz, a);
-    const double an = a[0], ae = a[1], ad = a[2] - g;
-    out[0] = ((1.0 - 2.0 * (qy * qy + qz * qz)) * an + 2.0 * (qx * qy + qw * qz) * ae) + 2.0 * (qx * qz - qw * qy) * ad;
-    out[1] = (2.0 * (qx * qy - qw * qz) * an + (1.0 - 2.0 * (qx * qx + qz * qz)) * ae) + 2.0 * (qy * qz + qw * qx) * ad;
-    out[2] = (2.0 * (qx * qz + qw * qy) * an + 2.0 * (qy * qz - qw * qx) * ae) + (1.0 - 2.0 * (qx * qx + qy * qy)) * ad;
+    const double ned[3] = {a[0], a[1], a[2] - g};
+    qs_rotate_ned_to_body(s + 6, ned, out);
 }
 
 /* integrate(state, speeds, commands, nsteps, dt, up, down, kf, arm_x, arm_y, arm_z,

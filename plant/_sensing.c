@@ -1,6 +1,7 @@
 /* The plant's IMU and odometry measurements in C: Imu.measure with Sensor._walk and quantize, and
- * Odometry.measure (plant/sensors.py), on the normals Normals has already drawn. The same operations in the same order, so both give bit-identical
- * samples and leave the same random streams; build flags forbid FMA contraction and builtin math.
+ * Odometry.measure (plant/sensors.py), on the normals Normals has already drawn. The same operations in
+ * the same order, so both give bit-identical samples and leave the same random streams; build flags forbid
+ * FMA contraction and builtin math.
  *
  * Only a fast path: it returns None, having changed nothing, whenever the Python might answer otherwise (an
  * input that is not a float, a value that is not finite, where round() raises; fewer normals left in the
@@ -102,15 +103,8 @@ static PyObject *odometry_measure(PyObject *self, PyObject *const *args, Py_ssiz
         if (!qs_quat_from_rotation_vector(sa * n[3], sa * n[4], sa * n[5], b)) Py_RETURN_NONE;
         qs_quat_multiply(truth, b, q);
     }
-    { /* rotate_ned_to_body(the true attitude, the true NED velocity), then the noise */
-        const double qw = s[6], x = s[7], y = s[8], z = s[9], vx = s[3], vy = s[4], vz = s[5];
-        const double b0 = ((1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y + qw * z) * vy) + 2.0 * (x * z - qw * y) * vz;
-        const double b1 = (2.0 * (x * y - qw * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy) + 2.0 * (y * z + qw * x) * vz;
-        const double b2 = (2.0 * (x * z + qw * y) * vx + 2.0 * (y * z - qw * x) * vy) + (1.0 - 2.0 * (x * x + y * y)) * vz;
-        v[0] = b0 + sv * n[6];
-        v[1] = b1 + sv * n[7];
-        v[2] = b2 + sv * n[8];
-    }
+    qs_rotate_ned_to_body(s + 6, s + 3, v); /* the true NED velocity in body axes, then the noise */
+    for (int i = 0; i < 3; i++) v[i] = v[i] + sv * n[6 + i];
     for (int i = 0; i < 3; i++) w[i] = s[10 + i] + sr * n[9 + i];
     if (!qs_all_finite(p, 3) || !qs_all_finite(q, 4) || !qs_all_finite(v, 3) || !qs_all_finite(w, 3)) Py_RETURN_NONE;
     return Py_BuildValue("(n(ddd)(dddd)(ddd)(ddd))", pos + 12, p[0], p[1], p[2], q[0], q[1], q[2], q[3], v[0], v[1], v[2],
