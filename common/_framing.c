@@ -2,20 +2,28 @@
  * header, X.25 CRC with the message's CRC extra) and FastParser.parse's scan of a datagram or stream chunk
  * into frames, unknown ids and junk. Byte for byte what the Python beside it does (tests compare the two);
  * the Python decodes the payloads it is handed. Optional: without this extension the Python runs. */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "_native.h"
 #include <stdint.h>
 
 #define STX_V2 0xFD
 #define STX_V1 0xFE
 
+/* X.25 (MCRF4XX) CRC, as pymavlink's x25crc accumulates it, a byte at a time through a table of what the
+ * bitwise step gives each byte value (crc_table_init fills it at import) */
+static uint16_t crc_table[256];
+
+static void crc_table_init(void)
+{
+    for (int b = 0; b < 256; b++) {
+        uint8_t t = (uint8_t)b;
+        t ^= (uint8_t)(t << 4);
+        crc_table[b] = (uint16_t)(((uint16_t)t << 8) ^ ((uint16_t)t << 3) ^ (t >> 4));
+    }
+}
+
 static uint16_t crc_x25(const unsigned char *p, Py_ssize_t n, uint16_t crc)
 {
-    for (Py_ssize_t i = 0; i < n; i++) {
-        uint8_t t = (uint8_t)(p[i] ^ (uint8_t)(crc & 0xFF));
-        t ^= (uint8_t)(t << 4);
-        crc = (uint16_t)((crc >> 8) ^ ((uint16_t)t << 8) ^ ((uint16_t)t << 3) ^ (t >> 4));
-    }
+    for (Py_ssize_t i = 0; i < n; i++) crc = (uint16_t)((crc >> 8) ^ crc_table[(uint8_t)(p[i] ^ (crc & 0xFF))]);
     return crc;
 }
 
@@ -97,7 +105,7 @@ static PyObject *split(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 #define JUNK_HERE() do { if (junk < 0) junk = pos; pos++; } while (0)
 #define JUNK_UNTIL(P) do { \
         if (junk >= 0) { \
-            if (append_steal(items, Py_BuildValue("(inn)", 0, junk, (Py_ssize_t)(P))) < 0) goto fail; \
+            if (append_steal(items, qs_pack(3, PyLong_FromLong(0), PyLong_FromSsize_t(junk), PyLong_FromSsize_t(P))) < 0) goto fail; \
             junk = -1; \
         } \
     } while (0)
@@ -137,7 +145,7 @@ static PyObject *split(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             /* no CRC extra to check it by: believe it only if another frame (or the end) follows */
             if (end == n || d[end] == STX_V1 || d[end] == STX_V2) {
                 JUNK_UNTIL(pos);
-                if (append_steal(items, Py_BuildValue("(il)", 1, mid)) < 0) goto fail;
+                if (append_steal(items, qs_pack(2, PyLong_FromLong(1), PyLong_FromLong(mid))) < 0) goto fail;
                 pos = end;
             } else {
                 JUNK_HERE();
@@ -154,15 +162,16 @@ static PyObject *split(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             continue;
         }
         JUNK_UNTIL(pos);
-        if (append_steal(items, Py_BuildValue("(ily#nn)", 2, mid, (const char *)(d + pos + head),
-                                              (Py_ssize_t)mlen, pos, end)) < 0)
+        if (append_steal(items, qs_pack(5, PyLong_FromLong(2), PyLong_FromLong(mid),
+                                        PyBytes_FromStringAndSize((const char *)(d + pos + head), mlen),
+                                        PyLong_FromSsize_t(pos), PyLong_FromSsize_t(end))) < 0)
             goto fail;
         pos = end;
     }
     JUNK_UNTIL(pos);
 #undef JUNK_HERE
 #undef JUNK_UNTIL
-    return Py_BuildValue("(Nn)", items, pos);
+    return qs_pack(2, items, PyLong_FromSsize_t(pos));
 fail:
     Py_DECREF(items);
     return NULL;
@@ -178,4 +187,8 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_framing", "MAVLink framing in C.", -1, methods};
 
-PyMODINIT_FUNC PyInit__framing(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__framing(void)
+{
+    crc_table_init();
+    return PyModule_Create(&module);
+}

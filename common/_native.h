@@ -1,11 +1,12 @@
-/* What the C twins (common/native.py) share: reading exact, finite floats out of Python sequences and
- * writing them back. Each function's caller returns None, having changed nothing, when a read fails, so
- * the Python reference answers any input that is not plain finite floats. */
+/* What the C twins (common/native.py) share: reading exact, finite floats out of Python sequences, writing
+ * them back, and building the results without Py_BuildValue. Each function's caller returns None, having
+ * changed nothing, when a read fails, so the Python reference answers any input that is not plain finite floats. */
 #ifndef QUADSITL_NATIVE_H
 #define QUADSITL_NATIVE_H
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <stdarg.h>
 
 /* items from..from+n-1 of a tuple or list (n items exactly when whole), as exact finite floats; 0 otherwise */
 static inline int qs_floats_at(PyObject *seq, double *out, Py_ssize_t n, Py_ssize_t from, int whole)
@@ -74,6 +75,71 @@ static inline int qs_store(PyObject *list, const double *v, Py_ssize_t n)
     }
     return 0;
 }
+
+/* What the results are built of, without Py_BuildValue (which reads its format string on every call).
+ * qs_pack / qs_make steal each item as Py_BuildValue's "N" does: NULL (an exception set) if an item is NULL
+ * or memory runs out, every item then released; so an item may be made in the call's own arguments. */
+static inline PyObject *qs_vfill(PyObject *out, Py_ssize_t n, va_list ap)
+{
+    int bad = out == NULL;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *o = va_arg(ap, PyObject *);
+        if (o == NULL) bad = 1;
+        if (bad) Py_XDECREF(o);
+        else PyTuple_SET_ITEM(out, i, o);
+    }
+    if (bad) {
+        Py_XDECREF(out); /* releases the items already in it */
+        return NULL;
+    }
+    return out;
+}
+
+/* a tuple of the n items given */
+static inline PyObject *qs_pack(Py_ssize_t n, ...)
+{
+    va_list ap;
+    va_start(ap, n);
+    PyObject *out = qs_vfill(PyTuple_New(n), n, ap);
+    va_end(ap);
+    return out;
+}
+
+/* tuple.__new__(cls, (items...)) for a tuple subclass cls (a namedtuple, without its Python-level __new__), made
+ * as tuple's own tp_new makes a subclass instance but without the intermediate tuple it copies from */
+static inline PyObject *qs_make(PyObject *cls, Py_ssize_t n, ...)
+{
+    va_list ap;
+    va_start(ap, n);
+    PyObject *out = qs_vfill(((PyTypeObject *)cls)->tp_alloc((PyTypeObject *)cls, n), n, ap);
+    va_end(ap);
+    return out;
+}
+
+#define qs_d PyFloat_FromDouble
+
+/* a list (list != 0) or tuple of n floats */
+static inline PyObject *qs_seq_d(int list, const double *v, Py_ssize_t n)
+{
+    PyObject *out = list ? PyList_New(n) : PyTuple_New(n);
+    if (out == NULL) return NULL;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (f == NULL) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        if (list) PyList_SET_ITEM(out, i, f);
+        else PyTuple_SET_ITEM(out, i, f);
+    }
+    return out;
+}
+
+static inline PyObject *qs_tuple_d(const double *v, Py_ssize_t n) { return qs_seq_d(0, v, n); }
+static inline PyObject *qs_list_d(const double *v, Py_ssize_t n) { return qs_seq_d(1, v, n); }
+
+/* (a, b, c) */
+static inline PyObject *qs_f3(double a, double b, double c) { return qs_pack(3, qs_d(a), qs_d(b), qs_d(c)); }
 
 /* common/rotation.py quat_multiply(a, b): the Hamilton product, summed left to right as the Python does */
 static inline void qs_quat_multiply(const double *a, const double *b, double *out)

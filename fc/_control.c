@@ -52,20 +52,6 @@ static int any_nan(const double *v, int n)
     return 0;
 }
 
-/* tuple.__new__(cls, items): a namedtuple instance without its Python-level __new__ */
-static PyObject *make(PyObject *cls, PyObject *items)
-{
-    if (items == NULL) return NULL;
-    PyObject *args = PyTuple_Pack(1, items);
-    Py_DECREF(items);
-    if (args == NULL) return NULL;
-    PyObject *out = PyTuple_Type.tp_new((PyTypeObject *)cls, args, NULL);
-    Py_DECREF(args);
-    return out;
-}
-
-static PyObject *f3(double a, double b, double c) { return Py_BuildValue("(ddd)", a, b, c); }
-
 enum { SW_SIGN = 0, SW_SATURATION = 1, SW_TANH = 2 };
 
 typedef struct { double k1, k2, k3, rho, boundary; int kind; } Axis;
@@ -227,17 +213,10 @@ static PyObject *paper_update(PyObject *self, PyObject *const *args, Py_ssize_t 
         PyErr_SetString(PyExc_RuntimeError, "paper_update: set_type was not called");
         return NULL;
     }
-    PyObject *smc_f = make(SmcOutput, f3(out_f[0], out_f[1], out_f[2]));
-    PyObject *smc_r = make(SmcOutput, f3(out_r[0], out_r[1], out_r[2]));
-    if (smc_f == NULL || smc_r == NULL) {
-        Py_XDECREF(smc_f);
-        Py_XDECREF(smc_r);
-        return NULL;
-    }
-    PyObject *items = Py_BuildValue("(d(ddd)d(ddd)NN(dddd)(dddd)O(ddd))", thrust, tq[0], tq[1], tq[2], c1,
-                                    roll_acc, pitch_acc, yaw_acc, smc_f, smc_r, ef[0], ef[1], ef[2], ef[3],
-                                    er[0], er[1], er[2], er[3], limited ? Py_True : Py_False, roll, pitch, yaw);
-    return make(ControlOutput, items);
+    return qs_make(ControlOutput, 10, qs_d(thrust), qs_f3(tq[0], tq[1], tq[2]), qs_d(c1),
+                   qs_f3(roll_acc, pitch_acc, yaw_acc), qs_make(SmcOutput, 3, qs_d(out_f[0]), qs_d(out_f[1]), qs_d(out_f[2])),
+                   qs_make(SmcOutput, 3, qs_d(out_r[0]), qs_d(out_r[1]), qs_d(out_r[2])), qs_tuple_d(ef, 4), qs_tuple_d(er, 4),
+                   Py_NewRef(limited ? Py_True : Py_False), qs_f3(roll, pitch, yaw));
 }
 
 /* mix_thrust_priority(consts, thrust_n, torque_frd_nm) -> MixerOutput or None
@@ -311,7 +290,7 @@ static PyObject *mix_thrust_priority(PyObject *self, PyObject *const *args, Py_s
         PyErr_SetString(PyExc_RuntimeError, "mix_thrust_priority: set_type was not called");
         return NULL;
     }
-    return make(MixerOutput, Py_BuildValue("(Nddd)", controls, total, k_rp, k_y));
+    return qs_make(MixerOutput, 4, controls, qs_d(total), qs_d(k_rp), qs_d(k_y));
 }
 
 /* set_type(name, cls): the namedtuple type a result is made of ("ControlOutput", "SmcOutput", "MixerOutput") */
@@ -430,10 +409,9 @@ static PyObject *battery_step(PyObject *self, PyObject *const *args, Py_ssize_t 
     if (!qs_all_finite(all, 8)) Py_RETURN_NONE;
     PyObject *cells = PyLong_FromDouble(p[N_CELLS]); /* int(BAT1_N_CELLS) */
     if (cells == NULL) return NULL;
-    PyObject *state = make(BatteryState, Py_BuildValue("(ddddd" "lNd)", remaining, out_v, current, consumed, energy, level,
-                                                     cells, left_s));
-    if (state == NULL) return NULL;
-    return Py_BuildValue("(dddN)", consumed, energy, current, state);
+    PyObject *state = qs_make(BatteryState, 8, qs_d(remaining), qs_d(out_v), qs_d(current), qs_d(consumed), qs_d(energy),
+                              PyLong_FromLong(level), cells, qs_d(left_s));
+    return qs_pack(4, qs_d(consumed), qs_d(energy), qs_d(current), state);
 }
 
 static PyMethodDef methods[] = {

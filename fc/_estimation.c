@@ -44,7 +44,7 @@ static PyObject *quat_step(PyObject *self, PyObject *const *args, Py_ssize_t nar
     double n = 1.0 / sqrt(norm2);
     double out[4] = {nw * n, nx * n, ny * n, nz * n};
     if (!qs_all_finite(out, 4)) Py_RETURN_NONE;
-    return Py_BuildValue("(dddd)", out[0], out[1], out[2], out[3]);
+    return qs_tuple_d(out, 4);
 }
 
 /* propagate_ned(x, quat, accel_frd, dt, g) -> a_ned: R(q) f + g e3, then x (9: p, v, bias per NED axis)
@@ -71,7 +71,7 @@ static PyObject *propagate_ned(PyObject *self, PyObject *const *args, Py_ssize_t
     }
     if (!qs_all_finite(x, 9) || !qs_all_finite(a, 3)) Py_RETURN_NONE;
     if (qs_store(args[0], x, 9) < 0) return NULL;
-    return Py_BuildValue("(ddd)", a[0], a[1], a[2]);
+    return qs_tuple_d(a, 3);
 }
 
 /* observe(torque, torque_cmd, rate, accel, p, inertia_diag, motor_time_constant_s, gyro, dt, accel_walk,
@@ -128,11 +128,11 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         Py_RETURN_NONE;
     if (qs_store(args[0], tau, 3) < 0 || qs_store(args[2], rate, 3) < 0 || qs_store(args[3], acc, 3) < 0) return NULL;
     for (int i = 0; i < 3; i++) {
-        PyObject *row = Py_BuildValue("[dddd]", np_[i][0], np_[i][1], np_[i][2], np_[i][3]);
+        PyObject *row = qs_list_d(np_[i], 4);
         if (row == NULL) return NULL;
         PyList_SetItem(plist, i, row);
     }
-    return Py_BuildValue("(ddd)", rate[0], rate[1], rate[2]);
+    return qs_tuple_d(rate, 3);
 }
 
 /* The pose fusion's walks over the stored IMU steps: entries (time_us, quat, x, a_ned, dt, accel_frd) of the
@@ -163,29 +163,13 @@ static PyObject *entry(PyObject *history, Py_ssize_t j, int *ok)
     return e;
 }
 
-/* a tuple of n floats; NULL on a memory error */
-static PyObject *float_tuple(const double *v, int n)
-{
-    PyObject *t = PyTuple_New(n);
-    if (t == NULL) return NULL;
-    for (int i = 0; i < n; i++) {
-        PyObject *f = PyFloat_FromDouble(v[i]);
-        if (f == NULL) {
-            Py_DECREF(t);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(t, i, f);
-    }
-    return t;
-}
-
 /* history[first + k] = entries[k] with item `at` replaced by the tuple of floats values[k * width ...], for
  * k < count; -1 on an error */
 static int put_back(PyObject *history, Py_ssize_t first, PyObject **entries, Py_ssize_t count, int at,
                     const double *values, int width)
 {
     for (Py_ssize_t k = 0; k < count; k++) {
-        PyObject *value = float_tuple(values + k * width, width), *out = value ? PyTuple_New(6) : NULL;
+        PyObject *value = qs_tuple_d(values + k * width, width), *out = value ? PyTuple_New(6) : NULL;
         if (out == NULL) {
             Py_XDECREF(value);
             return -1;
@@ -248,7 +232,7 @@ static PyObject *rotate_attitudes(PyObject *self, PyObject *const *args, Py_ssiz
     if (body) multiply_normalize(q, dq, now);
     else multiply_normalize(dq, q, now);
     if (!qs_all_finite(now, 4)) goto none;
-    if (put_back(history, since, entries, count, 1, &fixed[0][0], 4) == 0) result = float_tuple(now, 4);
+    if (put_back(history, since, entries, count, 1, &fixed[0][0], 4) == 0) result = qs_tuple_d(now, 4);
     goto done;
 none:
     result = Py_NewRef(Py_None);
@@ -293,7 +277,7 @@ static PyObject *replay(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         for (int m = 0; m < 9; m++) states[k][m] = x[m];
     }
     if (put_back(history, (Py_ssize_t)i + 1, entries, count, 2, &states[0][0], 9) == 0)
-        result = Py_BuildValue("[ddddddddd]", x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8]);
+        result = qs_list_d(x, 9);
     goto done;
 none:
     result = Py_NewRef(Py_None);
@@ -374,8 +358,8 @@ static PyObject *pose_innovation(PyObject *self, PyObject *const *args, Py_ssize
     if (!qs_all_finite(vb, 3) || !qs_all_finite(xt, 9) || !isfinite(err[0]) || !isfinite(att)) goto none;
     PyObject *index = i >= 0 ? PyLong_FromSsize_t(i) : Py_NewRef(Py_None);
     if (index == NULL) goto done;
-    result = Py_BuildValue("(N(ddd)dddd(ddd)(ddd))", index, vb[0], vb[1], vb[2], ex, ey, ez, att, xt[0], xt[3], xt[6],
-                           xt[1], xt[4], xt[7]);
+    result = qs_pack(8, index, qs_tuple_d(vb, 3), qs_d(ex), qs_d(ey), qs_d(ez), qs_d(att), qs_f3(xt[0], xt[3], xt[6]),
+                     qs_f3(xt[1], xt[4], xt[7]));
     goto done;
 none:
     result = Py_NewRef(Py_None);
@@ -457,7 +441,7 @@ static PyObject *pose_correct(PyObject *self, PyObject *const *args, Py_ssize_t 
         if (!qs_all_finite(states[j], 9)) goto none;
     }
     for (Py_ssize_t j = 0; j < count; j++) { /* the stored attitude (item 1) and state (item 2) of each */
-        PyObject *quat = float_tuple(fixed[j], 4), *state = quat ? float_tuple(states[j], 9) : NULL;
+        PyObject *quat = qs_tuple_d(fixed[j], 4), *state = quat ? qs_tuple_d(states[j], 9) : NULL;
         PyObject *out = state ? PyTuple_New(6) : NULL;
         if (out == NULL) {
             Py_XDECREF(quat);
@@ -475,9 +459,9 @@ static PyObject *pose_correct(PyObject *self, PyObject *const *args, Py_ssize_t 
     }
     if (qs_store(args[3], nb, 3) < 0) goto done;
     if (count == 0) {
-        result = Py_BuildValue("(NO)", float_tuple(now, 4), Py_None);
+        result = qs_pack(2, qs_tuple_d(now, 4), Py_NewRef(Py_None));
     } else {
-        result = Py_BuildValue("(N[ddddddddd])", float_tuple(now, 4), x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8]);
+        result = qs_pack(2, qs_tuple_d(now, 4), qs_list_d(x, 9));
     }
     goto done;
 none:

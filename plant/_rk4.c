@@ -90,18 +90,6 @@ static int read_list(PyObject *list, double *out, Py_ssize_t n)
     return 0;
 }
 
-static PyObject *to_list(const double *v, Py_ssize_t n)
-{
-    PyObject *out = PyList_New(n);
-    if (out == NULL) return NULL;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *f = PyFloat_FromDouble(v[i]);
-        if (f == NULL) { Py_DECREF(out); return NULL; }
-        PyList_SET_ITEM(out, i, f);
-    }
-    return out;
-}
-
 #define MAX_ROTORS 16
 
 /* RigidBody.resting: on the floor, and its forces press it down (or just hold it) */
@@ -196,15 +184,15 @@ static PyObject *integrate(PyObject *self, PyObject *const *args, Py_ssize_t nar
         for (int n = 0; n < 13; n++) s[n] = o[n];
         mx = m0; my = m1; mz = m2;
     }
-    PyObject *state = to_list(s, 13);
+    PyObject *state = qs_list_d(s, 13);
     if (state == NULL) return NULL;
-    PyObject *speeds = to_list(w, nr);
+    PyObject *speeds = qs_list_d(w, nr);
     if (speeds == NULL) { Py_DECREF(state); return NULL; }
     double sf[3];  /* at the state reached, under the last step's inputs: Simulator.specific_force_frd's value */
     specific_force(s, thrust, fx, fy, fz, wnx, wny, wnz, drag, inv_m, g, sf);
     if (isnan(sf[0]) || isnan(sf[1]) || isnan(sf[2])) /* which NaN a sum keeps is the compiler's: the Python's */
-        return Py_BuildValue("(NNd(ddd)O)", state, speeds, thrust, mx, my, mz, Py_None);
-    return Py_BuildValue("(NNd(ddd)(ddd))", state, speeds, thrust, mx, my, mz, sf[0], sf[1], sf[2]);
+        return qs_pack(5, state, speeds, qs_d(thrust), qs_f3(mx, my, mz), Py_NewRef(Py_None));
+    return qs_pack(5, state, speeds, qs_d(thrust), qs_f3(mx, my, mz), qs_tuple_d(sf, 3));
 }
 
 /* rk4(state: list of 13 floats, dt, cx, cy, cz, ct, cd, mx0, my0, mz0, j0..j8, i0..i8) -> list */
@@ -233,7 +221,7 @@ static PyObject *rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     for (int n = 0; n < 9; n++) { k.j[n] = c[9 + n]; k.i[n] = c[18 + n]; }
     double o[13];
     rk4_core(&k, s, dt, o);
-    return to_list(o, 13);
+    return qs_list_d(o, 13);
 }
 
 /* accel(state, cx, cy, cz, ct, cd) -> (an, ae, ad): the translational part of the derivative */
@@ -254,7 +242,7 @@ static PyObject *accel(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     }
     double a[3];
     translational(c[0], c[1], c[2], c[3], c[4], s[3], s[4], s[5], s[6], s[7], s[8], s[9], a);
-    return Py_BuildValue("(ddd)", a[0], a[1], a[2]);
+    return qs_tuple_d(a, 3);
 }
 
 /* rotors(speeds, commands, decay_up, decay_down, kf, arm_x, arm_y, arm_z)
@@ -297,7 +285,7 @@ static PyObject *rotors(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         my += ay * f;
         mz += az * f;
     }
-    return Py_BuildValue("(N(d(ddd)))", speeds, thrust, mx, my, mz);
+    return qs_pack(2, speeds, qs_pack(2, qs_d(thrust), qs_f3(mx, my, mz)));
 }
 
 static PyMethodDef methods[] = {

@@ -68,7 +68,7 @@ static PyObject *imu_measure(PyObject *self, PyObject *const *args, Py_ssize_t n
         if (!isfinite(ab[i]) || !isfinite(gb[i]) || !isfinite(acc[i]) || !isfinite(gyr[i])) Py_RETURN_NONE;
     }
     if (qs_store(abias, ab, 3) < 0 || qs_store(gbias, gb, 3) < 0) return NULL;
-    return Py_BuildValue("(n(ddd)(ddd))", pos + need, acc[0], acc[1], acc[2], gyr[0], gyr[1], gyr[2]);
+    return qs_pack(3, PyLong_FromSsize_t(pos + need), qs_tuple_d(acc, 3), qs_tuple_d(gyr, 3));
 }
 
 /* odometry_measure(normals, pos, state, position_std, position_q, attitude_std, velocity_std, rate_std)
@@ -107,8 +107,7 @@ static PyObject *odometry_measure(PyObject *self, PyObject *const *args, Py_ssiz
     for (int i = 0; i < 3; i++) v[i] = v[i] + sv * n[6 + i];
     for (int i = 0; i < 3; i++) w[i] = s[10 + i] + sr * n[9 + i];
     if (!qs_all_finite(p, 3) || !qs_all_finite(q, 4) || !qs_all_finite(v, 3) || !qs_all_finite(w, 3)) Py_RETURN_NONE;
-    return Py_BuildValue("(n(ddd)(dddd)(ddd)(ddd))", pos + 12, p[0], p[1], p[2], q[0], q[1], q[2], q[3], v[0], v[1], v[2],
-                         w[0], w[1], w[2]);
+    return qs_pack(5, PyLong_FromSsize_t(pos + 12), qs_tuple_d(p, 3), qs_tuple_d(q, 4), qs_tuple_d(v, 3), qs_tuple_d(w, 3));
 }
 
 static PyMethodDef methods[] = {
