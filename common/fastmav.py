@@ -207,6 +207,11 @@ class FastPacker:
     def frame(self, name: str, payload: bytes) -> bytes:
         """A message `name` whose payload is already packed (full length, wire order), framed as pack frames it."""
         mid, spec = _BY_NAME.get(name) or _named(name)
+        if self.use_c:  # _frame's first choice, without its call (a few of these a frame)
+            frame = _framing.frame_v2(payload, self.seq, self.system, self.component, mid, spec.crc_extra)
+            if frame is not None:
+                self.seq = (self.seq + 1) & 0xFF
+                return frame
         return self._frame(mid, spec, payload)
 
     def _frame(self, mid: int, spec: _Spec, payload: bytes) -> bytes:

@@ -37,6 +37,7 @@ log = logging.getLogger("quadsitl.fc")
 
 SOURCES = ("gps", "baro", "mag")
 PARAM = {"gps": "SENS_EN_GPSSIM", "baro": "SENS_EN_BAROSIM", "mag": "SENS_EN_MAGSIM"}
+PARAM_GPS, PARAM_BARO, PARAM_MAG = (PARAM[s] for s in SOURCES)
 LABEL = {"gps": "GPS", "baro": "Baro", "mag": "Mag"}
 OFF, ON, AUTO = 0, 1, 2
 DETECT_S = 1.0  # auto: a sensor the plant has not sent this long after its first ground truth is simulated
@@ -77,6 +78,8 @@ class SimulatedSensors:
         self.first_truth_us = -1
         self._decided = False
         self._hinted = False
+        self._switches = 0  # starts and stops so far
+        self._switched_on: tuple | None = None  # what _decide's switch last ran with
 
     def mode(self, source: str) -> int:
         return int(self._pv[PARAM[source]])
@@ -134,12 +137,17 @@ class SimulatedSensors:
         return out
 
     def _decide(self, clock_us: int) -> None:
-        for source in SOURCES:
-            mode = self.mode(source)
-            if mode == ON and not self.active[source]:
-                self._start(source, f"{LABEL[source]} simulated from ground truth ({PARAM[source]})")
-            elif mode == OFF and self.active[source]:
-                self._stop(source, f"{LABEL[source]}: simulation off ({PARAM[source]}=0)")
+        pv = self._pv
+        # what the switch below reads: the three parameters and (by its count of starts and stops) `active`; once
+        # it has run with them, running it again with the same changes nothing (every frame asks)
+        if (pv[PARAM_GPS], pv[PARAM_BARO], pv[PARAM_MAG], self._switches) != self._switched_on:
+            for source in SOURCES:
+                mode = self.mode(source)
+                if mode == ON and not self.active[source]:
+                    self._start(source, f"{LABEL[source]} simulated from ground truth ({PARAM[source]})")
+                elif mode == OFF and self.active[source]:
+                    self._stop(source, f"{LABEL[source]}: simulation off ({PARAM[source]}=0)")
+            self._switched_on = (pv[PARAM_GPS], pv[PARAM_BARO], pv[PARAM_MAG], self._switches)
         if self._decided or clock_us - self.first_truth_us < DETECT_S * 1e6:
             return
         self._decided = True
@@ -159,11 +167,13 @@ class SimulatedSensors:
 
     def _start(self, source: str, text: str) -> None:
         """Say it (STATUSTEXT; the fc's log has every text it says) and start from a fresh model."""
+        self._switches += 1
         self.active[source] = True
         self._models.pop(source, None)
         self.say(mavlink.MAV_SEVERITY_INFO, text)
 
     def _stop(self, source: str, text: str) -> None:
+        self._switches += 1
         self.active[source] = False
         self._models.pop(source, None)
         self.say(mavlink.MAV_SEVERITY_INFO, text)

@@ -92,6 +92,33 @@ def _sim(param: str, mode: int, said: list, seed: int = 1) -> tuple:
     return sim, _Truth()
 
 
+def test_a_parameter_switched_mid_flight_starts_and_stops_the_simulation_every_time():
+    """Each frame asks the parameters; a switch to 1 starts the sensor, to 0 stops it, back to 1 starts it again
+    (each said once), and one stopped by the plant's own reading in mode 1 starts again on the next frame."""
+    said = []
+    sim, truth = _sim("SENS_EN_BAROSIM", 0, said)
+
+    def frames(n: int, start: int) -> None:
+        for k in range(start, start + n):
+            truth.time_usec = k * 4000
+            sim.step(k * 4000, truth)
+
+    frames(10, 0)
+    assert not sim.active["baro"] and said == []
+    for mode, active, n_said in ((1, True, 1), (1, True, 1), (0, False, 2), (1, True, 3), (2, True, 3), (0, False, 4)):
+        sim.params.set("SENS_EN_BAROSIM", mode)
+        frames(5, 10 + len(said) * 5)
+        assert sim.active["baro"] is active and len(said) == n_said, (mode, said)
+    sim.params.set("SENS_EN_BAROSIM", 1)
+    frames(1, 100)
+    assert sim.active["baro"]
+    sim.plant_reading("baro")  # stops it (the plant's own) ...
+    assert not sim.active["baro"] and said[-1][1] == "Baro: the plant's own now, simulation off"
+    frames(1, 101)  # ... and mode 1 (always) starts it again on the next frame, as before
+    assert sim.active["baro"] and said[-1][1] == "Baro simulated from ground truth (SENS_EN_BAROSIM)"
+    assert sim.active["gps"] is False and sim.active["mag"] is False
+
+
 def test_a_plant_that_flags_a_sensor_but_sends_zeros_has_none():
     """Flag bits set, fields zero: not a reading (so it does not count as the plant's own either)."""
     from quadsitl.common.mav import codec
