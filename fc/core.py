@@ -35,6 +35,8 @@ from quadsitl.fc.simsensors import SimulatedSensorsConfig
 from quadsitl.fc.smc import SmcOutput
 from quadsitl.common.vehicle import GRAVITY_M_S2, Vehicle, VehicleScale, load_vehicle
 
+_new = tuple.__new__  # _new(T, (...)): NamedTuple T without its Python-level __new__ (every field given, defaults too)
+
 log = logging.getLogger("quadsitl.fc")
 NAN_SMC = SmcOutput(math.nan, math.nan, math.nan)  # the internals of a controller that has no sliding surface
 NAN4 = (math.nan,) * 4
@@ -263,7 +265,7 @@ class FlightComputer:
         self._drain = (t_us, controls, sp.armed)
         if not drain_later:
             self.finish_tick()
-        return TickResult(controls, sp.armed, sp, ctrl, est, nav)
+        return _new(TickResult, (controls, sp.armed, sp, ctrl, est, nav))
 
     def finish_tick(self) -> None:
         """The battery's drain at the last tick's controls (see step); its level, if changed, to the commander."""

@@ -83,6 +83,8 @@ from quadsitl.common.native import optional_extension, wanted
 from quadsitl.common.vehicle import GRAVITY_M_S2
 from quadsitl.fc.rate_filter import RateFilter
 
+_new = tuple.__new__  # _new(T, (...)): NamedTuple T without its Python-level __new__ (every field given, defaults too)
+
 _estimation = optional_extension("quadsitl.fc._estimation")  # on_imu's arithmetic and the pose fusion's walks in C (fc/_estimation.c)
 
 HISTORY_S = 0.5
@@ -767,11 +769,5 @@ class Estimator:
 
     def estimate(self) -> Estimate:
         x = self.x
-        return Estimate(
-            self.time_us,
-            (x[0], x[3], x[6]),
-            (x[1], x[4], x[7]),
-            self.quat,
-            self.rates,
-            self.have_position and self.have_attitude,
-        )
+        return _new(Estimate, (self.time_us, (x[0], x[3], x[6]), (x[1], x[4], x[7]), self.quat, self.rates,
+                               self.have_position and self.have_attitude))

@@ -20,6 +20,8 @@ from quadsitl.fc.land_detector import LANDED_HEIGHT_M, LandDetector, still
 from quadsitl.fc.moves import Path, smooth_rest_to_rest
 from quadsitl.fc.trajectory import Cubic, Reference, Segment, hold, rest_to_rest
 
+_new = tuple.__new__  # _new(T, (...)): NamedTuple T without its Python-level __new__ (every field given, defaults too)
+
 
 @dataclass(frozen=True)
 class TrajectoryConfig:
@@ -157,7 +159,7 @@ class ScenarioFlight:
             ref = hold(self._last_ref.pos)
         self._last_ref = ref
         armed = self.phase not in ("preflight", "landed")
-        return Setpoint(self.phase, armed, ref, self.yaw, t - self.trajectory_start_s)
+        return _new(Setpoint, (self.phase, armed, ref, self.yaw, t - self.trajectory_start_s, None, 0.0))
 
     def _begin_landing(self, t: float) -> None:
         here = self._last_ref.pos

@@ -25,8 +25,12 @@ class Reference(NamedTuple):
     snap: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
+_new = tuple.__new__  # _new(T, (...)): NamedTuple T without its Python-level __new__ (every field given, defaults too)
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
 def hold(p: tuple[float, float, float]) -> Reference:
-    return Reference(p, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    return _new(Reference, (p, _ZERO3, _ZERO3, _ZERO3, _ZERO3))
 
 
 @dataclass(frozen=True)
@@ -77,12 +81,13 @@ class Segment:
         r, v, a, j = self.profile.at(t - self.t0_s)
         d = self.delta
         s = self.start
-        return Reference(
+        return _new(Reference, (
             (s[0] + d[0] * r, s[1] + d[1] * r, s[2] + d[2] * r),
             (d[0] * v, d[1] * v, d[2] * v),
             (d[0] * a, d[1] * a, d[2] * a),
             (d[0] * j, d[1] * j, d[2] * j),
-        )
+            _ZERO3,
+        ))
 
 
 def rest_to_rest(start: tuple[float, float, float], end: tuple[float, float, float], duration_s: float, t0_s: float) -> Segment:

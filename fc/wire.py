@@ -40,6 +40,8 @@ from quadsitl.fc.estimator import BaroReading, Estimate, GpsReading, ImuReading,
 from quadsitl.fc.health import within
 from quadsitl.fc.simsensors import SOURCES as SIM_SOURCES, SimulatedSensors
 
+_new = tuple.__new__  # _new(T, (...)): NamedTuple T without its Python-level __new__ (every field given, defaults too)
+
 ACCEL_GYRO_BITS = 0b111111
 MAG_BITS = 0b111000000
 BARO_ALT_BIT = 1 << 11
@@ -244,24 +246,24 @@ class SimDecoder:
         t = msg.time_usec
         self.last_sensor = msg  # for HIGHRES_IMU
         if bits & ACCEL_GYRO_BITS == ACCEL_GYRO_BITS:
-            self._feed("imu", ImuReading(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro)))
+            self._feed("imu", _new(ImuReading, (t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro))))
         if bits & BARO_ALT_BIT:
             if msg.pressure_alt == 0.0 and msg.abs_pressure == 0.0:
                 self.empty_fields += 1  # flagged, but zero: a plant without a barometer
             else:
-                self.deferred.append((self._baro, BaroReading(t, msg.pressure_alt)))
+                self.deferred.append((self._baro, _new(BaroReading, (t, msg.pressure_alt))))
         if bits & MAG_BITS == MAG_BITS:
             if msg.xmag == 0.0 and msg.ymag == 0.0 and msg.zmag == 0.0:
                 self.empty_fields += 1
             else:
-                self.deferred.append((self._mag, MagReading(t, (msg.xmag, msg.ymag, msg.zmag))))
+                self.deferred.append((self._mag, _new(MagReading, (t, (msg.xmag, msg.ymag, msg.zmag)))))
 
     def _pose(self, msg) -> None:
         msg = msg.decode() if isinstance(msg, Lazy) else msg
         if msg.frame_id not in POSE_FRAMES or msg.child_frame_id not in VELOCITY_FRAMES or not is_rotation(msg.q):
             self._refuse("odometry_frame", (msg.frame_id, msg.child_frame_id))  # not NED/FRD, or not a rotation
             return
-        self._feed("pose", PoseReading(msg.time_usec, (msg.x, msg.y, msg.z), tuple(msg.q), (msg.vx, msg.vy, msg.vz)))
+        self._feed("pose", _new(PoseReading, (msg.time_usec, (msg.x, msg.y, msg.z), tuple(msg.q), (msg.vx, msg.vy, msg.vz))))
 
     def _gps(self, msg) -> None:
         if self.sim.ignores("gps"):

@@ -24,6 +24,8 @@ import numpy as np
 from quadsitl.common.config import ConfigError, spec
 from quadsitl.common.geodesy import Home
 from quadsitl.common.native import optional_extension, wanted
+
+_new = tuple.__new__  # _new(T, (...)): NamedTuple T without its Python-level __new__ (every field given, defaults too)
 from quadsitl.common.rotation import quat_from_rotation_vector, quat_multiply, quat_normalize, rotate_ned_to_body
 from quadsitl.plant.failures import SensorFailure
 
@@ -369,7 +371,7 @@ class Baro(Sensor):
         alt = self.home_alt_m - truth.state[2]
         p = quantize(isa_pressure_hpa(alt) + self.bias[0] + c.noise_std_hpa * self.normals.next(), c.quantization_hpa)
         temperature = ISA_T0_K - ISA_LAPSE_K_M * alt - 273.15
-        return BaroSample(time_us, p, isa_altitude_m(p), round(temperature, 2))
+        return _new(BaroSample, (time_us, p, isa_altitude_m(p), round(temperature, 2)))
 
     def garbage(self, time_us: int, rng: np.random.Generator) -> BaroSample:
         return BaroSample(time_us, float(rng.uniform(2000.0, 1e5)), huge(rng, 1e4, 1e6, 1)[0], float(rng.uniform(-200.0, 500.0)))
@@ -392,7 +394,7 @@ class Mag(Sensor):
         sd, q = c.noise_std_gauss, c.quantization_gauss
         x = quantize(b[0] + bias[0] + sd * n(), q)  # x, y, z in turn: the draws' order
         y = quantize(b[1] + bias[1] + sd * n(), q)
-        return MagSample(time_us, (x, y, quantize(b[2] + bias[2] + sd * n(), q)))
+        return _new(MagSample, (time_us, (x, y, quantize(b[2] + bias[2] + sd * n(), q))))
 
     def garbage(self, time_us: int, rng: np.random.Generator) -> MagSample:
         return MagSample(time_us, huge(rng, 5.0, 500.0, 3))  # the earth's field is under 0.7 gauss

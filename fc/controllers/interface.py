@@ -29,6 +29,8 @@ from quadsitl.fc.controller import ControlOutput
 from quadsitl.fc.estimator import Estimate
 from quadsitl.fc.trajectory import Reference
 
+_new = tuple.__new__  # _new(T, (...)): NamedTuple T without its Python-level __new__ (every field given, defaults too)
+
 
 class FlatReference(NamedTuple):
     """The reference as flat outputs: NED position through snap, yaw and its rate."""
@@ -43,7 +45,7 @@ class FlatReference(NamedTuple):
 
     @classmethod
     def of(cls, ref: Reference, yaw_rad: float, yaw_rate_rad_s: float = 0.0) -> "FlatReference":
-        return cls(ref.pos, ref.vel, ref.acc, ref.jerk, ref.snap, yaw_rad, yaw_rate_rad_s)
+        return _new(cls, (ref.pos, ref.vel, ref.acc, ref.jerk, ref.snap, yaw_rad, yaw_rate_rad_s))
 
     @property
     def reference(self) -> Reference:
