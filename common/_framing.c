@@ -83,17 +83,107 @@ static int append_steal(PyObject *list, PyObject *item)
     return r;
 }
 
-/* split(data, stream, crc_extras) -> (items, stop)
- * items, in order: (0, start, end) junk; (1, msgid) a well-formed frame of an id crc_extras lacks;
- * (2, msgid, payload, start, end) a frame whose CRC checks. stop: where the scan ended (stream mode: the
- * start of a frame still arriving). FastParser.parse's loop, the same decisions in the same order. */
+static PyObject *S_unpack_from, *S_spec, *S_payload, *S_time_usec;
+
+/* a checked frame's payload as FastParser._decode reads it, by the reader's entry for its id in `decoders`:
+ * (0, tuple_type, unpacker, size, plan) a fast type: spec.unpack's named tuple (the payload zero-padded to size,
+ *     MAVLink 2 trims trailing zeros; plan None: the fields as unpacked, else per field (start, count): count 1
+ *     the value, more a tuple of them, as spec.build slices it);
+ * (1, Lazy, spec) a lazy type: Lazy(spec, payload) as its __init__ makes it (time_usec: the first 8 bytes, little
+ *     endian, zero-padded);
+ * (2, skipped) a skipped type: that object. NULL with an exception set on an error. */
+static PyObject *decode(PyObject *how, const unsigned char *pl, Py_ssize_t mlen)
+{
+    if (!PyTuple_CheckExact(how) || PyTuple_GET_SIZE(how) < 2) {
+        PyErr_SetString(PyExc_TypeError, "split: a decoder is a tuple (kind, ...)");
+        return NULL;
+    }
+    long kind = PyLong_AsLong(PyTuple_GET_ITEM(how, 0));
+    if (kind == -1 && PyErr_Occurred()) return NULL;
+    if (kind == 2) return Py_NewRef(PyTuple_GET_ITEM(how, 1));
+    if (kind == 1 && PyTuple_GET_SIZE(how) == 3 && PyType_Check(PyTuple_GET_ITEM(how, 1))) {
+        PyTypeObject *lazy = (PyTypeObject *)PyTuple_GET_ITEM(how, 1);
+        unsigned long long t = 0;
+        for (Py_ssize_t i = 0; i < 8 && i < mlen; i++) t |= (unsigned long long)pl[i] << (8 * i);
+        PyObject *obj = lazy->tp_alloc(lazy, 0);
+        PyObject *payload = obj ? PyBytes_FromStringAndSize((const char *)pl, mlen) : NULL;
+        PyObject *time = payload ? PyLong_FromUnsignedLongLong(t) : NULL;
+        int bad = time == NULL || PyObject_SetAttr(obj, S_spec, PyTuple_GET_ITEM(how, 2)) < 0
+                  || PyObject_SetAttr(obj, S_payload, payload) < 0 || PyObject_SetAttr(obj, S_time_usec, time) < 0;
+        Py_XDECREF(payload);
+        Py_XDECREF(time);
+        if (bad) {
+            Py_XDECREF(obj);
+            return NULL;
+        }
+        return obj;
+    }
+    if (kind != 0 || PyTuple_GET_SIZE(how) != 5 || !PyType_Check(PyTuple_GET_ITEM(how, 1))) {
+        PyErr_SetString(PyExc_TypeError, "split: a decoder is (0, tuple_type, unpacker, size, plan), (1, Lazy, spec) "
+                                         "or (2, skipped)");
+        return NULL;
+    }
+    PyTypeObject *type = (PyTypeObject *)PyTuple_GET_ITEM(how, 1);
+    PyObject *plan = PyTuple_GET_ITEM(how, 4);
+    Py_ssize_t size = PyLong_AsSsize_t(PyTuple_GET_ITEM(how, 3));
+    if (size == -1 && PyErr_Occurred()) return NULL;
+    if (!PyType_IsSubtype(type, &PyTuple_Type) || size < 0 || (plan != Py_None && !PyTuple_CheckExact(plan))) {
+        PyErr_SetString(PyExc_TypeError, "split: a fast decoder's type, size or plan is not one");
+        return NULL;
+    }
+    Py_ssize_t n = mlen < size ? size : mlen;
+    PyObject *buf = PyBytes_FromStringAndSize(NULL, n);
+    if (buf == NULL) return NULL;
+    memcpy(PyBytes_AS_STRING(buf), pl, (size_t)mlen);
+    memset(PyBytes_AS_STRING(buf) + mlen, 0, (size_t)(n - mlen));
+    PyObject *flat = PyObject_CallMethodOneArg(PyTuple_GET_ITEM(how, 2), S_unpack_from, buf);
+    Py_DECREF(buf);
+    if (flat == NULL) return NULL;
+    if (!PyTuple_CheckExact(flat)) {
+        Py_DECREF(flat);
+        PyErr_SetString(PyExc_TypeError, "split: unpack_from gave no tuple");
+        return NULL;
+    }
+    Py_ssize_t fields = plan == Py_None ? PyTuple_GET_SIZE(flat) : PyTuple_GET_SIZE(plan);
+    PyObject *out = type->tp_alloc(type, fields);
+    for (Py_ssize_t i = 0; out != NULL && i < fields; i++) {
+        PyObject *item = NULL;
+        if (plan == Py_None) {
+            item = Py_NewRef(PyTuple_GET_ITEM(flat, i));
+        } else {
+            PyObject *f = PyTuple_GET_ITEM(plan, i);
+            Py_ssize_t start = -1, count = -1;
+            if (PyTuple_CheckExact(f) && PyTuple_GET_SIZE(f) == 2) {
+                start = PyLong_AsSsize_t(PyTuple_GET_ITEM(f, 0));
+                count = PyLong_AsSsize_t(PyTuple_GET_ITEM(f, 1));
+            }
+            if (PyErr_Occurred() || start < 0 || count < 1 || start > PyTuple_GET_SIZE(flat) - count) {
+                if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "split: a plan entry outside the unpacked fields");
+            } else {
+                item = count == 1 ? Py_NewRef(PyTuple_GET_ITEM(flat, start)) : PyTuple_GetSlice(flat, start, start + count);
+            }
+        }
+        if (item == NULL) Py_CLEAR(out); /* releases the items already in it */
+        else PyTuple_SET_ITEM(out, i, item);
+    }
+    Py_DECREF(flat);
+    return out;
+}
+
+/* split(data, stream, crc_extras, decoders) -> (items, stop, raw)
+ * items, in order: (0, start, end) junk; (1, msgid) a well-formed frame of an id crc_extras lacks; a frame whose
+ * CRC checks, as `decode` reads it when `decoders` has its id, else (2, msgid, payload, start, end). stop: where
+ * the scan ended (stream mode: the start of a frame still arriving); raw: how many items are those plain tuples
+ * (FastParser.parse reads them). FastParser.parse's loop, the same decisions in the same order. */
 static PyObject *split(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
-    if (nargs != 3 || !PyBytes_CheckExact(args[0]) || !PyDict_CheckExact(args[2])) {
-        PyErr_SetString(PyExc_TypeError, "split(data: bytes, stream: bool, crc_extras: dict)");
+    if (nargs != 4 || !PyBytes_CheckExact(args[0]) || !PyDict_CheckExact(args[2]) || !PyDict_CheckExact(args[3])) {
+        PyErr_SetString(PyExc_TypeError, "split(data: bytes, stream: bool, crc_extras: dict, decoders: dict)");
         return NULL;
     }
+    PyObject *decoders = args[3];
+    Py_ssize_t raw = 0;
     const unsigned char *d = (const unsigned char *)PyBytes_AS_STRING(args[0]);
     const Py_ssize_t n = PyBytes_GET_SIZE(args[0]);
     const int stream = PyObject_IsTrue(args[1]);
@@ -106,6 +196,7 @@ static PyObject *split(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 #define JUNK_UNTIL(P) do { \
         if (junk >= 0) { \
             if (append_steal(items, qs_pack(3, PyLong_FromLong(0), PyLong_FromSsize_t(junk), PyLong_FromSsize_t(P))) < 0) goto fail; \
+            raw++; \
             junk = -1; \
         } \
     } while (0)
@@ -146,6 +237,7 @@ static PyObject *split(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             if (end == n || d[end] == STX_V1 || d[end] == STX_V2) {
                 JUNK_UNTIL(pos);
                 if (append_steal(items, qs_pack(2, PyLong_FromLong(1), PyLong_FromLong(mid))) < 0) goto fail;
+                raw++;
                 pos = end;
             } else {
                 JUNK_HERE();
@@ -162,16 +254,29 @@ static PyObject *split(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             continue;
         }
         JUNK_UNTIL(pos);
-        if (append_steal(items, qs_pack(5, PyLong_FromLong(2), PyLong_FromLong(mid),
-                                        PyBytes_FromStringAndSize((const char *)(d + pos + head), mlen),
-                                        PyLong_FromSsize_t(pos), PyLong_FromSsize_t(end))) < 0)
-            goto fail;
+        key = PyLong_FromLong(mid);
+        if (key == NULL) goto fail;
+        PyObject *how = PyDict_GetItemWithError(decoders, key);
+        Py_XINCREF(how); /* held: a decoder's call (the unpacker's) may run code that changes the dict */
+        Py_DECREF(key);
+        if (how == NULL && PyErr_Occurred()) goto fail;
+        if (how != NULL) {
+            int rc = append_steal(items, decode(how, d + pos + head, mlen));
+            Py_DECREF(how);
+            if (rc < 0) goto fail;
+        } else {
+            if (append_steal(items, qs_pack(5, PyLong_FromLong(2), PyLong_FromLong(mid),
+                                            PyBytes_FromStringAndSize((const char *)(d + pos + head), mlen),
+                                            PyLong_FromSsize_t(pos), PyLong_FromSsize_t(end))) < 0)
+                goto fail;
+            raw++;
+        }
         pos = end;
     }
     JUNK_UNTIL(pos);
 #undef JUNK_HERE
 #undef JUNK_UNTIL
-    return qs_pack(2, items, PyLong_FromSsize_t(pos));
+    return qs_pack(3, items, PyLong_FromSsize_t(pos), PyLong_FromSsize_t(raw));
 fail:
     Py_DECREF(items);
     return NULL;
@@ -181,7 +286,7 @@ static PyMethodDef methods[] = {
     {"frame_v2", (PyCFunction)(void (*)(void))frame_v2, METH_FASTCALL,
      "A MAVLink 2 frame of a packed payload (trailing zeros trimmed), or None for a field out of range."},
     {"split", (PyCFunction)(void (*)(void))split, METH_FASTCALL,
-     "A datagram's frames, unknown ids and junk, in order, and where the scan stopped."},
+     "A datagram's frames (decoded where the reader says how), unknown ids and junk, in order; where the scan stopped; how many items are plain tuples."},
     {NULL, NULL, 0, NULL},
 };
 
@@ -190,5 +295,10 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_framing", "MAVLink 
 PyMODINIT_FUNC PyInit__framing(void)
 {
     crc_table_init();
+    S_unpack_from = PyUnicode_InternFromString("unpack_from");
+    S_spec = PyUnicode_InternFromString("spec");
+    S_payload = PyUnicode_InternFromString("payload");
+    S_time_usec = PyUnicode_InternFromString("time_usec");
+    if (S_unpack_from == NULL || S_spec == NULL || S_payload == NULL || S_time_usec == NULL) return NULL;
     return PyModule_Create(&module);
 }

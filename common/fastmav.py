@@ -79,7 +79,7 @@ SKIPPED = Skipped()
 class Lazy:
     """A checked packet whose payload is unpacked only when asked (`decode()`): for messages the
     reader needs later or rarely. `time_usec` is read at once (it is the first wire field of the
-    types made lazy here)."""
+    types made lazy here). common/_framing.c makes one as __init__ does (its three slots set)."""
 
     __slots__ = ("spec", "payload", "time_usec")
     _TIME = struct.Struct("<Q")
@@ -246,6 +246,25 @@ class FastParser:
         self._slow = mavlink.MAVLink(None)
         self._slow.robust_parsing = True
         self.use_c = wanted(_framing) and (use_c is None or use_c)
+        self._decoders = self._c_decoders() if self.use_c else {}
+
+    def _c_decoders(self) -> dict:
+        """What common/_framing.c's split decodes itself, by message id, as `_decode` would (see decode there):
+        the fast types but those with a char field (their text is the Python's to decode), the lazy and the
+        skipped ones; any other id comes back as a plain tuple for `_decode`."""
+        out: dict = {mid: (2, SKIPPED) for mid in self.skip}
+        for mid in self.lazy:
+            out[mid] = (1, Lazy, _SPECS.get(mid) or _spec(mid))
+        for mid in self.fast:
+            spec = _SPECS.get(mid) or _spec(mid)
+            if spec is None:
+                out.pop(mid, None)
+            elif not any(is_char for _, _, is_char in spec.plan):
+                plan = tuple((start, count) for start, count, _ in spec.plan) if spec.has_arrays else None
+                out[mid] = (0, spec.tuple_type, spec.unpacker, spec.size, plan)
+            else:
+                out.pop(mid, None)  # a lazy or skipped entry must not win over fast (_decode's order)
+        return out
 
     def parse(self, data: bytes) -> list:
         """Messages of a datagram (or the next stream chunk), with junk and bad frames as BadData."""
@@ -254,22 +273,18 @@ class FastParser:
             self._tail = b""
         if not self.use_c or type(data) is not bytes:  # a bytearray keeps its type in what the Python returns
             return self._parse_python(data)
-        items, pos = _framing.split(data, self.stream, _CRC_EXTRAS)
-        out: list = []
-        decode, fast = self._decode, self.fast
-        for item in items:
-            code = item[0]
-            if code == 2:  # (2, msgid, payload, start, end): its CRC checked
-                mid = item[1]
-                spec = _SPECS.get(mid) if mid in fast else None
-                if spec is not None:  # _decode's first choice, without its call
-                    out.append(spec.unpack(item[2]))
-                else:
-                    out.append(decode(mid, item[2], data, item[3], item[4]))
-            elif code == 0:  # (0, start, end)
-                out.append(BadData(data[item[1]:item[2]], "junk"))
-            else:  # (1, msgid)
-                out.append(Unknown(item[1]))
+        out, pos, raw = _framing.split(data, self.stream, _CRC_EXTRAS, self._decoders)
+        if raw:  # junk, unknown ids and the types the C leaves to _decode: (code, ...) tuples
+            decode = self._decode
+            for k, item in enumerate(out):
+                if type(item) is tuple:
+                    code = item[0]
+                    if code == 2:  # (2, msgid, payload, start, end): its CRC checked
+                        out[k] = decode(item[1], item[2], data, item[3], item[4])
+                    elif code == 0:  # (0, start, end)
+                        out[k] = BadData(data[item[1]:item[2]], "junk")
+                    else:  # (1, msgid)
+                        out[k] = Unknown(item[1])
         return self._rest(data, pos, out) if pos < len(data) else out
 
     def _decode(self, mid: int, payload: bytes, data: bytes, pos: int, end: int):

@@ -102,9 +102,9 @@ def described(msgs):
         elif isinstance(m, Unknown):
             out.append(("UNKNOWN", m.msgid))
         elif hasattr(m, "_asdict"):
-            out.append((m.get_type(), tuple(m)))
+            out.append((type(m), m.get_type(), tuple(m), [type(v) for v in m]))
         elif hasattr(m, "decode"):  # Lazy
-            out.append((m.get_type(), m.time_usec, tuple(m.decode())))
+            out.append((type(m), m.get_type(), m.spec, m.payload, m.time_usec, tuple(m.decode())))
         elif hasattr(m, "get_msgbuf"):
             out.append((m.get_type(), bytes(m.get_msgbuf())))
         else:
@@ -124,10 +124,18 @@ def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
     m1.WIRE_PROTOCOL_VERSION = "1.0"
     parts = list(frames.values()) + [m1.heartbeat_encode(6, 8, 0, 0, 4).pack(m1, force_mavlink1=True),
                                      bytes([0xFD, 2, 0, 0, 0, 1, 1]) + (40000).to_bytes(3, "little") + b"\x01\x02\x00\x00",
-                                     b"\xfd", b"\xfe", b"\xfd\xff", b"\xfd\x05\x00\x00\x00\x01"]
-    kinds = dict(fast=["HIL_SENSOR"], lazy=["HIL_ACTUATOR_CONTROLS"], skip=["DEBUG_VECT"])
+                                     b"\xfd", b"\xfe", b"\xfd\xff", b"\xfd\x05\x00\x00\x00\x01",
+                                     FastPacker(1, 1).pack("HIL_STATE_QUATERNION", 5, [0.0] * 4, *[0.0] * 3, *[0] * 11),  # time from 1 byte
+                                     codec(1, 51).hil_state_quaternion_encode(2**63 + 2**56 + 3, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3,
+                                                                             1, 2, 3, 4, 5, 6, 0, 0, 7, 8, 9).pack(codec(1, 51)),
+                                     FastPacker(1, 1).pack("HIL_SENSOR", 3, *[0.0] * 13, 0, 0)]  # trimmed to one byte
+    # the C decodes fast types (HIL_ACTUATOR_CONTROLS with its array), lazy and skipped ones itself; a fast type with
+    # a char field (DEBUG_VECT's name) and every other one it hands back to the Python's _decode
+    configs = [dict(fast=["HIL_SENSOR"], lazy=["HIL_ACTUATOR_CONTROLS"], skip=["DEBUG_VECT"]),
+               dict(fast=["HIL_ACTUATOR_CONTROLS", "DEBUG_VECT", "HIL_SENSOR"], lazy=["HIL_STATE_QUATERNION", "HIL_SENSOR"],
+                    skip=["HEARTBEAT", "HIL_ACTUATOR_CONTROLS"])]
     scanned = 0
-    for stream in (False, True):
+    for stream, kinds in ((False, configs[0]), (True, configs[0]), (False, configs[1]), (True, configs[1])):
         c, py = FastParser(stream=stream, use_c=True, **kinds), FastParser(stream=stream, use_c=False, **kinds)
         assert c.use_c and not py.use_c
         for _ in range(1500):
@@ -157,7 +165,7 @@ def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
         got, want = c.parse(data), py.parse(data)
         assert described(got) == described(want)
         assert [type(getattr(m, "data", None)) for m in got] == [type(getattr(m, "data", None)) for m in want]
-    assert scanned > 3000
+    assert scanned > 6000
     pc, pp = FastPacker(1, 51, use_c=True), FastPacker(1, 51, use_c=False)
     for i in range(600):  # every sequence number wraps; zero payloads keep one byte
         values = rng.normal(0, 10, 13).tolist() if i % 3 else [0.0] * 13
