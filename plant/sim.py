@@ -49,6 +49,7 @@ def clamp_controls(raw: list[float], n: int) -> tuple[list[float], int]:
 
 
 _SAMPLE_TIME = attrgetter("time_us")  # (a sort key in C)
+NO_SAMPLE_STEPS = 1 << 62  # (steps to the next sample when the plant has no sensor: a run then ends with the frame)
 
 
 class Simulator:
@@ -79,6 +80,10 @@ class Simulator:
         self._due_table = [[s for s in self.sensors if k % s.period_steps == 0] for k in range(cycle)]
         self._due_sf = [any(s.needs_specific_force for s in due) for due in self._due_table]  # (per step: an IMU)
         self._cycle = cycle
+        # per step of the cycle: how many steps on the next sensor sample is due (at least 1; NO_SAMPLE_STEPS
+        # with no sensors): how far one run of steps in C may go before a sample (_advance_frame_c)
+        self._to_next_due = [next((r for r in range(1, cycle + 1) if self._due_table[(k + r) % cycle]), NO_SAMPLE_STEPS)
+                             for k in range(cycle)]
         self._j = [float(v) for v in vehicle.inertia_matrix.ravel()]
         self.state = initial_state(cfg.initial.position_ned_m, math.radians(cfg.initial.yaw_deg))
         self.step_index = 0
@@ -240,7 +245,7 @@ class Simulator:
         in between go to C in one call (plant/_rk4.c `integrate`: rotors, moment sum, floor, RK4, and the
         specific force at the state reached, which the IMU and the ground truth read)."""
         body, rotors, dist = self.body, self.rotors, self.disturbances
-        table, cycle = self._due_table, self._cycle
+        to_next_due, cycle = self._to_next_due, self._cycle
         dt = self.dt_s
         left = self.frame_steps()
         self._frame_end_us = (self.step_index + left) * self.dt_us
@@ -252,18 +257,22 @@ class Simulator:
                 g = max(abs(d.gamma_m_s4[0]), abs(d.gamma_m_s4[1]))
                 if g > self.max_abs_gamma:
                     self.max_abs_gamma = g
-            run = 1  # extend over steps with the same disturbance and no sensor due before their end
+            # one run: the steps up to the frame's end, the next sensor sample or the next delayed controls,
+            # whichever comes first, cut short where the disturbance changes
+            si = self.step_index
+            end = si + min(left, to_next_due[si % cycle])
+            if next_effect is not None and next_effect < end:
+                end = next_effect  # (> si: _apply_due_controls applied every effect due by now)
             nxt = None
-            same = dist.same_until(self.step_index)  # before it, at() is d without being asked
-            while run < left and not table[(self.step_index + run) % cycle] and (
-                    next_effect is None or self.step_index + run < next_effect):
-                if self.step_index + run >= same:
-                    nxt = dist.at(self.step_index + run)
-                    if nxt is not d:
-                        break
-                    nxt = None
-                    same = dist.same_until(self.step_index + run)
-                run += 1
+            same = dist.same_until(si)  # before it, at() is d without being asked (what at() is asked, in order)
+            while same < end:
+                nxt = dist.at(same)
+                if nxt is not d:
+                    end = same
+                    break
+                nxt = None
+                same = dist.same_until(same)
+            run = end - si
             dm = self._disturbance_moment(d)
             f, w = d.force_ned_n, d.wind_ned_m_s
             self.state, rotors.speed_rad_s, thrust, moment, sf = _rk4.integrate(

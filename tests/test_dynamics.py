@@ -174,7 +174,21 @@ def test_c_step_is_bit_identical_to_the_python_step():
         assert rp.speed_rad_s == rc.speed_rad_s
 
 
-def test_c_frame_integration_matches_the_python_frame_loop():
+NO_SENSORS = {name: {"enabled": False} for name in ("imu", "baro", "mag", "gps", "odometry")}
+
+
+HELD = [{"type": "paper_random", "bound_L": 1.0, "offset": 0.3, "hold_s": 0.05, "axes": "xy"}]  # held 50 steps
+
+
+@pytest.mark.parametrize("extra", [
+    {"disturbances": [*HELD, {"type": "force_sine", "amplitude": [0.5, 0.2, 0.0], "frequency_hz": 0.7, "start_s": 2.0},
+                      {"type": "wind", "mean_ned_m_s": [2.0, 0.0, 0.0], "turbulence_w20_m_s": 5.0, "start_s": 4.0}]},
+    # a held disturbance only: runs of several steps, cut by delayed controls, samples and the disturbance's changes
+    {"disturbances": HELD, "timing": {"loop_jitter": 0.3, "latency_s": 0.003, "latency_jitter_s": 0.004}},
+    {"disturbances": HELD, "timing": {"loop_jitter": 0.2}, "sensors": {"imu": {"rate_hz": 125.0}, "gps": {"enabled": False}}},
+    {"sensors": NO_SENSORS, "timing": {"latency_s": 0.002}},  # no sample ever due: runs end with the frame
+], ids=["every-step-disturbances", "latency-jitter", "slow-imu", "no-sensors"])
+def test_c_frame_integration_matches_the_python_frame_loop(extra):
     """Simulator frames through C `integrate` equal the per-step Python loop, floor contact included, and
     so does the specific force `integrate` computes at the end of each run (the IMU's and the truth's)."""
     from quadsitl.plant import dynamics
@@ -183,11 +197,7 @@ def test_c_frame_integration_matches_the_python_frame_loop():
 
     if dynamics._rk4 is None:
         pytest.skip("the optional C step is not built here")
-    cfg = build_plant_config({"disturbances": [
-        {"type": "paper_random", "bound_L": 1.0, "offset": 0.3, "hold_s": 0.5, "axes": "xy"},
-        {"type": "force_sine", "amplitude": [0.5, 0.2, 0.0], "frequency_hz": 0.7, "start_s": 2.0},
-        {"type": "wind", "mean_ned_m_s": [2.0, 0.0, 0.0], "turbulence_w20_m_s": 5.0, "start_s": 4.0},
-    ]})
+    cfg = build_plant_config(extra)
     sims = [Simulator(load_vehicle("px4-quad-x"), cfg, 9) for _ in range(2)]
     sims[0].body.use_c = sims[0].rotors.use_c = False
     rng = np.random.default_rng(1)
@@ -196,9 +206,9 @@ def test_c_frame_integration_matches_the_python_frame_loop():
         u = 0.2 if k < 100 or k > 1000 else float(rng.uniform(0.70, 0.85))
         controls = [u + float(rng.normal(0, 0.02)) for _ in range(4)]
         for sim in sims:
-            sim.set_controls(controls, True)
+            sim.command(controls, True)  # (at once, or after the latency)
             sim.advance_frame()
-        assert sims[0].state == sims[1].state
+        assert sims[0].state == sims[1].state and sims[0].step_index == sims[1].step_index
         assert sims[0].rotors.speed_rad_s == sims[1].rotors.speed_rad_s
         assert sims[0].deliveries() == sims[1].deliveries()
         # the specific force `integrate` hands back (cached for the step) is RigidBody.specific_force_frd's there
