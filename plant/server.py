@@ -208,8 +208,10 @@ class PlantServer:
         tagged = enc.frame_messages(sim.deliveries(), t)
         self._frame_sensor = frame = tagged[0][1]  # the frame's HIL_SENSOR: its time_usec is what the fc answers
         self._new_peer = False  # whoever is connected now sees this frame
-        delayed = [p for kind, p in tagged[1:] if kind == "HIL_SENSOR"]  # older samples: readings, after the frame
-        packets = [p for kind, p in tagged[1:] if kind != "HIL_SENSOR"]
+        delayed, packets = [], []  # older HIL_SENSORs (readings: after the frame), and the other messages
+        for k in range(1, len(tagged)):
+            kind, p = tagged[k]
+            (delayed if kind == "HIL_SENSOR" else packets).append(p)
         d = sim.last_disturbance
         refresh = self.counters.frames % self._heartbeat_every == 0
         if d is not self._reported or refresh:  # held values: sent when they change, and once a second

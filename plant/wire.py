@@ -65,14 +65,19 @@ class WireEncoder:
         """A frame's sensor messages: its HIL_SENSOR at frame_time_us first, then the rest in time order."""
         if len(samples) == 1 and type(samples[0]) is ImuSample and samples[0].time_us == frame_time_us:
             return self.sensor_messages(samples)  # the usual frame: one IMU sample, at the frame time
-        timed = self._timed(samples)
-        at = next((i for i, (kind, _, t) in enumerate(timed) if kind == "HIL_SENSOR" and t == frame_time_us), None)
-        frame = timed.pop(at)[:2] if at is not None else ("HIL_SENSOR", self.frame_clock(frame_time_us))
-        return [frame, *((kind, data) for kind, data, _ in timed)]
+        out = [None]  # the frame's HIL_SENSOR goes first: the first one stamped at the frame time, else its clock
+        for kind, data, t in self._timed(samples):
+            if out[0] is None and t == frame_time_us and kind == "HIL_SENSOR":
+                out[0] = (kind, data)
+            else:
+                out.append((kind, data))
+        if out[0] is None:
+            out[0] = ("HIL_SENSOR", self.frame_clock(frame_time_us))
+        return out
 
     def frame_clock(self, frame_time_us: int) -> bytes:
         """A HIL_SENSOR with no bits at the frame time: the frame's clock without any sample."""
-        return self._hil_sensor({"time_us": frame_time_us})
+        return self._pack_hil_sensor(frame_time_us)
 
     def sensor_messages(self, samples: list) -> list[tuple[str, bytes]]:
         """(message type, packed bytes) for time-ordered samples."""
@@ -81,33 +86,36 @@ class WireEncoder:
         return [(kind, data) for kind, data, _ in self._timed(samples)]
 
     def _timed(self, samples: list) -> list[tuple[str, bytes, int]]:
-        """(message type, packed bytes, sample time) for time-ordered samples."""
+        """(message type, packed bytes, sample time) for time-ordered samples: IMU, baro and mag samples of one
+        time in one HIL_SENSOR (the last of each kind in it), packed when a sample of another time or kind comes."""
         out: list[tuple[str, bytes, int]] = []
-        pending: dict | None = None
+        t = None  # the time of the HIL_SENSOR being gathered (None: none is)
+        imu = mag = baro = None
         for s in samples:
             if isinstance(s, (ImuSample, BaroSample, MagSample)):
-                if pending is not None and pending["time_us"] != s.time_us:
-                    out.append(("HIL_SENSOR", self._hil_sensor(pending), pending["time_us"]))
-                    pending = None
-                if pending is None:
-                    pending = {"time_us": s.time_us}
-                pending[type(s).__name__] = s
+                if t is not None and t != s.time_us:
+                    out.append(("HIL_SENSOR", self._pack_hil_sensor(t, imu, mag, baro), t))
+                    t = None
+                if t is None:
+                    t, imu, mag, baro = s.time_us, None, None, None
+                name = type(s).__name__  # (a subclass of another name is in no field, as before)
+                if name == "ImuSample":
+                    imu = s
+                elif name == "MagSample":
+                    mag = s
+                elif name == "BaroSample":
+                    baro = s
                 continue
-            if pending is not None:
-                out.append(("HIL_SENSOR", self._hil_sensor(pending), pending["time_us"]))
-                pending = None
+            if t is not None:
+                out.append(("HIL_SENSOR", self._pack_hil_sensor(t, imu, mag, baro), t))
+                t = None
             if isinstance(s, GpsSample):
                 out.append(("HIL_GPS", self._hil_gps(s), s.time_us))
             elif isinstance(s, OdometrySample):
                 out.append(("ODOMETRY", self._odometry(s), s.time_us))
-        if pending is not None:
-            out.append(("HIL_SENSOR", self._hil_sensor(pending), pending["time_us"]))
+        if t is not None:
+            out.append(("HIL_SENSOR", self._pack_hil_sensor(t, imu, mag, baro), t))
         return out
-
-    def _hil_sensor(self, parts: dict) -> bytes:
-        """HIL_SENSOR of the samples of one time gathered by _timed ({"time_us": t, "ImuSample": ..., ...})."""
-        return self._pack_hil_sensor(parts["time_us"], parts.get("ImuSample"), parts.get("MagSample"),
-                                     parts.get("BaroSample"))
 
     def _pack_hil_sensor(self, time_us: int, imu: ImuSample | None = None, m: MagSample | None = None,
                          b: BaroSample | None = None) -> bytes:

@@ -121,6 +121,48 @@ def test_wire_encoding_round_trips_and_quantizes_gps():
     assert got["ODOMETRY"][0].frame_id == 1 and got["ODOMETRY"][0].child_frame_id == 12
 
 
+def test_a_frames_samples_go_out_grouped_by_time_with_the_frames_hil_sensor_first():
+    """IMU, baro and mag samples of one time share a HIL_SENSOR (the last of each kind in it, its bits set), packed
+    where a sample of another time or another kind comes; the frame's HIL_SENSOR (the first at its time, else a clock
+    with no bits) leads, the rest keep their order; sequence numbers in packing order."""
+    sim = sim_with({})
+    enc = WireEncoder(FastPacker(1, 51), sim.cfg.home)
+    one = {type(s): s for _, samples in collect(sim, 1) for s in samples}  # a sample of each kind, restamped below
+    imu, baro, mag, gps, odo = (one[k] for k in (ImuSample, BaroSample, MagSample, GpsSample, OdometrySample))
+
+    def at(sample, t):
+        return sample._replace(time_us=t)
+
+    later_imu = at(imu, 1000)._replace(accel_frd_m_s2=(1.0, 2.0, 3.0))
+    seq = [at(imu, 1000), at(baro, 1000), at(mag, 1000), later_imu, at(odo, 1000), at(imu, 2000), at(baro, 2000),
+           at(gps, 2000), at(mag, 3000), at(baro, 3000), at(odo, 3000), at(imu, 3000), at(mag, 4000), at(imu, 5000)]
+    rx = FastParser(["HIL_SENSOR"])
+
+    def read(tagged):
+        out = []
+        for kind, data in tagged:
+            (m,) = rx.parse(data)
+            assert m.get_type() == kind
+            out.append((kind, m.time_usec, getattr(m, "fields_updated", None), getattr(m, "xacc", None), data[4]))
+        return out
+
+    IMU, MAG, BARO = 0b111111, 0b111000000, (1 << 9) | (1 << 11) | (1 << 12)
+    want = [("HIL_SENSOR", 1000, IMU | MAG | BARO, 1.0), ("ODOMETRY", 1000, None, None), ("HIL_SENSOR", 2000, IMU | BARO, imu.accel_frd_m_s2[0]),
+            ("HIL_GPS", 2000, None, None), ("HIL_SENSOR", 3000, MAG | BARO, 0.0), ("ODOMETRY", 3000, None, None),
+            ("HIL_SENSOR", 3000, IMU, imu.accel_frd_m_s2[0]), ("HIL_SENSOR", 4000, MAG, 0.0),
+            ("HIL_SENSOR", 5000, IMU, imu.accel_frd_m_s2[0])]
+    got = read(enc.sensor_messages(seq))
+    assert [g[:4] for g in got] == [(k, t, b, pytest.approx(x) if x is not None else None) for k, t, b, x in want]
+    assert [g[4] for g in got] == [(got[0][4] + i) % 256 for i in range(len(got))]  # packed in this order
+    framed = read(enc.frame_messages(seq, 3000))  # the frame at 3000: its first HIL_SENSOR there first, the rest in order
+    assert [g[:3] for g in framed] == [got[4][:3]] + [g[:3] for g in got[:4] + got[5:]]
+    clocked = read(enc.frame_messages(seq, 6000))  # nothing at the frame time: a clock with no bits, packed last
+    assert clocked[0][:3] == ("HIL_SENSOR", 6000, 0) and [g[:3] for g in clocked[1:]] == [g[:3] for g in got]
+    assert clocked[0][4] == (clocked[-1][4] + 1) % 256
+    single = read(enc.frame_messages([at(imu, 7000)], 7000))  # the usual frame: one IMU sample at its time
+    assert [g[:3] for g in single] == [("HIL_SENSOR", 7000, IMU)]
+
+
 def test_rate_that_does_not_divide_physics_is_refused():
     from quadsitl.common.config import ConfigError
 
