@@ -6,7 +6,7 @@
 - fc/_control.c: the fc's controller law, thrust-priority mixer and battery drain;
 - fc/_estimation.c: the estimator's attitude step and propagation per IMU sample, the pose fusion's walks over
   the stored steps (and a pose's comparison and whole correction), and the rate observer;
-- common/_framing.c: MAVLink 2 framing and the scan of datagrams (common/fastmav.py).
+- common/_framing.c: MAVLink 2 framing, the scan of datagrams and the decoding of the reader's types (common/fastmav.py).
 
 `optional=True`: without a compiler the install still succeeds and the Python runs, which gives the same
 numbers (the C keeps Python's order of operations; FMA contraction and builtin math are off). What the
