@@ -1,7 +1,8 @@
 /* MAVLink framing in C for common/fastmav.py: FastPacker.pack's MAVLink 2 frame (trailing zeros trimmed,
  * header, X.25 CRC with the message's CRC extra) and FastParser.parse's scan of a datagram or stream chunk
- * into frames, unknown ids and junk. Byte for byte what the Python beside it does (tests compare the two);
- * the Python decodes the payloads it is handed. Optional: without this extension the Python runs. */
+ * into frames, unknown ids and junk, decoding the types the reader names as its Python decodes them. Byte for
+ * byte and object for object what the Python beside it does (tests compare the two); the Python decodes every
+ * other type. Optional: without this extension the Python runs. */
 #include "_native.h"
 #include <stdint.h>
 
@@ -101,8 +102,15 @@ static PyObject *decode(PyObject *how, const unsigned char *pl, Py_ssize_t mlen)
     long kind = PyLong_AsLong(PyTuple_GET_ITEM(how, 0));
     if (kind == -1 && PyErr_Occurred()) return NULL;
     if (kind == 2) return Py_NewRef(PyTuple_GET_ITEM(how, 1));
-    if (kind == 1 && PyTuple_GET_SIZE(how) == 3 && PyType_Check(PyTuple_GET_ITEM(how, 1))) {
-        PyTypeObject *lazy = (PyTypeObject *)PyTuple_GET_ITEM(how, 1);
+    PyTypeObject *lazy = kind == 1 && PyTuple_GET_SIZE(how) == 3 && PyType_Check(PyTuple_GET_ITEM(how, 1))
+                             ? (PyTypeObject *)PyTuple_GET_ITEM(how, 1) : NULL;
+    if (lazy != NULL && !(lazy->tp_flags & Py_TPFLAGS_HEAPTYPE && lazy->tp_alloc == PyType_GenericAlloc
+                          && lazy->tp_itemsize == 0 && lazy->tp_dictoffset == 0
+                          && lazy->tp_basicsize == (Py_ssize_t)(sizeof(PyObject) + 3 * sizeof(PyObject *)))) {
+        PyErr_SetString(PyExc_TypeError, "split: a lazy decoder's class is a plain class of three slots (fastmav.Lazy)");
+        return NULL;
+    }
+    if (lazy != NULL) {
         unsigned long long t = 0;
         for (Py_ssize_t i = 0; i < 8 && i < mlen; i++) t |= (unsigned long long)pl[i] << (8 * i);
         PyObject *obj = lazy->tp_alloc(lazy, 0);
@@ -127,7 +135,8 @@ static PyObject *decode(PyObject *how, const unsigned char *pl, Py_ssize_t mlen)
     PyObject *plan = PyTuple_GET_ITEM(how, 4);
     Py_ssize_t size = PyLong_AsSsize_t(PyTuple_GET_ITEM(how, 3));
     if (size == -1 && PyErr_Occurred()) return NULL;
-    if (!PyType_IsSubtype(type, &PyTuple_Type) || size < 0 || (plan != Py_None && !PyTuple_CheckExact(plan))) {
+    if (type == &PyTuple_Type || !PyType_IsSubtype(type, &PyTuple_Type) || size < 0
+        || (plan != Py_None && !PyTuple_CheckExact(plan))) { /* (a plain tuple would read as a raw item) */
         PyErr_SetString(PyExc_TypeError, "split: a fast decoder's type, size or plan is not one");
         return NULL;
     }
@@ -145,7 +154,8 @@ static PyObject *decode(PyObject *how, const unsigned char *pl, Py_ssize_t mlen)
         return NULL;
     }
     Py_ssize_t fields = plan == Py_None ? PyTuple_GET_SIZE(flat) : PyTuple_GET_SIZE(plan);
-    PyObject *out = type->tp_alloc(type, fields);
+    PyObject *out = qs_alloc_subtuple(type, fields);
+    if (out != NULL && PyObject_IS_GC(out)) PyObject_GC_UnTrack(out); /* slices are made while it fills */
     for (Py_ssize_t i = 0; out != NULL && i < fields; i++) {
         PyObject *item = NULL;
         if (plan == Py_None) {
@@ -155,7 +165,7 @@ static PyObject *decode(PyObject *how, const unsigned char *pl, Py_ssize_t mlen)
             Py_ssize_t start = -1, count = -1;
             if (PyTuple_CheckExact(f) && PyTuple_GET_SIZE(f) == 2) {
                 start = PyLong_AsSsize_t(PyTuple_GET_ITEM(f, 0));
-                count = PyLong_AsSsize_t(PyTuple_GET_ITEM(f, 1));
+                if (!PyErr_Occurred()) count = PyLong_AsSsize_t(PyTuple_GET_ITEM(f, 1));
             }
             if (PyErr_Occurred() || start < 0 || count < 1 || start > PyTuple_GET_SIZE(flat) - count) {
                 if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "split: a plan entry outside the unpacked fields");
@@ -167,6 +177,7 @@ static PyObject *decode(PyObject *how, const unsigned char *pl, Py_ssize_t mlen)
         else PyTuple_SET_ITEM(out, i, item);
     }
     Py_DECREF(flat);
+    if (out != NULL && PyObject_IS_GC(out)) PyObject_GC_Track(out);
     return out;
 }
 

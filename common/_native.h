@@ -105,13 +105,26 @@ static inline PyObject *qs_pack(Py_ssize_t n, ...)
     return out;
 }
 
+/* an instance of the tuple subclass cls with n empty items, as tuple's own tp_new allocates one for a subclass
+ * (a tuple's hash cache, Python 3.14 on, starts unset: tp_alloc zero-fills it); fill every item before anything
+ * else runs, or untrack it from the GC meanwhile */
+static inline PyObject *qs_alloc_subtuple(PyTypeObject *cls, Py_ssize_t n)
+{
+    PyObject *out = cls->tp_alloc(cls, n);
+#if PY_VERSION_HEX >= 0x030E0000
+    if (out != NULL) ((PyTupleObject *)out)->ob_hash = -1;
+#endif
+    return out;
+}
+
 /* tuple.__new__(cls, (items...)) for a tuple subclass cls (a namedtuple, without its Python-level __new__), made
- * as tuple's own tp_new makes a subclass instance but without the intermediate tuple it copies from */
+ * as tuple's own tp_new makes a subclass instance but without the intermediate tuple it copies from (the items
+ * all exist before it is allocated) */
 static inline PyObject *qs_make(PyObject *cls, Py_ssize_t n, ...)
 {
     va_list ap;
     va_start(ap, n);
-    PyObject *out = qs_vfill(((PyTypeObject *)cls)->tp_alloc((PyTypeObject *)cls, n), n, ap);
+    PyObject *out = qs_vfill(qs_alloc_subtuple((PyTypeObject *)cls, n), n, ap);
     va_end(ap);
     return out;
 }

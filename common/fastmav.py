@@ -213,7 +213,7 @@ class FastPacker:
             if frame is not None:
                 self.seq = (self.seq + 1) & 0xFF
                 return frame
-        return self._frame(mid, spec, payload)
+        return self._frame_python(mid, spec, payload)
 
     def _frame(self, mid: int, spec: _Spec, payload: bytes) -> bytes:
         if self.use_c:
@@ -221,6 +221,10 @@ class FastPacker:
             if frame is not None:  # None: not bytes, or a header field out of range (struct.pack below refuses it)
                 self.seq = (self.seq + 1) & 0xFF
                 return frame
+        return self._frame_python(mid, spec, payload)
+
+    def _frame_python(self, mid: int, spec: _Spec, payload: bytes) -> bytes:
+        """The reference framing (common/_framing.c's frame_v2 gives the same bytes)."""
         n = len(payload)
         while n > 1 and payload[n - 1] == 0:
             n -= 1
@@ -253,6 +257,8 @@ class FastParser:
         """What common/_framing.c's split decodes itself, by message id, as `_decode` would (see decode there):
         the fast types but those with a char field (their text is the Python's to decode), the lazy and the
         skipped ones; any other id comes back as a plain tuple for `_decode`."""
+        if Lazy.__slots__ != ("spec", "payload", "time_usec"):  # what the C sets, as Lazy.__init__ does
+            raise RuntimeError("fastmav.Lazy's slots changed: common/_framing.c makes one with its three")
         out: dict = {mid: (2, SKIPPED) for mid in self.skip}
         for mid in self.lazy:
             out[mid] = (1, Lazy, _SPECS.get(mid) or _spec(mid))

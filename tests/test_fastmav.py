@@ -1,5 +1,7 @@
 """The lean MAVLink framer against pymavlink's own packing, and against junk."""
 
+import gc
+
 import numpy as np
 import pytest
 
@@ -102,7 +104,8 @@ def described(msgs):
         elif isinstance(m, Unknown):
             out.append(("UNKNOWN", m.msgid))
         elif hasattr(m, "_asdict"):
-            out.append((type(m), m.get_type(), tuple(m), [type(v) for v in m]))
+            assert hash(m) == hash(tuple(m)) and gc.is_tracked(m)  # as tuple.__new__ makes one (C or Python)
+            out.append((type(m), m.get_type(), tuple(m), [tuple(map(type, v)) if type(v) is tuple else type(v) for v in m]))
         elif hasattr(m, "decode"):  # Lazy
             out.append((type(m), m.get_type(), m.spec, m.payload, m.time_usec, tuple(m.decode())))
         elif hasattr(m, "get_msgbuf"):
@@ -110,6 +113,16 @@ def described(msgs):
         else:
             out.append((m.get_type(),))
     return out
+
+
+def _v2_frame(name: str, payload: bytes) -> bytes:
+    """A MAVLink 2 frame of `name` carrying `payload` as it is (not trimmed), its CRC right."""
+    from quadsitl.common.fastmav import _crc, msg_id
+
+    mid = msg_id(name)
+    body = bytes([0xFD, len(payload), 0, 0, 0, 1, 1, mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16]) + payload
+    crc = _crc(bytes([mavlink.mavlink_map[mid].crc_extra]), _crc(body[1:], 0xFFFF))
+    return body + crc.to_bytes(2, "little")
 
 
 def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
@@ -128,12 +141,20 @@ def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
                                      FastPacker(1, 1).pack("HIL_STATE_QUATERNION", 5, [0.0] * 4, *[0.0] * 3, *[0] * 11),  # time from 1 byte
                                      codec(1, 51).hil_state_quaternion_encode(2**63 + 2**56 + 3, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3,
                                                                              1, 2, 3, 4, 5, 6, 0, 0, 7, 8, 9).pack(codec(1, 51)),
-                                     FastPacker(1, 1).pack("HIL_SENSOR", 3, *[0.0] * 13, 0, 0)]  # trimmed to one byte
+                                     FastPacker(1, 1).pack("HIL_SENSOR", 3, *[0.0] * 13, 0, 0),  # trimmed to one byte
+                                     # MAVLink 1 frames of a fast and a lazy type (never trimmed)
+                                     m1.hil_sensor_encode(9, *[0.5] * 13, 7, 0).pack(m1, force_mavlink1=True),
+                                     m1.hil_state_quaternion_encode(2**40 + 1, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3,
+                                                                    1, 2, 3, 4, 5, 6, 0, 0, 7, 8, 9).pack(m1, force_mavlink1=True),
+                                     # payloads past the struct's size (a newer dialect's extensions) and of no bytes
+                                     _v2_frame("HIL_SENSOR", bytes(range(1, 68)) + b"\x07\x08"),
+                                     _v2_frame("HIL_ACTUATOR_CONTROLS", bytes(range(81)) + bytes(10)),
+                                     _v2_frame("HIL_STATE_QUATERNION", b""), _v2_frame("HIL_SENSOR", b"")]
     # the C decodes fast types (HIL_ACTUATOR_CONTROLS with its array), lazy and skipped ones itself; a fast type with
     # a char field (DEBUG_VECT's name) and every other one it hands back to the Python's _decode
     configs = [dict(fast=["HIL_SENSOR"], lazy=["HIL_ACTUATOR_CONTROLS"], skip=["DEBUG_VECT"]),
                dict(fast=["HIL_ACTUATOR_CONTROLS", "DEBUG_VECT", "HIL_SENSOR"], lazy=["HIL_STATE_QUATERNION", "HIL_SENSOR"],
-                    skip=["HEARTBEAT", "HIL_ACTUATOR_CONTROLS"])]
+                    skip=["HEARTBEAT", "HIL_ACTUATOR_CONTROLS", "DEBUG_VECT"])]  # (fast wins over lazy and skipped)
     scanned = 0
     for stream, kinds in ((False, configs[0]), (True, configs[0]), (False, configs[1]), (True, configs[1])):
         c, py = FastParser(stream=stream, use_c=True, **kinds), FastParser(stream=stream, use_c=False, **kinds)
@@ -204,3 +225,22 @@ def test_a_wire_struct_is_pymavlinks_once_its_order_is_the_one_expected():
     assert s is mavlink.MAVLink_hil_actuator_controls_message.unpacker
     with pytest.raises(ValueError, match="HIL_ACTUATOR_CONTROLS: the wire order is"):
         wire_struct("HIL_ACTUATOR_CONTROLS", ("time_usec", "controls", "mode", "flags"))  # declaration order
+
+
+def test_the_c_scan_refuses_a_decoder_it_cannot_follow():
+    """split's decoders come from FastParser; one of another shape (a plain tuple type, which would read as a
+    raw item, a class other than Lazy's three slots, an unknown kind) is a TypeError, never a wrong object."""
+    from quadsitl.common import fastmav
+    from quadsitl.common.fastmav import _CRC_EXTRAS, msg_id
+
+    if fastmav._framing is None:
+        pytest.skip("the optional C framing is not built here")
+    data = FastPacker(1, 1).pack("HIL_SENSOR", 3, *[1.0] * 13, 0, 0)
+    mid = msg_id("HIL_SENSOR")
+    unpacker = fastmav._spec(mid).unpacker
+    for how in [(0, tuple, unpacker, 64, None), (0, int, unpacker, 64, None), (1, int, None), (1, dict, None), (5,),
+                (7, None), (0, fastmav.fast_type("HIL_SENSOR"), unpacker, 64, [(0, 1)]), [0]]:
+        with pytest.raises(TypeError):
+            fastmav._framing.split(data, False, _CRC_EXTRAS, {mid: how})
+    good = FastParser(["HIL_SENSOR"])._decoders[mid]
+    assert fastmav._framing.split(data, False, _CRC_EXTRAS, {mid: good})[1:] == (len(data), 0)

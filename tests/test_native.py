@@ -213,6 +213,58 @@ def test_a_flight_with_the_c_pieces_is_the_python_references_flight():
     assert reference["tracking"]["steady"]["samples"] > 1000  # it flew
 
 
+def test_the_c_results_are_the_objects_python_builds(monkeypatch):
+    """The named tuples the C pieces make (allocated as tuple.__new__ allocates one, without its copy) hash as
+    their tuples, are tracked by the GC, hold exactly the Python's item types, and leave no reference behind."""
+    import gc
+
+    from quadsitl.common import fastmav
+    from quadsitl.tools.inprocess import InProcessFlight
+    from quadsitl.common.scenario import read_scenario
+
+    if _control is None or fastmav._framing is None:
+        pytest.skip("the optional C pieces are not built here")
+    f = InProcessFlight.from_scenario(read_scenario("paper-case1", []), 0)
+    f.fc.sim_link.send(f.fc.telemetry.heartbeat(f.fc.status()))
+    f.plant._handle_incoming()
+    for _ in range(1200):  # into the flight: armed, the controller and mixer running
+        f.exchange()
+    fc = f.fc.fc
+    tick = f.fc.last
+    mixed = fc.mixer.mix(tick.control.thrust_n, tick.control.torque_frd_nm, fc._pv["MIX_MODE"])
+    packer = fastmav.FastPacker(1, 1)
+    decoded = [*f.fc.parser.parse(packer.pack("HIL_SENSOR", 7, *[0.5] * 13, 63, 0)),  # a fast type, and one with an array
+               *f.plant.parser.parse(packer.pack("HIL_ACTUATOR_CONTROLS", 7, [0.5] * 16, 0, 1))]
+    assert [type(m).__name__ for m in decoded] == ["hil_sensor", "hil_actuator_controls"]
+    made = [tick.control, tick.control.smc_f, tick.control.smc_r, mixed, fc.battery.state, *decoded]
+    assert [type(m).__name__ for m in made[:5]] == ["ControlOutput", "SmcOutput", "SmcOutput", "MixerOutput", "BatteryState"]
+    with monkeypatch.context() as m:  # the Python's own objects for the same inputs, to compare item types with
+        m.setattr(_control, "paper_update", lambda *a: None)
+        m.setattr(_control, "mix_thrust_priority", lambda *a: None)
+        reference = [fc.controller.law.update(tick.estimate, tick.setpoint.ref, tick.setpoint.yaw_rad),
+                     fc.mixer.mix(tick.control.thrust_n, tick.control.torque_frd_nm, fc._pv["MIX_MODE"])]
+    for c, py in zip([tick.control, mixed], reference):
+        assert type(c) is type(py) and [type(v) for v in c] == [type(v) for v in py]
+    for m in made:
+        assert isinstance(m, tuple) and gc.is_tracked(m), m
+        try:
+            expected = hash(tuple(m))
+        except TypeError:  # it holds a list (the mixer's controls): neither hashes
+            with pytest.raises(TypeError):
+                hash(m)
+        else:
+            assert hash(m) == expected, m
+    types = [type(m) for m in made]
+    counts = []
+    for _ in range(2):  # each instance made is released with it: the same number alive after 300 frames more
+        for _ in range(300):
+            f.exchange()
+            f.plant.parser.parse(packer.pack("HIL_ACTUATOR_CONTROLS", 7, [0.5] * 16, 0, 1))
+        gc.collect()
+        counts.append([sys.getrefcount(t) for t in types])
+    assert counts[0] == counts[1]
+
+
 def state_bits(obj, names):
     return {n: bits(getattr(obj, n)) for n in names}
 
