@@ -10,7 +10,7 @@ so every message type still works. MAVLink 1 frames are framed and checked the s
 Bad CRCs, truncated frames and junk are returned as `BadData` (counted by the caller, never raised).
 
 The framing itself (trim, header and CRC when packing; the scan for start bytes, lengths and CRCs when
-parsing, and the decoding of the fast, lazy and skipped types) has a C twin, common/_framing.c, that makes
+parsing, and the decoding of the lazy and skipped types and of the fast ones without a char field) has a C twin, common/_framing.c, that makes
 the same decisions byte for byte and builds the same objects; the Python below is the reference and runs
 where the C was not built (common/native.py).
 """

@@ -24,10 +24,10 @@ import numpy as np
 from quadsitl.common.config import ConfigError, spec
 from quadsitl.common.geodesy import Home
 from quadsitl.common.native import optional_extension, wanted
-
-_new = tuple.__new__  # _new(T, (...)): NamedTuple T without its Python-level __new__ (every field given, defaults too)
 from quadsitl.common.rotation import quat_from_rotation_vector, quat_multiply, quat_normalize, rotate_ned_to_body
 from quadsitl.plant.failures import SensorFailure
+
+_new = tuple.__new__  # _new(T, (...)): NamedTuple T without its Python-level __new__ (every field given, defaults too)
 
 _sensing = optional_extension("quadsitl.plant._sensing")  # Imu.measure, Odometry.measure in C (plant/_sensing.c)
 

@@ -241,9 +241,9 @@ class Simulator:
             self._sample_sensors()
 
     def _advance_frame_c(self) -> None:
-        """The same frame through the C build: runs of steps with one disturbance and no sensor sample
-        in between go to C in one call (plant/_rk4.c `integrate`: rotors, moment sum, floor, RK4, and the
-        specific force at the state reached, which the IMU and the ground truth read)."""
+        """The same frame through the C build: runs of steps with one disturbance, no sensor sample and no
+        delayed controls taking effect in between go to C in one call (plant/_rk4.c `integrate`: rotors, moment
+        sum, floor, RK4, and the specific force at the state reached, which the IMU and the ground truth read)."""
         body, rotors, dist = self.body, self.rotors, self.disturbances
         to_next_due, cycle = self._to_next_due, self._cycle
         dt = self.dt_s

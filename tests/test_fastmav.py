@@ -104,7 +104,8 @@ def described(msgs):
         elif isinstance(m, Unknown):
             out.append(("UNKNOWN", m.msgid))
         elif hasattr(m, "_asdict"):
-            assert hash(m) == hash(tuple(m)) and gc.is_tracked(m)  # as tuple.__new__ makes one (C or Python)
+            # as tuple.__new__ makes one (C or Python); the hash check can fail only where tuples cache their hash (3.14 on)
+            assert hash(m) == hash(tuple(m)) and gc.is_tracked(m)
             out.append((type(m), m.get_type(), tuple(m), [tuple(map(type, v)) if type(v) is tuple else type(v) for v in m]))
         elif hasattr(m, "decode"):  # Lazy
             out.append((type(m), m.get_type(), m.spec, m.payload, m.time_usec, tuple(m.decode())))

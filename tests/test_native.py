@@ -252,7 +252,7 @@ def test_the_c_results_are_the_objects_python_builds(monkeypatch):
         except TypeError:  # it holds a list (the mixer's controls): neither hashes
             with pytest.raises(TypeError):
                 hash(m)
-        else:
+        else:  # (can fail only where tuples cache their hash: Python 3.14 on)
             assert hash(m) == expected, m
     types = [type(m) for m in made]
     counts = []

@@ -105,9 +105,10 @@ def test_a_parameter_switched_mid_flight_starts_and_stops_the_simulation_every_t
 
     frames(10, 0)
     assert not sim.active["baro"] and said == []
-    for mode, active, n_said in ((1, True, 1), (1, True, 1), (0, False, 2), (1, True, 3), (2, True, 3), (0, False, 4)):
+    rounds = ((1, True, 1), (1, True, 1), (0, False, 2), (1, True, 3), (2, True, 3), (0, False, 4))
+    for i, (mode, active, n_said) in enumerate(rounds):
         sim.params.set("SENS_EN_BAROSIM", mode)
-        frames(5, 10 + len(said) * 5)
+        frames(5, 10 + 5 * i)
         assert sim.active["baro"] is active and len(said) == n_said, (mode, said)
     sim.params.set("SENS_EN_BAROSIM", 1)
     frames(1, 100)
