@@ -10,9 +10,9 @@ so every message type still works. MAVLink 1 frames are framed and checked the s
 Bad CRCs, truncated frames and junk are returned as `BadData` (counted by the caller, never raised).
 
 The framing itself (trim, header and CRC when packing; the scan for start bytes, lengths and CRCs when
-parsing, and the decoding of the lazy and skipped types and of the fast ones without a char field) has a C twin, common/_framing.c, that makes
-the same decisions byte for byte and builds the same objects; the Python below is the reference and runs
-where the C was not built (common/native.py).
+parsing, and the decoding of the lazy and skipped types and of the fast ones without a char field) has a
+C twin, common/_framing.c, that makes the same decisions byte for byte and builds the same objects; the
+Python below is the reference and runs where the C was not built (common/native.py).
 """
 
 from __future__ import annotations
@@ -208,12 +208,7 @@ class FastPacker:
     def frame(self, name: str, payload: bytes) -> bytes:
         """A message `name` whose payload is already packed (full length, wire order), framed as pack frames it."""
         mid, spec = _BY_NAME.get(name) or _named(name)
-        if self.use_c:  # _frame's first choice, without its call (a few of these a frame)
-            frame = _framing.frame_v2(payload, self.seq, self.system, self.component, mid, spec.crc_extra)
-            if frame is not None:
-                self.seq = (self.seq + 1) & 0xFF
-                return frame
-        return self._frame_python(mid, spec, payload)
+        return self._frame(mid, spec, payload)
 
     def _frame(self, mid: int, spec: _Spec, payload: bytes) -> bytes:
         if self.use_c:
@@ -221,10 +216,6 @@ class FastPacker:
             if frame is not None:  # None: not bytes, or a header field out of range (struct.pack below refuses it)
                 self.seq = (self.seq + 1) & 0xFF
                 return frame
-        return self._frame_python(mid, spec, payload)
-
-    def _frame_python(self, mid: int, spec: _Spec, payload: bytes) -> bytes:
-        """The reference framing (common/_framing.c's frame_v2 gives the same bytes)."""
         n = len(payload)
         while n > 1 and payload[n - 1] == 0:
             n -= 1
