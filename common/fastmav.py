@@ -142,10 +142,14 @@ class _Spec:
         args = ", ".join(f"*v[{i}]" if i in self.array_fields else f"v[{i}]" for i in self.pack_order)
         self.pack_payload = eval(f"lambda v: P({args})", {"P": cls.unpacker.pack})  # noqa: S307
 
-    def unpack(self, payload: bytes):
+    def unpack_flat(self, payload: bytes) -> tuple:
+        """The payload's wire fields as one flat tuple (array elements in line, char fields as bytes)."""
         if len(payload) < self.size:
             payload = payload + bytes(self.size - len(payload))  # MAVLink 2 trims trailing zeros
-        flat = self.unpacker.unpack_from(payload)
+        return self.unpacker.unpack_from(payload)
+
+    def unpack(self, payload: bytes):
+        flat = self.unpack_flat(payload)
         if not self.has_arrays:
             return _new_tuple(self.tuple_type, flat)  # _make's tuple.__new__ (the format gives every field)
         return self.build(flat)
@@ -397,6 +401,55 @@ class FastParser:
         junk, rest = self._tail[:1], self._tail[1:]
         self._tail = b""
         return [BadData(junk, "stalled start byte"), *self.parse(rest)]
+
+
+def frame_length(data: bytes, pos: int) -> int:
+    """Bytes of the MAVLink frame starting at data[pos] (v2 or v1, signature included), from its header."""
+    if data[pos] == STX_V2:
+        return 12 + data[pos + 1] + (13 if data[pos + 2] & 0x01 else 0)
+    return 8 + data[pos + 1]
+
+
+def frame_payload(frame: bytes) -> tuple[int, bytes]:
+    """(message id, payload) of one whole frame, v2 or v1 (as FrameSplitter gives them)."""
+    if frame[0] == STX_V2:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16), frame[10:10 + frame[1]]
+    return frame[5], frame[6:6 + frame[1]]
+
+
+def spec_of(msgid: int) -> "_Spec | None":
+    """A known message type's definition (pymavlink's class, struct and field plan), or None."""
+    return _spec(msgid)
+
+
+class FrameSplitter:
+    """Each checked frame of a known type in a datagram, as its bytes came (signature included), junk, bad
+    and unknown frames left out: for logs that keep frames (a .tlog), with nothing decoded.
+
+    The scan is FastParser's (every type skipped), whose items cover the datagram in order: a BadData holds
+    its bytes, a frame's length is in its header.
+    """
+
+    def __init__(self, use_c: bool | None = None) -> None:
+        self._parser = FastParser(skip=[cls.msgname for cls in mavlink.mavlink_map.values()], use_c=use_c)
+        self.dropped = 0  # junk runs, bad and unknown frames left out
+
+    def frames(self, data: bytes) -> list[bytes]:
+        out: list[bytes] = []
+        pos = 0
+        for item in self._parser.parse(data):
+            kind = type(item)
+            if kind is BadData:
+                pos += len(item.data)
+                self.dropped += 1
+                continue
+            end = pos + frame_length(data, pos)
+            if kind is Unknown:
+                self.dropped += 1
+            else:
+                out.append(data[pos:end])
+            pos = end
+        return out
 
 
 def fast_type(name: str) -> type:

@@ -57,18 +57,17 @@ def captures_to_tlog(captures: list[str | Path], path: str | Path, prefix: str, 
     each stamped epoch_s + its capture time (a lockstep run's simulated time, from the start of the run).
     Junk and bad frames are left out. Returns the frames written."""
     from quadsitl.common.capture import CaptureReader
-    from quadsitl.common.fastmav import FastParser, is_bad, is_unknown
+    from quadsitl.common.fastmav import FrameSplitter
 
     def frames_of(k: int, cap):
         reader = CaptureReader(cap)
-        parser = FastParser()
+        splitter = FrameSplitter()  # the frames as they came, each CRC checked, none decoded
         try:
             for ch, t_us, payload in reader.read():
                 if ch.kind != "mavlink" or not ch.name.startswith(prefix):
                     continue
-                for msg in parser.parse(payload):
-                    if not (is_bad(msg) or is_unknown(msg)) and hasattr(msg, "get_msgbuf"):
-                        yield t_us, k, bytes(msg.get_msgbuf())
+                for frame in splitter.frames(bytes(payload)):
+                    yield t_us, k, frame
         finally:
             reader.close()
 

@@ -116,14 +116,61 @@ def described(msgs):
     return out
 
 
-def _v2_frame(name: str, payload: bytes) -> bytes:
-    """A MAVLink 2 frame of `name` carrying `payload` as it is (not trimmed), its CRC right."""
+def _v2_frame(name: str, payload: bytes, signed: bool = False) -> bytes:
+    """A MAVLink 2 frame of `name` carrying `payload` as it is (not trimmed), its CRC right; `signed`: flagged
+    as signed and followed by a 13-byte signature (link id, stamp, signature: not checked by the framer)."""
     from quadsitl.common.fastmav import _crc, msg_id
 
     mid = msg_id(name)
-    body = bytes([0xFD, len(payload), 0, 0, 0, 1, 1, mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16]) + payload
+    body = bytes([0xFD, len(payload), 1 if signed else 0, 0, 0, 1, 1, mid & 0xFF, (mid >> 8) & 0xFF, mid >> 16]) + payload
     crc = _crc(bytes([mavlink.mavlink_map[mid].crc_extra]), _crc(body[1:], 0xFFFF))
-    return body + crc.to_bytes(2, "little")
+    return body + crc.to_bytes(2, "little") + (bytes(range(1, 14)) if signed else b"")
+
+
+def _messy_datagram(rng, parts: list[bytes], good: int) -> bytes:
+    """1..6 pieces: whole frames of `parts`, random junk, or one of the first `good` frames with a bit
+    flipped or cut short."""
+    pieces = []
+    for _ in range(int(rng.integers(1, 7))):
+        r = rng.random()
+        if r < 0.5:
+            pieces.append(parts[int(rng.integers(len(parts)))])
+        elif r < 0.8:
+            pieces.append(rng.integers(0, 256, size=int(rng.integers(1, 40)), dtype=np.uint8).tobytes())
+        else:  # a real frame with one byte flipped or cut short
+            f = bytearray(parts[int(rng.integers(good))])
+            if rng.random() < 0.5:
+                f[int(rng.integers(len(f)))] ^= 1 << int(rng.integers(8))
+            else:
+                f = f[: int(rng.integers(1, len(f)))]
+            pieces.append(bytes(f))
+    return b"".join(pieces)
+
+
+@pytest.mark.parametrize("use_c", [True, False])
+def test_the_frame_splitter_keeps_the_very_frames_that_decoding_keeps(frames, use_c):
+    """FrameSplitter (a .tlog's frames, nothing decoded) against pymavlink decoding each frame and taking its
+    bytes back: the same frames, byte for byte, among junk, bad CRCs, cut frames, unknown ids, MAVLink 1 and
+    signed frames."""
+    from quadsitl.common import fastmav
+    from quadsitl.common.fastmav import FrameSplitter, is_bad, is_unknown
+
+    if use_c and fastmav._framing is None:
+        pytest.skip("the optional C framing is not built here")
+    m1 = mavlink.MAVLink(None, srcSystem=255, srcComponent=0)
+    m1.WIRE_PROTOCOL_VERSION = "1.0"
+    parts = [*frames.values(), _v2_frame("HEARTBEAT", bytes(9), signed=True),
+             m1.heartbeat_encode(6, 8, 0, 0, 4).pack(m1, force_mavlink1=True),
+             bytes([0xFD, 2, 0, 0, 0, 1, 1]) + (40000).to_bytes(3, "little") + b"\x01\x02\x00\x00", b"\xfd", b"\xfe\x09"]
+    splitter, reference = FrameSplitter(use_c=use_c), FastParser(use_c=use_c)
+    rng = np.random.default_rng(5)
+    kept = 0
+    for _ in range(2000):
+        data = _messy_datagram(rng, parts, good=5)
+        want = [bytes(m.get_msgbuf()) for m in reference.parse(data) if not (is_bad(m) or is_unknown(m))]
+        assert splitter.frames(data) == want, data
+        kept += len(want)
+    assert kept > 2000  # the datagrams held frames to keep, not only junk
 
 
 def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
@@ -161,21 +208,7 @@ def test_c_framing_scans_and_packs_byte_for_byte_as_the_python(frames):
         c, py = FastParser(stream=stream, use_c=True, **kinds), FastParser(stream=stream, use_c=False, **kinds)
         assert c.use_c and not py.use_c
         for _ in range(1500):
-            pieces = []
-            for _ in range(int(rng.integers(1, 7))):
-                r = rng.random()
-                if r < 0.5:
-                    pieces.append(parts[int(rng.integers(len(parts)))])
-                elif r < 0.8:
-                    pieces.append(rng.integers(0, 256, size=int(rng.integers(1, 40)), dtype=np.uint8).tobytes())
-                else:  # a real frame with one byte flipped or cut short
-                    f = bytearray(parts[int(rng.integers(4))])
-                    if rng.random() < 0.5:
-                        f[int(rng.integers(len(f)))] ^= 1 << int(rng.integers(8))
-                    else:
-                        f = f[: int(rng.integers(1, len(f)))]
-                    pieces.append(bytes(f))
-            data = b"".join(pieces)
+            data = _messy_datagram(rng, parts, good=4)
             cuts = sorted(rng.integers(0, len(data) + 1, size=int(rng.integers(0, 3))).tolist()) if stream else []
             for a, b in zip([0, *cuts], [*cuts, len(data)]):
                 assert described(c.parse(data[a:b])) == described(py.parse(data[a:b])), data

@@ -129,6 +129,54 @@ def test_non_finite_and_huge_values_become_null_or_stay_exact(tmp_path):
     assert schemas["fc/internals"]["properties"]["a"]["type"] == ["number", "null"]
 
 
+def test_a_message_written_from_its_template_is_the_text_the_json_encoder_writes():
+    """tools/recorder.py writes an all-numeric, all-finite message from a template of its wire fields: the very
+    text json writes from the decoded message (keys in wire order, arrays as lists, ints exact), for random
+    finite values of every such type the dialect defines; a non-finite field takes the encoder's way (null)."""
+    from quadsitl.common.fastmav import spec_of
+    from quadsitl.tools.recorder import _JsonForm, _dumps
+
+    rng = random.Random(3)
+    checked = 0
+    for mid, cls in sorted(mavlink.mavlink_map.items()):
+        form = _JsonForm(spec_of(mid))
+        if form.template is None:  # a char field: always the encoder's way
+            assert any(t == "char" for t in cls.fieldtypes)
+            continue
+        for _ in range(3):
+            flat = _random_fields(rng, cls.unpacker.format)
+            payload = cls.unpacker.pack(*flat)
+            decoded = form.spec.unpack(payload)._asdict()
+            want = _dumps({k: (list(v) if isinstance(v, tuple) else v) for k, v in decoded.items()})
+            assert form.text(payload) == want, cls.msgname
+            checked += 1
+    assert checked > 300
+    ts = _JsonForm(spec_of(mavlink.MAVLINK_MSG_ID_ATTITUDE))
+    payload = mavlink.MAVLink_attitude_message(1, NAN, 0.5, INF, 0.0, -0.0, 1e30).pack(_mav())[10:-2]
+    assert json.loads(ts.text(payload)) == {"time_boot_ms": 1, "roll": None, "pitch": 0.5, "yaw": None,
+                                            "rollspeed": 0.0, "pitchspeed": -0.0, "yawspeed": pytest.approx(1e30, rel=1e-6)}
+
+
+def _random_fields(rng: random.Random, fmt: str) -> list:
+    """Random finite values for a struct format's fields: floats in +/-1e6, ints over their whole range."""
+    out = []
+    count = ""
+    for code in fmt.lstrip("<"):
+        if code.isdigit():
+            count += code
+            continue
+        for _ in range(int(count or 1)):
+            if code in "fd":
+                out.append(struct.unpack("<f", struct.pack("<f", rng.uniform(-1e6, 1e6)))[0] if code == "f"
+                           else rng.uniform(-1e6, 1e6))
+            else:
+                size = struct.calcsize("<" + code)
+                lo, hi = (0, 2 ** (8 * size) - 1) if code.isupper() else (-(2 ** (8 * size - 1)), 2 ** (8 * size - 1) - 1)
+                out.append(rng.randint(lo, hi))
+        count = ""
+    return out
+
+
 def test_metrics_and_figures_are_written_from_a_run_full_of_inf_and_nan(tmp_path):
     from quadsitl.tools.figures import make_figures
     from quadsitl.tools.metrics import Series, compute_metrics, read_metrics, write_metrics

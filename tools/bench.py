@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from typing import NamedTuple
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -130,15 +131,18 @@ def bench_fly(runs: int, busy: int = 0) -> None:
     import statistics
 
     idle = _fly_factors(runs, "idle")
-    w = idle[1]
+    w = idle.wall
     loop = w.get("loop", {})
-    print(f"real-time factor: {statistics.median(idle[0]):.1f}x  (median of {len(idle[0])}; 250 Hz control, "
+    print(f"real-time factor: {statistics.median(idle.factors):.1f}x  (median of {len(idle.factors)}; 250 Hz control, "
           "1 kHz physics, plant and fc over UDP)")
     print(f"fc compute per tick: p50 {loop.get('compute_p50_us', float('nan')):.0f} us, p99 {loop.get('compute_p99_us', float('nan')):.0f} us")
     print(f"peak resident memory: plant {w['peak_rss_mb']['plant']:.1f} MB, fc {w['peak_rss_mb']['fc']:.1f} MB")
+    print(f"after landing: flight.mcap from the captures in {statistics.median(idle.mcap_s):.2f} s, flight.tlog and "
+          f"sim.tlog in {statistics.median(idle.tlog_s):.2f} s (medians; the flight itself "
+          f"{statistics.median(idle.flight_s):.2f} s)")
     if busy <= 0:
         return
-    a = statistics.median(idle[0])
+    a = statistics.median(idle.factors)
     one = _one_core_factors(runs)
     if one:
         c = statistics.median(one)
@@ -152,11 +156,11 @@ def bench_fly(runs: int, busy: int = 0) -> None:
         for h in hogs:
             h.kill()
             h.wait()
-    b = statistics.median(loaded[0])
+    b = statistics.median(loaded.factors)
     print(f"real-time factor with {busy} busy process{'es' if busy > 1 else ''}: {b:.1f}x  (idle {a:.1f}x in this "
           f"run: {100.0 * b / a:.0f}% of it; {os.cpu_count()} cores"
           + (f"; {100.0 * b / statistics.median(one):.0f}% of the one-core figure)" if one else ")"))
-    share = loaded[1].get("core_sharing")
+    share = loaded.wall.get("core_sharing")
     if share:
         print(f"  core sharing (tools/cores.py), last busy run: plant and fc shared one core for {share['confined_s']:.2f} s "
               f"(start-up and stop included), {share['switches']} placement change(s)")
@@ -213,25 +217,39 @@ def _one_core_factors(runs: int) -> list[float]:
     except OSError:
         return []
     try:
-        return _fly_factors(runs, "one core")[0]
+        return _fly_factors(runs, "one core").factors
     finally:
         os.sched_setaffinity(0, allowed)
 
 
-def _fly_factors(runs: int, label: str) -> tuple[list[float], dict]:
+class Flights(NamedTuple):
+    """`runs` flights of paper-case1: per flight its real-time factor, the seconds spent writing flight.mcap and
+    the tlogs after landing, and the flight's own wall time; `wall`: the last one's wall account."""
+
+    factors: list[float]
+    wall: dict
+    mcap_s: list[float]
+    tlog_s: list[float]
+    flight_s: list[float]
+
+
+def _fly_factors(runs: int, label: str) -> Flights:
     import tempfile
 
     from quadsitl.tools.fly import fly
 
-    factors, w = [], {}
+    factors, w, mcap_s, tlog_s, flight_s = [], {}, [], [], []
     for i in range(max(1, runs)):
         with tempfile.TemporaryDirectory() as tmp:
             run = fly("paper-case1", tmp, seed=0, figures=False, echo=lambda *_: None)
         w = run.metrics["wall"]
         factors.append(w["real_time_factor"])
+        mcap_s.append(w["mcap_seconds"])
+        tlog_s.append(w["tlog_seconds"])
+        flight_s.append(w["seconds"])
         print(f"run {i + 1} ({label}): {w['flight_sim_seconds']:.1f} s simulated in {w['seconds']:.2f} s of wall time "
               f"(first frame to landing): {w['real_time_factor']:.1f}x")
-    return factors, w
+    return Flights(factors, w, mcap_s, tlog_s, flight_s)
 
 
 def bench_sweep(workers: int = 2) -> None:

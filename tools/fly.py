@@ -265,14 +265,18 @@ def fly(scenario_arg: str, out: Path | None = None, seed: int = 0, realtime: boo
     finally:
         if live is not None:
             live.close()
+    recorded = time.monotonic()
     _record(recorder, mcap or realtime, echo)
+    logged = time.monotonic()
     _write_tlog(out, flown, echo)
+    after = {"mcap_seconds": logged - recorded, "tlog_seconds": time.monotonic() - logged}  # after landing
 
     truth = load_floats(out / "plant.cap", "plant/truth")
     internals = load_floats(out / "fc.cap", "fc/internals")
     loop = load_floats(out / "fc.cap", "fc/loop")
     metrics = _metrics(truth, internals, loop, bound_L, rho, scenario, seed, realtime, gain_line, flown)
     wall = metrics["wall"]
+    wall.update(after)
     metrics["outcome"] = _outcome(flown, metrics)
     write_metrics(out / "metrics.json", metrics)  # strict JSON: a non-finite number is null
     files = []

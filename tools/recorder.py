@@ -27,7 +27,7 @@ from typing import Iterator
 from mcap.writer import CompressionType, Writer
 
 from quadsitl.common.capture import CaptureReader, Channel
-from quadsitl.common.fastmav import FastParser, is_bad, is_unknown
+from quadsitl.common.fastmav import FrameSplitter, frame_payload, spec_of
 from quadsitl.common.mav import mavlink
 
 _NUMBER = ["number", "null"]  # null: a non-finite float
@@ -62,14 +62,45 @@ def floats_schema(name: str, fields: tuple[str, ...]) -> dict:
 _dumps = json.JSONEncoder(check_circular=False, allow_nan=False).encode
 _MAX_NS = (1 << 64) - 1
 _isfinite = math.isfinite
+_HIL_STATE_QUATERNION = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+
+
+class _JsonForm:
+    """How one MAVLink type becomes its JSON text: `template % flat_fields` (the keys in wire order, as
+    `_asdict` gives them) when every field is a number and the numbers are finite (repr of an int or a finite
+    float is what the JSON encoder writes); otherwise the decoded message through `json_value`."""
+
+    def __init__(self, spec) -> None:
+        self.spec = spec
+        self.name = spec.cls.msgname
+        items = []
+        for fname, (_, count, is_char) in zip(spec.cls.ordered_fieldnames, spec.plan):
+            if is_char:
+                items = None  # text: decoded, then encoded by json
+                break
+            items.append(f'"{fname}": ' + (f"[{', '.join(['%r'] * count)}]" if count != 1 else "%r"))
+        self.template = None if items is None else "{" + ", ".join(items) + "}"
+
+    def text(self, payload: bytes) -> str:
+        flat = self.spec.unpack_flat(payload)
+        if self.template is not None and _isfinite(sum(flat)):  # (a sum of huge ones may overflow: the slow path)
+            return self.template % flat
+        data = self.spec.unpack(payload)._asdict()
+        for k, v in data.items():
+            if isinstance(v, float):
+                if not _isfinite(v):
+                    data[k] = None
+            elif not isinstance(v, int):  # ints of any size are JSON as they are
+                data[k] = json_value(v)
+        return _dumps(data)
 
 
 def json_value(v):
     """A MAVLink field value as JSON can hold it: non-finite floats -> None, bytes -> text, arrays -> lists."""
     if isinstance(v, float):
         return v if _isfinite(v) else None
-    if isinstance(v, (tuple, list)):
-        return [json_value(x) for x in v]
+    if isinstance(v, (tuple, list)):  # (a finite float or an int as it is: one call less per element)
+        return [x if type(x) is int or (type(x) is float and _isfinite(x)) else json_value(x) for x in v]
     if isinstance(v, (bytes, bytearray)):
         return bytes(v).decode("ascii", "replace")
     return v
@@ -87,14 +118,15 @@ class McapRecorder:
         self.writer = Writer(self._file, chunk_size=1 << 20, compression=CompressionType.ZSTD)
         self.writer.start(profile="", library="quadsitl")
         self.readers = [CaptureReader(p) for p in captures]
-        self.parsers: dict[tuple[str, int], FastParser] = {}
+        self.splitter = FrameSplitter()  # datagrams -> checked frames; each type's JSON form below
+        self._forms: dict[int, _JsonForm] = {}
+        self._mavlink_cids: dict[tuple[str, int], int] = {}  # (link, message id) -> channel
         self.channels: dict[str, int] = {}
         self.schemas: dict[str, int] = {}
         self.messages = 0
         self.bad = 0
         self._since_flush = 0
         self.flush_every = flush_every
-        self._all_fast = [m.msgname for m in mavlink.mavlink_map.values()]
         self._templates: dict[int, str] = {}
         self.live = live
         self._channel_info: dict[int, tuple[str, str, str, bytes]] = {}  # cid -> topic, encoding, schema name, schema
@@ -139,40 +171,32 @@ class McapRecorder:
         if self._since_flush >= self.flush_every:
             self.flush()
 
-    def _mavlink(self, ch: Channel, reader_index: int, time_us: int, payload: bytes) -> None:
-        key = (ch.name, reader_index)
-        parser = self.parsers.get(key)
-        if parser is None:
-            parser = self.parsers[key] = FastParser(self._all_fast)
-        for msg in parser.parse(payload):
-            if is_bad(msg) or is_unknown(msg):
-                self.bad += 1
-                continue
-            name = msg.get_type()
-            if hasattr(msg, "_asdict"):
-                data = msg._asdict()
-            else:  # pymavlink object (MAVLink 1 frames)
-                data = msg.to_dict()
-                data.pop("mavpackettype", None)
-            for k, v in data.items():
-                if isinstance(v, float):
-                    if not _isfinite(v):
-                        data[k] = None
-                elif not isinstance(v, int):  # ints of any size are JSON as they are
-                    data[k] = json_value(v)
-            topic = f"/{ch.name}/{name}"
-            cid = self.channels.get(topic) or self._channel(topic, f"mavlink.{name}", lambda: mavlink_schema(name))
-            self._emit(cid, time_us, _dumps(data).encode())
-            if self.view is not None and name == "HIL_STATE_QUATERNION" and ch.name == "sim/plant_to_fc":
-                self.view.state_message(msg, time_us)
+    def _mavlink(self, ch: Channel, time_us: int, payload: bytes) -> None:
+        splitter = self.splitter
+        dropped = splitter.dropped
+        frames = splitter.frames(bytes(payload))
+        self.bad += splitter.dropped - dropped
+        for frame in frames:
+            mid, body = frame_payload(frame)
+            form = self._forms.get(mid)
+            if form is None:
+                form = self._forms[mid] = _JsonForm(spec_of(mid))
+            cid = self._mavlink_cids.get((ch.name, mid))
+            if cid is None:
+                name = form.name
+                cid = self._mavlink_cids[(ch.name, mid)] = self._channel(
+                    f"/{ch.name}/{name}", f"mavlink.{name}", lambda: mavlink_schema(name))
+            self._emit(cid, time_us, form.text(body).encode())
+            if self.view is not None and mid == _HIL_STATE_QUATERNION and ch.name == "sim/plant_to_fc":
+                self.view.state_message(form.spec.unpack(body), time_us)
 
     def poll(self) -> int:
         """Convert whatever the captures hold now; returns how many messages were written."""
         before = self.messages
-        for i, r in enumerate(self.readers):
+        for r in self.readers:
             for ch, t, payload in r.read():
                 if ch.kind == "mavlink":
-                    self._mavlink(ch, i, t, payload)
+                    self._mavlink(ch, t, payload)
                 else:
                     values = r.floats(ch, payload)
                     topic = f"/{ch.name}"
