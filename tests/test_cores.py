@@ -78,35 +78,27 @@ def test_no_watcher_when_parts_never_poll(monkeypatch):
 
 
 def test_the_one_core_bench_flies_on_one_core_and_gives_the_cores_back(monkeypatch):
-    """`bench fly --busy N`'s ceiling: the flights see one core (their parts inherit it), and every core is
-    this process's again afterwards, also when a flight raises."""
+    """`bench fly --busy N`'s ceiling: inside `_one_core` this process and its children (the parts) see one
+    core, and every core is this process's again afterwards, also when a flight raises."""
     from quadsitl.tools import bench
 
     allowed = os.sched_getaffinity(0)
-    seen = []
-
-    def flights(runs, label):
-        seen.append((label, os.sched_getaffinity(0)))
+    with bench._one_core() as confined:
+        assert confined
+        assert os.sched_getaffinity(0) == {max(allowed)}
         child = subprocess.run([sys.executable, "-c", "import os; print(len(os.sched_getaffinity(0)))"],
                                capture_output=True, text=True, check=True)
-        seen.append(("child", int(child.stdout)))
-        return [12.5] * runs, {}
-
-    monkeypatch.setattr(bench, "_fly_factors", flights)
-    assert bench._one_core_factors(2) == [12.5, 12.5]
-    assert seen == [("one core", {max(allowed)}), ("child", 1)]
+        assert int(child.stdout) == 1
     assert os.sched_getaffinity(0) == allowed
 
-    def failing(runs, label):
-        raise RuntimeError("the flight failed")
-
-    monkeypatch.setattr(bench, "_fly_factors", failing)
     with pytest.raises(RuntimeError):
-        bench._one_core_factors(1)
+        with bench._one_core():
+            raise RuntimeError("the flight failed")
     assert os.sched_getaffinity(0) == allowed
 
     def refused(pid, cpus):
         raise PermissionError("not allowed here")
 
     monkeypatch.setattr(bench.os, "sched_setaffinity", refused)  # a container that forbids it: no figure, no error
-    assert bench._one_core_factors(1) == []
+    with bench._one_core() as confined:
+        assert not confined

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import subprocess
 import sys
 import time
-from typing import NamedTuple
+from dataclasses import dataclass, field
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -124,16 +125,27 @@ def bench_fly(runs: int, busy: int = 0) -> None:
     """The lockstep paper-case1 flight as `quadsitl fly` runs it (two processes over UDP, recording).
 
     This machine is shared and noisy: the flight is flown `runs` times and the median is the figure. With
-    `busy` N, the same flights are flown again with both parts on one core (the ceiling of sharing: a busy
-    machine confines them to one), then beside N busy processes (a spinning Python loop each, as a user's
-    other programs would be); the figures print in the one run with their ratios.
+    `busy` N, each round flies it three ways, one after the other: idle, with both parts on one core (the
+    ceiling of sharing: a busy machine confines them to one), and beside N busy processes (a spinning
+    Python loop each, as a user's other programs would be). Interleaved, the three see the machine in the
+    same minutes (its speed drifts by a factor of two within minutes), and the ratios compare like with like.
     """
     import statistics
 
-    idle = _fly_factors(runs, "idle")
+    idle, one, loaded = Flights("idle"), Flights("one core"), Flights(f"{busy} busy")
+    for i in range(max(1, runs)):
+        idle.fly(i)
+        if busy <= 0:
+            continue
+        with _one_core() as confined:
+            if confined:
+                one.fly(i)
+        with _busy_processes(busy):
+            loaded.fly(i)
     w = idle.wall
     loop = w.get("loop", {})
-    print(f"real-time factor: {statistics.median(idle.factors):.1f}x  (median of {len(idle.factors)}; 250 Hz control, "
+    a = statistics.median(idle.factors)
+    print(f"real-time factor: {a:.1f}x  (median of {len(idle.factors)}; 250 Hz control, "
           "1 kHz physics, plant and fc over UDP)")
     print(f"fc compute per tick: p50 {loop.get('compute_p50_us', float('nan')):.0f} us, p99 {loop.get('compute_p99_us', float('nan')):.0f} us")
     print(f"peak resident memory: plant {w['peak_rss_mb']['plant']:.1f} MB, fc {w['peak_rss_mb']['fc']:.1f} MB")
@@ -142,24 +154,14 @@ def bench_fly(runs: int, busy: int = 0) -> None:
           f"{statistics.median(idle.flight_s):.2f} s)")
     if busy <= 0:
         return
-    a = statistics.median(idle.factors)
-    one = _one_core_factors(runs)
-    if one:
-        c = statistics.median(one)
+    if one.factors:
+        c = statistics.median(one.factors)
         print(f"both parts on one core, the machine otherwise idle: {c:.1f}x ({100.0 * c / a:.0f}% of idle): the most that "
               "sharing can give (a busy machine confines both parts to one core: tools/cores.py)")
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
-    try:
-        time.sleep(0.5)
-        loaded = _fly_factors(runs, f"{busy} busy")
-    finally:
-        for h in hogs:
-            h.kill()
-            h.wait()
     b = statistics.median(loaded.factors)
     print(f"real-time factor with {busy} busy process{'es' if busy > 1 else ''}: {b:.1f}x  (idle {a:.1f}x in this "
           f"run: {100.0 * b / a:.0f}% of it; {os.cpu_count()} cores"
-          + (f"; {100.0 * b / statistics.median(one):.0f}% of the one-core figure)" if one else ")"))
+          + (f"; {100.0 * b / statistics.median(one.factors):.0f}% of the one-core figure)" if one.factors else ")"))
     share = loaded.wall.get("core_sharing")
     if share:
         print(f"  core sharing (tools/cores.py), last busy run: plant and fc shared one core for {share['confined_s']:.2f} s "
@@ -202,54 +204,69 @@ def bench_fly_in_process(runs: int) -> None:
     print(f"C pieces / Python reference, same run: {point / reference:.2f} of the time per frame")
 
 
-def _one_core_factors(runs: int) -> list[float]:
-    """The flights again with this process and so both parts on one core, nothing else running: what the
-    parts cost each other there (a context switch and a socket round trip each way per frame, and each
-    other's off-the-critical-path work, which two cores overlap). Empty where affinity cannot be set."""
+@contextlib.contextmanager
+def _one_core():
+    """This process, and so the parts it starts, on one core for the block: what the parts cost each other
+    there (a context switch and a socket round trip each way per frame, and each other's off-the-critical-path
+    work, which two cores overlap). Yields False (and changes nothing) where affinity cannot be set."""
     try:
         allowed = os.sched_getaffinity(0)
     except (AttributeError, OSError):
-        return []
+        yield False
+        return
     if len(allowed) < 2:
-        return []
+        yield False
+        return
     try:
         os.sched_setaffinity(0, {max(allowed)})
     except OSError:
-        return []
+        yield False
+        return
     try:
-        return _fly_factors(runs, "one core").factors
+        yield True
     finally:
         os.sched_setaffinity(0, allowed)
 
 
-class Flights(NamedTuple):
-    """`runs` flights of paper-case1: per flight its real-time factor, the seconds spent writing flight.mcap and
-    the tlogs after landing, and the flight's own wall time; `wall`: the last one's wall account."""
+@contextlib.contextmanager
+def _busy_processes(n: int):
+    """`n` busy processes (a spinning Python loop each) for the block, killed after it."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        time.sleep(0.5)  # running, and seen as load by the parts' supervisor
+        yield hogs
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
 
-    factors: list[float]
-    wall: dict
-    mcap_s: list[float]
-    tlog_s: list[float]
-    flight_s: list[float]
 
+@dataclass
+class Flights:
+    """paper-case1 flights flown one by one (`fly`): per flight its real-time factor, the seconds spent writing
+    flight.mcap and the tlogs after landing, and the flight's own wall time; `wall`: the last one's account."""
 
-def _fly_factors(runs: int, label: str) -> Flights:
-    import tempfile
+    label: str
+    factors: list[float] = field(default_factory=list)
+    mcap_s: list[float] = field(default_factory=list)
+    tlog_s: list[float] = field(default_factory=list)
+    flight_s: list[float] = field(default_factory=list)
+    wall: dict = field(default_factory=dict)
 
-    from quadsitl.tools.fly import fly
+    def fly(self, i: int) -> None:
+        import tempfile
 
-    factors, w, mcap_s, tlog_s, flight_s = [], {}, [], [], []
-    for i in range(max(1, runs)):
+        from quadsitl.tools.fly import fly
+
         with tempfile.TemporaryDirectory() as tmp:
             run = fly("paper-case1", tmp, seed=0, figures=False, echo=lambda *_: None)
-        w = run.metrics["wall"]
-        factors.append(w["real_time_factor"])
-        mcap_s.append(w["mcap_seconds"])
-        tlog_s.append(w["tlog_seconds"])
-        flight_s.append(w["seconds"])
-        print(f"run {i + 1} ({label}): {w['flight_sim_seconds']:.1f} s simulated in {w['seconds']:.2f} s of wall time "
-              f"(first frame to landing): {w['real_time_factor']:.1f}x")
-    return Flights(factors, w, mcap_s, tlog_s, flight_s)
+        w = self.wall = run.metrics["wall"]
+        self.factors.append(w["real_time_factor"])
+        self.mcap_s.append(w["mcap_seconds"])
+        self.tlog_s.append(w["tlog_seconds"])
+        self.flight_s.append(w["seconds"])
+        print(f"run {i + 1} ({self.label}): {w['flight_sim_seconds']:.1f} s simulated in {w['seconds']:.2f} s of wall "
+              f"time (first frame to landing): {w['real_time_factor']:.1f}x", flush=True)
 
 
 def bench_sweep(workers: int = 2) -> None:
