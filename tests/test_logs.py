@@ -132,9 +132,9 @@ def test_non_finite_and_huge_values_become_null_or_stay_exact(tmp_path):
 def test_a_message_written_from_its_template_is_the_text_the_json_encoder_writes():
     """tools/recorder.py writes an all-numeric, all-finite message from a template of its wire fields: the very
     text json writes from the decoded message (keys in wire order, arrays as lists, ints exact), for random
-    finite values of every such type the dialect defines; a non-finite field takes the encoder's way (null)."""
+    finite values of every such type the dialect defines; and with non-finite fields, null where json writes null."""
     from quadsitl.common.fastmav import spec_of
-    from quadsitl.tools.recorder import _JsonForm, _dumps
+    from quadsitl.tools.recorder import _JsonForm, _dumps, json_value
 
     rng = random.Random(3)
     checked = 0
@@ -151,10 +151,21 @@ def test_a_message_written_from_its_template_is_the_text_the_json_encoder_writes
             assert form.text(payload) == want, cls.msgname
             checked += 1
     assert checked > 300
-    ts = _JsonForm(spec_of(mavlink.MAVLINK_MSG_ID_ATTITUDE))
-    payload = mavlink.MAVLink_attitude_message(1, NAN, 0.5, INF, 0.0, -0.0, 1e30).pack(_mav())[10:-2]
-    assert json.loads(ts.text(payload)) == {"time_boot_ms": 1, "roll": None, "pitch": 0.5, "yaw": None,
-                                            "rollspeed": 0.0, "pitchspeed": -0.0, "yawspeed": pytest.approx(1e30, rel=1e-6)}
+    # non-finite floats, in scalars and arrays: null where the encoder's way (json_value, then json) writes null
+    m = _mav()
+    for msg in (m.attitude_encode(1, NAN, 0.5, INF, 0.0, -0.0, 1e30),
+                m.hil_actuator_controls_encode(2**64 - 1, [INF, -INF, NAN, 3e38, 3e38] + [0.25] * 11, 129, 2**64 - 1),
+                m.odometry_encode(5, 1, 2, 1.0, 2.0, 3.0, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 0.0, 0.0, 0.0,
+                                  [NAN] + [0.0] * 20, [NAN] * 21, 0, 0, 0)):
+        payload = msg.pack(m)[10:-2]
+        form = _JsonForm(spec_of(msg.get_msgId()))
+        decoded = form.spec.unpack(payload)._asdict()
+        want = _dumps({k: json_value(v) for k, v in decoded.items()})
+        assert form.text(payload) == want and "null" in want, msg.get_type()
+    att = json.loads(_JsonForm(spec_of(mavlink.MAVLINK_MSG_ID_ATTITUDE)).text(
+        m.attitude_encode(1, NAN, 0.5, INF, 0.0, -0.0, 1e30).pack(m)[10:-2]))
+    assert att == {"time_boot_ms": 1, "roll": None, "pitch": 0.5, "yaw": None, "rollspeed": 0.0, "pitchspeed": -0.0,
+                   "yawspeed": pytest.approx(1e30, rel=1e-6)}
 
 
 def _random_fields(rng: random.Random, fmt: str) -> list:

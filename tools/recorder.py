@@ -65,10 +65,23 @@ _isfinite = math.isfinite
 _HIL_STATE_QUATERNION = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 
 
+class _Null:
+    """Formats as JSON's null under %r: what a template writes for a non-finite float."""
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "null"
+
+
+_NULL = _Null()
+
+
 class _JsonForm:
-    """How one MAVLink type becomes its JSON text: `template % flat_fields` (the keys in wire order, as
-    `_asdict` gives them) when every field is a number and the numbers are finite (repr of an int or a finite
-    float is what the JSON encoder writes); otherwise the decoded message through `json_value`."""
+    """How one MAVLink type becomes its JSON text: for a type of numbers only, `template % flat_fields` (the
+    keys in wire order, as `_asdict` gives them; repr of an int or a finite float is what the JSON encoder
+    writes, and a non-finite float is written null); for a type with text, the decoded message through
+    `json_value` and the encoder."""
 
     def __init__(self, spec) -> None:
         self.spec = spec
@@ -82,9 +95,11 @@ class _JsonForm:
         self.template = None if items is None else "{" + ", ".join(items) + "}"
 
     def text(self, payload: bytes) -> str:
-        flat = self.spec.unpack_flat(payload)
-        if self.template is not None and _isfinite(sum(flat)):  # (a sum of huge ones may overflow: the slow path)
-            return self.template % flat
+        if self.template is not None:
+            flat = self.spec.unpack_flat(payload)
+            if _isfinite(sum(flat)):  # all finite (or huge ones whose sum overflows: then checked one by one)
+                return self.template % flat
+            return self.template % tuple(x if _isfinite(x) else _NULL for x in flat)
         data = self.spec.unpack(payload)._asdict()
         for k, v in data.items():
             if isinstance(v, float):
