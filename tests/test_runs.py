@@ -125,3 +125,33 @@ def test_a_run_folder_that_cannot_be_written_is_refused_with_its_path(tmp_path):
     last = done.stderr.strip().splitlines()[-1]
     assert done.returncode == 2 and last.startswith(f"quadsitl fly: run folder {blocker / 'run'}: cannot be written"), \
         done.stderr
+
+
+def test_runs_started_together_get_folders_of_their_own(tmp_path, monkeypatch):
+    """Sixteen threads asking for a run folder at once, in the same second: sixteen folders, each made by
+    the one it was given to (the name is claimed by mkdir, not checked and then made)."""
+    import threading
+
+    from quadsitl.tools import runs
+
+    monkeypatch.setenv("QUADSITL_RUNS", str(tmp_path / "together"))
+    monkeypatch.setattr(runs.time, "strftime", lambda fmt, *a: "20261225-053000")  # one second for all of them
+    start = threading.Barrier(16)
+    got: list = []
+
+    def claim() -> None:
+        start.wait()
+        got.append(runs.new_run_dir("case"))
+
+    threads = [threading.Thread(target=claim) for _ in range(16)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(set(got)) == 16 and all(p.is_dir() for p in got)
+    assert sorted(p.name for p in (tmp_path / "together").iterdir()) == sorted(
+        ["case-20261225-053000"] + [f"case-20261225-053000-{n}" for n in range(2, 17)])
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    monkeypatch.setenv("QUADSITL_RUNS", str(blocked))  # no folder can be made under a file: a name, uncreated
+    assert not runs.new_run_dir("case").exists()

@@ -27,14 +27,23 @@ def runs_root() -> Path:
 
 
 def new_run_dir(prefix: str) -> Path:
-    """A fresh folder name for a run (not created): ROOT/PREFIX-YYYYMMDD-HHMMSS, with -2, -3, ... when two
-    runs start within one second."""
+    """A fresh folder for a run, claimed at once: ROOT/PREFIX-YYYYMMDD-HHMMSS, with -2, -3, ... when runs start
+    within one second, also runs started together (each mkdir either makes the folder or finds it taken).
+    Where no folder can be made at all, the first free name comes back uncreated: the caller's own mkdir
+    then says why."""
     base = runs_root() / f"{prefix}-{time.strftime(STAMP)}"
     path, n = base, 1
-    while path.exists():
-        n += 1
-        path = base.with_name(f"{base.name}-{n}")
-    return path
+    while True:
+        try:
+            path.mkdir(parents=True)
+            return path
+        except FileExistsError:
+            if not path.exists():  # a parent that is a file, not a folder: nothing can be made there
+                return path
+            n += 1  # another run's folder (or any file of that name)
+            path = base.with_name(f"{base.name}-{n}")
+        except OSError:
+            return path
 
 
 @dataclass(frozen=True)
