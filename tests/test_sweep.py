@@ -238,3 +238,33 @@ def test_the_cluster_closing_beside_the_report_hands_its_error_back(caplog):
     with caplog.at_level("WARNING", logger="quadsitl.sweep"):
         _Closing(Part(calls, "client", fails=True), Part(calls, "cluster")).wait(raising=False)
     assert "client would not close" in caplog.text
+
+
+def test_log_scales_of_the_reports_are_labelled_in_plain_numbers():
+    """The RMS maps' colour bars and RMS plots label their log scales as 0.01, 0.02 (not mathtext's 10^-2,
+    a parse per new label), and still label minor ticks where a scale spans less than a decade."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from quadsitl.tools.sweep_report import draw_grid, plain_log_labels, rms_colorbar, rms_norm
+
+    fig, ax = plt.subplots()
+    ax.semilogy([0, 1], [0.006, 0.04])
+    plain_log_labels(ax.yaxis)
+    fig.canvas.draw()
+    labels = [t.get_text() for t in ax.yaxis.get_majorticklabels() + ax.yaxis.get_minorticklabels() if t.get_text()]
+    assert "0.01" in labels and "0.02" in labels and not any("$" in t for t in labels), labels
+    plt.close(fig)
+
+    fig, ax = plt.subplots()
+    rms = np.array([[0.006, 0.03], [0.01, 0.04]])
+    flags = np.zeros_like(rms, dtype=bool)
+    im = draw_grid(ax, Axis.parse("smc.rho=0.8,1.2"), Axis.parse("smc.lambda=1,2"), rms, flags, flags, rms_norm([rms]))
+    rms_colorbar(fig, im, ax)
+    fig.canvas.draw()
+    bar = fig.axes[-1].yaxis
+    labels = [t.get_text() for t in bar.get_majorticklabels() + bar.get_minorticklabels() if t.get_text()]
+    assert "0.01" in labels and not any("$" in t for t in labels), labels
+    plt.close(fig)

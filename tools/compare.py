@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from quadsitl.tools.sweep import METRIC_COLUMNS, Axis, SweepResult, sweep
-from quadsitl.tools.sweep_report import TRACKS_M, boundary, draw_grid, grid, rms_norm, slug
+from quadsitl.tools.sweep_report import TRACKS_M, boundary, draw_grid, grid, plain_log_labels, rms_colorbar, rms_norm, slug
 
 KEY = "fc.controller"
 
@@ -85,7 +85,7 @@ def side_by_side(results: dict[str, SweepResult], axes: list[Axis], out: Path) -
             if k:
                 ax.set_ylabel("")
         if im is not None:
-            fig.colorbar(im, ax=list(axs[0]), label="horizontal tracking RMS [m]")
+            rms_colorbar(fig, im, list(axs[0]))
         fig.suptitle("RMS in cm, one colour scale; x diverged, ! failed", fontsize=9)
         path = out / f"controllers_{slug(axes[i].key)}__{slug(axes[j].key)}.png"
         fig.savefig(path)
@@ -97,6 +97,7 @@ def side_by_side(results: dict[str, SweepResult], axes: list[Axis], out: Path) -
             xs = axes[0].values
             ys = [_mean(r, {axes[0].key: x}) for x in xs]
             ax.semilogy(xs, ys, "o-", label=c)
+        plain_log_labels(ax.yaxis)
         ax.axhline(TRACKS_M, color="grey", ls="--", lw=1)
         ax.set_xlabel(axes[0].key)
         ax.set_ylabel("horizontal tracking RMS [m]")

@@ -77,6 +77,7 @@ def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
         xs, rms, div = line_of(result, axes[i])
         fig, ax = plt.subplots(figsize=(5.5, 3.5), dpi=100)
         ax.semilogy(xs, rms, "o-")
+        plain_log_labels(ax.yaxis)
         for x, r, d in zip(xs, rms, div):
             if d:
                 ax.plot(x, r, "x", color="red", markersize=12, mew=3)
@@ -89,7 +90,7 @@ def heatmaps(result: SweepResult, axes: list[Axis]) -> list[Path]:
         xs, ys, rms, div, bad = grid(result, axes, i, j)
         fig, ax = plt.subplots(figsize=(3.2 + 0.9 * len(xs), 2.2 + 0.7 * len(ys)), dpi=100)
         im = draw_grid(ax, axes[i], axes[j], rms, div, bad, rms_norm([rms]))
-        fig.colorbar(im, ax=ax, label="horizontal tracking RMS [m]")
+        rms_colorbar(fig, im, ax)
         ax.set_title(f"{result.out.name}: RMS in cm; x diverged, ! failed", fontsize=9)
         files.append(save_figure(fig, result.out / f"heatmap_{slug(axes[i].key)}__{slug(axes[j].key)}.png", dpi=None))
     return files
@@ -101,6 +102,29 @@ def rms_norm(grids: list[np.ndarray]):
 
     finite = np.concatenate([g[np.isfinite(g) & (g > 0)] for g in grids]) if grids else np.array([])
     return LogNorm(vmin=max(finite.min(), 1e-4), vmax=max(finite.max(), finite.min() * 10)) if finite.size else None
+
+
+def plain_log_labels(axis) -> None:
+    """A log axis labelled in plain numbers (0.01, 0.02) rather than matplotlib's 10^-2 in mathtext, whose
+    every new label costs a parse of about 15 ms here: seven of them were a third of a sweep report's figure.
+    (LogFormatter keeps matplotlib's choice of which minor ticks to label; only the text is ours.)"""
+    from matplotlib.ticker import LogFormatter
+
+    class Plain(LogFormatter):
+        def _num_to_string(self, x, vmin, vmax):
+            return f"{x:g}"
+
+    axis.set_major_formatter(Plain())
+    axis.set_minor_formatter(Plain(labelOnlyBase=False))
+
+
+def rms_colorbar(fig, im, ax) -> None:
+    """The colour bar of RMS maps drawn by `draw_grid` (`ax`: one axes or a list), its log scale in plain numbers."""
+    from matplotlib.colors import LogNorm
+
+    bar = fig.colorbar(im, ax=ax, label="horizontal tracking RMS [m]")
+    if isinstance(im.norm, LogNorm):
+        plain_log_labels(bar.ax.yaxis)
 
 
 def draw_grid(ax, x_axis: Axis, y_axis: Axis, rms: np.ndarray, div: np.ndarray, bad: np.ndarray, norm):
