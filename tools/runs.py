@@ -3,7 +3,8 @@ which lists them with scenario, date, outcome and headline figures.
 
 A folder is read for what it holds, not for how it is named: metrics.json is a flight (`fly`),
 sweep.json or results.csv a sweep, ground.tlog or bridge.cap a ground session (`up`). Nothing here
-writes; `quadsitl report RUN` (tools/report.py) re-prints one run and regenerates its figures.
+writes but `new_run_dir`, which makes a new run's empty folder; `quadsitl report RUN` (tools/report.py)
+re-prints one run and regenerates its figures.
 """
 
 from __future__ import annotations
