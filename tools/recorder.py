@@ -100,14 +100,7 @@ class _JsonForm:
             if _isfinite(sum(flat)):  # all finite (or huge ones whose sum overflows: then checked one by one)
                 return self.template % flat
             return self.template % tuple(x if _isfinite(x) else _NULL for x in flat)
-        data = self.spec.unpack(payload)._asdict()
-        for k, v in data.items():
-            if isinstance(v, float):
-                if not _isfinite(v):
-                    data[k] = None
-            elif not isinstance(v, int):  # ints of any size are JSON as they are
-                data[k] = json_value(v)
-        return _dumps(data)
+        return _dumps({k: json_value(v) for k, v in self.spec.unpack(payload)._asdict().items()})
 
 
 def json_value(v):
